@@ -1,0 +1,78 @@
+"""What every clseg node shares: parameter declaration with descriptors and the `main()` pattern."""
+from __future__ import annotations
+
+import importlib
+import sys
+from typing import Any, Callable
+
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+)
+
+
+def declare(
+    node: Node,
+    name: str,
+    default: Any,
+    description: str,
+    *,
+    read_only: bool = False,
+    int_range: tuple[int, int] | None = None,
+    float_range: tuple[float, float] | None = None,
+) -> Any:
+    """Declare a parameter with a descriptor and return its value."""
+    descriptor = ParameterDescriptor(description=description, read_only=read_only)
+    if int_range is not None:
+        descriptor.integer_range = [IntegerRange(from_value=int_range[0], to_value=int_range[1], step=1)]
+    if float_range is not None:
+        descriptor.floating_point_range = [
+            FloatingPointRange(from_value=float_range[0], to_value=float_range[1], step=0.0)
+        ]
+    return node.declare_parameter(name, default, descriptor).value
+
+
+def message_class(type_name: str) -> type:
+    """The message class for 'pkg/msg/Type' (or 'pkg/Type'); rosidl_runtime_py is not on PyPI."""
+    parts = type_name.split("/")
+    if len(parts) == 2:
+        parts = [parts[0], "msg", parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise ValueError(f"message type '{type_name}' is not of the form pkg/msg/Type")
+    pkg, kind, name = parts
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
+    except (ImportError, AttributeError) as exc:
+        raise ValueError(f"unknown message type '{type_name}': {exc}") from exc
+
+
+def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
+    """Initialise rclpy, spin the node until Ctrl-C / SIGTERM, always destroy it.
+
+    Returns the process exit code: 0 on a clean shutdown, 1 when the node failed; the failure is
+    logged through the node's logger (or stderr when the node could not be constructed).
+    """
+    rclpy.init(args=args if args is not None else sys.argv)
+    node: Node | None = None
+    code = 0
+    try:
+        node = node_factory()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except Exception as exc:  # noqa: BLE001 - report any failure with the node's name, then exit 1
+        if node is not None:
+            node.get_logger().fatal(f"{type(exc).__name__}: {exc}")
+        else:
+            print(f"[FATAL] node failed to start: {type(exc).__name__}: {exc}", file=sys.stderr)
+        code = 1
+    finally:
+        if node is not None:
+            node.destroy_node()
+        if rclpy.ok():
+            rclpy.shutdown()
+    return code

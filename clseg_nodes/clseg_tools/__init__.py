@@ -1,0 +1,1 @@
+"""Command-line tools of clseg: the `./clseg` subcommands, the graph launcher, benchmarks."""

@@ -1,0 +1,77 @@
+"""`./clseg <command>`: the subcommands. bootstrap.py has set up the venv, the workspace and the
+environment before this runs."""
+from __future__ import annotations
+
+import argparse
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+
+
+def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
+    """The whole test suite (pytest); exit code 5 (no test collected) counts as a failure."""
+    cmd = [sys.executable, "-m", "pytest", str(ROOT / "tests"), *extra]
+    code = subprocess.call(cmd, cwd=ROOT)
+    if code == 5:
+        print("[clseg] error: pytest collected no tests; the suite must run tests", file=sys.stderr)
+        return 1
+    return code
+
+
+def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
+    from clseg_tools.launcher import launch
+    return launch(Path(args.graph))
+
+
+def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
+    module = {"transport": "clseg_tools.bench_transport"}[args.name]
+    return subprocess.call([sys.executable, "-m", module, *extra], cwd=ROOT)
+
+
+def cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
+    from clseg_tools.demo import demo
+    return demo(extra)
+
+
+def cmd_env(args: argparse.Namespace, extra: list[str]) -> int:
+    """Print shell exports, so that a shell can run the nodes directly: eval "$(./clseg env)"."""
+    for var in ("AMENT_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH", "PATH",
+                "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "ROS_AUTOMATIC_DISCOVERY_RANGE", "CLSEG_ROOT"):
+        print(f"export {var}='{os.environ.get(var, '')}'")
+    return 0
+
+
+def cmd_lock(args: argparse.Namespace, extra: list[str]) -> int:
+    """Install requirements.in and pin the result into requirements.lock."""
+    subprocess.check_call([sys.executable, "-m", "pip", "install", "-q", "-r", str(ROOT / "requirements.in")])
+    frozen = subprocess.check_output([sys.executable, "-m", "pip", "freeze", "--exclude-editable"], text=True)
+    (ROOT / "requirements.lock").write_text(
+        "# Generated from requirements.in by `./clseg lock`; install with: pip install -r requirements.lock\n" + frozen)
+    print("[clseg] requirements.lock updated")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="clseg", description="On-robot continual adaptation of semantic segmentation.")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="command")
+    sub.add_parser("demo", help="run the main job on the bundled sample").set_defaults(fn=cmd_demo)
+    sub.add_parser("test", help="run the whole test suite (extra args go to pytest)").set_defaults(fn=cmd_test)
+    p = sub.add_parser("launch", help="start a node graph: ./clseg launch params/<graph>.yaml")
+    p.add_argument("graph")
+    p.set_defaults(fn=cmd_launch)
+    p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
+    p.add_argument("name", choices=["transport"])
+    p.set_defaults(fn=cmd_bench)
+    sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
+    sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
+    args, extra = parser.parse_known_args(argv)
+    if extra and args.command not in ("test", "bench", "demo"):
+        parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    return args.fn(args, extra)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

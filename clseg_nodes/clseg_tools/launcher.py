@@ -1,0 +1,264 @@
+"""Graph launcher: `./clseg launch params/<graph>.yaml` (ros2 launch is not on PyPI).
+
+A graph file is plain YAML, simple enough to turn into a ROS 2 launch file later:
+
+    graph:
+      name: transport                 # for the logs
+      use_sim_time: false             # passed to every node as the use_sim_time parameter
+      nodes:
+        - name: relay_a               # node name (required, unique)
+          package: clseg_nodes        # default clseg_nodes
+          executable: relay           # console entry point of the package (required)
+          namespace: ""               # optional
+          params: [relay.yaml]        # parameter files, relative to the graph file
+          parameters: {depth: 5}      # inline parameters, applied after the files
+          remappings: {input: /a, output: /b}
+          required: true              # when it exits the whole graph stops (default true)
+
+Every node runs as its own process in its own session (Ctrl-C reaches only the launcher, which
+forwards SIGINT so that each node shuts down cleanly), with every output line prefixed by the node
+name. When a node exits on its own, the others are stopped; the launcher exits 0 if that node
+exited 0 and non-zero, naming the node, if it failed.
+"""
+from __future__ import annotations
+
+import os
+import selectors
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO, Any
+
+import yaml
+
+INSTALL_LIB = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2])) / "ros2_ws" / "install" / "lib"
+
+
+class GraphError(ValueError):
+    """The graph file is invalid; the message names the file and the problem."""
+
+
+@dataclass
+class NodeSpec:
+    name: str
+    executable: str
+    package: str = "clseg_nodes"
+    namespace: str = ""
+    params: list[Path] = field(default_factory=list)
+    parameters: dict[str, Any] = field(default_factory=dict)
+    remappings: dict[str, str] = field(default_factory=dict)
+    required: bool = True
+
+    @property
+    def fqn(self) -> str:
+        ns = self.namespace.strip("/")
+        return f"/{ns}/{self.name}" if ns else f"/{self.name}"
+
+
+@dataclass
+class Graph:
+    name: str
+    use_sim_time: bool
+    nodes: list[NodeSpec]
+
+
+NODE_KEYS = {"name", "executable", "package", "namespace", "params", "parameters", "remappings", "required"}
+
+
+def load_graph(path: Path) -> Graph:
+    """Parse and validate a graph file."""
+    try:
+        doc = yaml.safe_load(path.read_text())
+    except OSError as exc:
+        raise GraphError(f"{path}: cannot read graph file ({exc.strerror})") from exc
+    except yaml.YAMLError as exc:
+        raise GraphError(f"{path}: not valid YAML ({exc})") from exc
+    if not isinstance(doc, dict) or not isinstance(doc.get("graph"), dict):
+        raise GraphError(f"{path}: a graph file needs a top-level 'graph:' mapping "
+                         "(per-node parameter files, '/**: ros__parameters:', are given under 'params')")
+    g = doc["graph"]
+    raw_nodes = g.get("nodes")
+    if not isinstance(raw_nodes, list) or not raw_nodes:
+        raise GraphError(f"{path}: 'graph.nodes' must be a non-empty list")
+    nodes: list[NodeSpec] = []
+    for i, raw in enumerate(raw_nodes):
+        where = f"{path}: graph.nodes[{i}]"
+        if not isinstance(raw, dict):
+            raise GraphError(f"{where} must be a mapping")
+        unknown = set(raw) - NODE_KEYS
+        if unknown:
+            raise GraphError(f"{where}: unknown keys {sorted(unknown)}; allowed: {sorted(NODE_KEYS)}")
+        for key in ("name", "executable"):
+            if not isinstance(raw.get(key), str) or not raw[key]:
+                raise GraphError(f"{where}: '{key}' is required")
+        params = raw.get("params", [])
+        params = [params] if isinstance(params, str) else params
+        files = [(path.parent / p).resolve() for p in params]
+        for f in files:
+            if not f.is_file():
+                raise GraphError(f"{where} ({raw['name']}): parameter file {f} does not exist")
+        spec = NodeSpec(name=raw["name"], executable=raw["executable"],
+                        package=raw.get("package", "clseg_nodes"), namespace=raw.get("namespace", ""),
+                        params=files, parameters=dict(raw.get("parameters") or {}),
+                        remappings={str(k): str(v) for k, v in (raw.get("remappings") or {}).items()},
+                        required=bool(raw.get("required", True)))
+        nodes.append(spec)
+    names = [n.fqn for n in nodes]
+    dupes = sorted({n for n in names if names.count(n) > 1})
+    if dupes:
+        raise GraphError(f"{path}: node names must be unique, repeated: {dupes}")
+    return Graph(name=str(g.get("name", path.stem)), use_sim_time=bool(g.get("use_sim_time", False)),
+                 nodes=nodes)
+
+
+def node_command(spec: NodeSpec, use_sim_time: bool, scratch: Path) -> list[str]:
+    """The command line that starts one node, as `ros2 run` with --ros-args would."""
+    exe = INSTALL_LIB / spec.package / spec.executable
+    if not exe.is_file():
+        raise GraphError(f"node '{spec.name}': executable {spec.package}/{spec.executable} not found "
+                         f"({exe}); is it listed in the package's entry points?")
+    cmd = [sys.executable, str(exe), "--ros-args", "-r", f"__node:={spec.name}"]
+    if spec.namespace:
+        cmd += ["-r", f"__ns:=/{spec.namespace.strip('/')}"]
+    for f in spec.params:
+        cmd += ["--params-file", str(f)]
+    inline = {"use_sim_time": use_sim_time, **spec.parameters}
+    inline_file = scratch / f"{spec.name}.params.yaml"
+    inline_file.write_text(yaml.safe_dump({spec.fqn: {"ros__parameters": inline}}))
+    cmd += ["--params-file", str(inline_file)]
+    for src, dst in spec.remappings.items():
+        cmd += ["-r", f"{src}:={dst}"]
+    return cmd
+
+
+class GraphRunner:
+    """Starts the nodes of a graph, prefixes their output, stops them all together."""
+
+    def __init__(self, graph: Graph, out: IO[str] = sys.stdout, shutdown_timeout: float = 10.0) -> None:
+        self.graph = graph
+        self.out = out
+        self.shutdown_timeout = shutdown_timeout
+        self.procs: dict[str, subprocess.Popen] = {}
+        self._stop_requested = False
+        self._sel = selectors.DefaultSelector()
+        self._width = max(len(n.name) for n in graph.nodes)
+
+    def say(self, msg: str) -> None:
+        print(f"[launch] {msg}", file=self.out, flush=True)
+
+    def request_stop(self, signum: int = signal.SIGINT, _frame: object = None) -> None:
+        if not self._stop_requested:
+            self.say(f"received {signal.Signals(signum).name}, stopping the graph")
+        self._stop_requested = True
+
+    def start(self, scratch: Path) -> None:
+        # Resolve every command first, so that a bad entry starts nothing.
+        cmds = [node_command(spec, self.graph.use_sim_time, scratch) for spec in self.graph.nodes]
+        for spec, cmd in zip(self.graph.nodes, cmds):
+            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                    start_new_session=True, env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0"})
+            self.procs[spec.name] = proc
+            os.set_blocking(proc.stdout.fileno(), False)
+            self._sel.register(proc.stdout, selectors.EVENT_READ, spec.name)
+            self.say(f"started {spec.fqn} ({spec.package}/{spec.executable}, pid {proc.pid})")
+
+    def _pump(self, timeout: float) -> None:
+        """Copy whatever the nodes printed, a line at a time, with the node name in front."""
+        for key, _ in self._sel.select(timeout):
+            try:
+                data = key.fileobj.read()
+            except (OSError, ValueError):
+                data = b""
+            if not data:
+                self._sel.unregister(key.fileobj)
+                continue
+            for line in data.decode(errors="replace").splitlines():
+                print(f"[{key.data:<{self._width}}] {line}", file=self.out, flush=True)
+
+    def run(self) -> int:
+        """Run until a node exits or a stop is requested; return the launcher's exit code."""
+        with tempfile.TemporaryDirectory(prefix=f"clseg-{self.graph.name}-") as scratch:
+            failed: str | None = None
+            ended: str | None = None
+            reported: set[str] = set()
+            try:
+                self.start(Path(scratch))
+            except BaseException:
+                self.stop()
+                raise
+            while not self._stop_requested and ended is None:
+                self._pump(0.1)
+                for spec in self.graph.nodes:
+                    code = self.procs[spec.name].poll()
+                    if code is None or spec.name in reported:
+                        continue
+                    if not spec.required:
+                        reported.add(spec.name)
+                        self.say(f"optional node {spec.fqn} exited with code {code}; the graph goes on")
+                        continue
+                    ended = spec.name
+                    if code == 0:
+                        self.say(f"node {spec.fqn} finished (exit code 0); stopping the graph")
+                    else:
+                        failed = spec.name
+                        self.say(f"error: node {spec.fqn} died with exit code {code}"
+                                 f"{describe_signal(code)}; stopping the graph")
+                    break
+            self.stop()
+            if failed:
+                self.say(f"graph '{self.graph.name}' failed: node '{failed}' died")
+                return 1
+            unclean = [n for n, p in self.procs.items() if p.returncode not in (0, -signal.SIGINT)]
+            if unclean:
+                self.say(f"nodes that did not stop cleanly: {', '.join(unclean)}")
+                return 1
+            self.say(f"graph '{self.graph.name}' stopped")
+            return 0
+
+    def stop(self) -> None:
+        """SIGINT to every running node, SIGTERM after the timeout, SIGKILL as the last resort."""
+        for sig, wait in ((signal.SIGINT, self.shutdown_timeout), (signal.SIGTERM, 3.0), (signal.SIGKILL, 3.0)):
+            alive = [(n, p) for n, p in self.procs.items() if p.poll() is None]
+            if not alive:
+                break
+            if sig != signal.SIGINT:
+                self.say(f"{', '.join(n for n, _ in alive)} still running, sending {sig.name}")
+            for _, p in alive:
+                try:
+                    os.killpg(p.pid, sig)
+                except ProcessLookupError:
+                    pass
+            deadline = time.monotonic() + wait
+            while time.monotonic() < deadline and any(p.poll() is None for _, p in alive):
+                self._pump(0.05)
+        self._pump(0.0)
+        for name, p in self.procs.items():
+            p.wait()
+            if p.stdout:
+                p.stdout.close()
+
+
+def describe_signal(code: int) -> str:
+    if code < 0:
+        try:
+            return f" (killed by {signal.Signals(-code).name})"
+        except ValueError:
+            return ""
+    return ""
+
+
+def launch(graph_file: Path, out: IO[str] = sys.stdout) -> int:
+    """Entry point of `./clseg launch`: run a graph until Ctrl-C, SIGTERM or a node exits."""
+    try:
+        graph = load_graph(graph_file)
+        runner = GraphRunner(graph, out=out)
+        signal.signal(signal.SIGINT, runner.request_stop)
+        signal.signal(signal.SIGTERM, runner.request_stop)
+        return runner.run()
+    except GraphError as exc:
+        print(f"[launch] error: {exc}", file=out, flush=True)
+        return 2

@@ -1,0 +1,25 @@
+"""ament_python package of clseg: nodes (clseg_nodes), ROS-free core (clseg_core), tools (clseg_tools)."""
+from setuptools import find_packages, setup
+
+PACKAGE = "clseg_nodes"
+
+# One console entry point per node; `./clseg launch` starts them as `<package>/<executable>`.
+NODES = {
+    "relay": "clseg_nodes.relay_node:main",
+}
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "tests"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=False,
+    maintainer="clseg developers",
+    description="On-robot continual adaptation of semantic segmentation (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    entry_points={"console_scripts": [f"{name} = {target}" for name, target in NODES.items()]},
+)

@@ -1,0 +1,6 @@
+# Parameters of the relay node (clseg_nodes/relay); see README "relay".
+/**:
+  ros__parameters:
+    reliable: true
+    depth: 10
+    report_period: 5.0
