@@ -112,6 +112,9 @@ def ros_env(base: dict[str, str] | None = None) -> dict[str, str]:
     env.setdefault("PYTHONUNBUFFERED", "1")
     # Keep DDS discovery on this machine unless the user chose otherwise (a robot sets SUBNET).
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    # Shared-memory segments big enough for whole frames (see params/fastdds*.xml).
+    profile = "fastdds_localhost.xml" if env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST" else "fastdds.xml"
+    env.setdefault("FASTRTPS_DEFAULT_PROFILES_FILE", str(ROOT / "params" / profile))
     env["CLSEG_ROOT"] = str(ROOT)
     return env
 

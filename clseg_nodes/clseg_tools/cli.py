@@ -13,7 +13,7 @@ ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
     """The whole test suite (pytest); exit code 5 (no test collected) counts as a failure."""
-    cmd = [sys.executable, "-m", "pytest", str(ROOT / "tests"), *extra]
+    cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests
     code = subprocess.call(cmd, cwd=ROOT)
     if code == 5:
         print("[clseg] error: pytest collected no tests; the suite must run tests", file=sys.stderr)

@@ -1,0 +1,112 @@
+"""Helpers for tests that run real rclpy nodes over DDS: a spinning test node and a launched graph."""
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Callable, Iterator
+
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class SpinningNode:
+    """An rclpy node in its own context, spun by a background thread for the duration of a test."""
+
+    def __init__(self, name: str) -> None:
+        self.context = rclpy.Context()
+        rclpy.init(context=self.context)
+        self.node = Node(name, context=self.context)
+        self.executor = SingleThreadedExecutor(context=self.context)
+        self.executor.add_node(self.node)
+        self._thread = threading.Thread(target=self._spin, daemon=True)
+        self._running = True
+        self._thread.start()
+
+    def _spin(self) -> None:
+        while self._running and self.context.ok():
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self._running = False
+        self._thread.join(timeout=5)
+        self.executor.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.context)
+
+
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        time.sleep(0.05)
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+
+
+class LaunchedGraph:
+    """`./clseg launch <graph>` as a child process; its output is collected in `self.output`."""
+
+    def __init__(self, graph_file: Path) -> None:
+        self.proc = subprocess.Popen([sys.executable, "-m", "clseg_tools.cli", "launch", str(graph_file)],
+                                     stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.proc.stdout:
+            self.lines.append(line.rstrip("\n"))
+
+    @property
+    def output(self) -> str:
+        return "\n".join(self.lines)
+
+    def wait_for_line(self, text: str, timeout: float = 30.0) -> None:
+        wait_for(lambda: any(text in line for line in self.lines) or self.proc.poll() is not None, timeout,
+                 f"'{text}' in the launcher output:\n{self.output}")
+        if not any(text in line for line in self.lines):
+            raise AssertionError(f"launcher exited ({self.proc.returncode}) before printing '{text}':\n{self.output}")
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig)
+        code = self.proc.wait(timeout=timeout)
+        self._reader.join(timeout=5)
+        return code
+
+    def pids(self) -> list[int]:
+        """The node pids the launcher reported when it started them."""
+        return [int(line.rsplit("pid ", 1)[1].rstrip(")")) for line in self.lines
+                if line.startswith("[launch] started ") and "pid " in line]
+
+
+@contextmanager
+def launched(graph_file: Path) -> Iterator[LaunchedGraph]:
+    graph = LaunchedGraph(graph_file)
+    try:
+        yield graph
+    finally:
+        if graph.proc.poll() is None:
+            graph.stop()
+
+
+def pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie still answers kill(0); treat it as gone.
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split()[2] != "Z"
+    except FileNotFoundError:
+        return False

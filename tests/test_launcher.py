@@ -1,0 +1,116 @@
+"""The graph launcher: starts every node as its own process, prefixes their output, stops them all
+on SIGINT / SIGTERM, and reports a node that dies by name with a non-zero exit code."""
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+import pytest
+import yaml
+from rclpy.qos import QoSProfile
+
+from clseg_msgs.msg import TaskEvent
+from clseg_tools.launcher import GraphError, load_graph
+from ros_helpers import ROOT, SpinningNode, launched, pid_alive, wait_for
+
+TRANSPORT_GRAPH = ROOT / "params" / "transport_graph.yaml"
+
+
+def write_graph(tmp_path, nodes, name="g"):
+    path = tmp_path / f"{name}_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": name, "nodes": nodes}}))
+    return path
+
+
+def relay(name, src, dst, message_type="clseg_msgs/msg/TaskEvent"):
+    return {"name": name, "executable": "relay", "parameters": {"message_type": message_type},
+            "remappings": {"input": src, "output": dst}}
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_two_node_graph_passes_messages_and_stops_cleanly(tmp_path, sig):
+    graph = write_graph(tmp_path, [relay("relay_a", "/l/in", "/l/mid"), relay("relay_b", "/l/mid", "/l/out")])
+    test = SpinningNode("launcher_test")
+    got = []
+    done = threading.Event()
+    try:
+        with launched(graph) as g:
+            g.wait_for_line("[relay_a] ", 60)
+            g.wait_for_line("[relay_b] ", 60)
+            names = lambda: set(test.node.get_node_names())  # noqa: E731
+            wait_for(lambda: {"relay_a", "relay_b"} <= names(), 30, "both nodes in the ROS graph")
+            sub = test.node.create_subscription(TaskEvent, "/l/out", lambda m: (got.append(m), done.set()),
+                                                QoSProfile(depth=10))
+            pub = test.node.create_publisher(TaskEvent, "/l/in", QoSProfile(depth=10))
+            wait_for(lambda: pub.get_subscription_count() and sub.get_publisher_count(), 30, "discovery")
+            pub.publish(TaskEvent(task_id=7, task_name="kitchen", event=TaskEvent.EVENT_START))
+            assert done.wait(20), "the message did not pass through both relays"
+            pids = g.pids()
+            assert len(pids) == 2
+            code = g.stop(sig)
+        assert code == 0, g.output
+        assert got[0].task_id == 7 and got[0].task_name == "kitchen"
+        assert "graph 'g' stopped" in g.output
+        assert not [p for p in pids if pid_alive(p)], "node processes survived the launcher"
+    finally:
+        test.close()
+
+
+def test_node_that_fails_at_start_is_named(tmp_path):
+    graph = write_graph(tmp_path, [relay("good", "/c/in", "/c/out"),
+                                   relay("broken", "/c/in", "/c/out2", message_type="no_such_pkg/msg/Nope")])
+    with launched(graph) as g:
+        code = g.proc.wait(timeout=60)
+        g._reader.join(timeout=5)
+    assert code == 1, g.output
+    assert "node /broken died with exit code 1" in g.output
+    assert "unknown message type 'no_such_pkg/msg/Nope'" in g.output  # the node's own reason, prefixed
+    assert "[broken" in g.output
+    assert not [p for p in g.pids() if pid_alive(p)]
+
+
+def test_node_killed_while_running_is_named_and_the_rest_stopped(tmp_path):
+    graph = write_graph(tmp_path, [relay("victim", "/k/in", "/k/out"), relay("bystander", "/k/in", "/k/o2")])
+    with launched(graph) as g:
+        g.wait_for_line("[victim", 60)
+        g.wait_for_line("[bystander", 60)
+        victim_pid, bystander_pid = g.pids()
+        os.kill(victim_pid, signal.SIGKILL)
+        code = g.proc.wait(timeout=60)
+        g._reader.join(timeout=5)
+    assert code == 1, g.output
+    assert "node /victim died with exit code -9 (killed by SIGKILL)" in g.output
+    assert not pid_alive(bystander_pid)
+
+
+def test_invalid_graph_file_is_refused_before_anything_starts(tmp_path):
+    bad = tmp_path / "bad_graph.yaml"
+    bad.write_text("/**:\n  ros__parameters: {a: 1}\n")
+    with launched(bad) as g:
+        code = g.proc.wait(timeout=30)
+        g._reader.join(timeout=5)
+    assert code == 2
+    assert "needs a top-level 'graph:' mapping" in g.output
+    assert "started" not in g.output
+
+
+@pytest.mark.parametrize("nodes, message", [
+    ([], "non-empty list"),
+    ([{"name": "a"}], "'executable' is required"),
+    ([{"name": "a", "executable": "relay", "remap": {}}], "unknown keys ['remap']"),
+    ([{"name": "a", "executable": "relay"}, {"name": "a", "executable": "relay"}], "repeated: ['/a']"),
+    ([{"name": "a", "executable": "relay", "params": ["missing.yaml"]}], "missing.yaml does not exist"),
+])
+def test_graph_validation(tmp_path, nodes, message):
+    with pytest.raises(GraphError, match=None) as err:
+        load_graph(write_graph(tmp_path, nodes))
+    assert message in str(err.value)
+
+
+def test_shipped_graph_files_are_valid():
+    graphs = sorted((ROOT / "params").glob("*_graph.yaml"))
+    assert graphs, "params/ should hold at least one graph file"
+    for path in graphs:
+        g = load_graph(path)
+        assert g.nodes
