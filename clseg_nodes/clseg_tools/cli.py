@@ -45,12 +45,24 @@ def cmd_env(args: argparse.Namespace, extra: list[str]) -> int:
 
 
 def cmd_lock(args: argparse.Namespace, extra: list[str]) -> int:
-    """Install requirements.in and pin the result into requirements.lock."""
-    subprocess.check_call([sys.executable, "-m", "pip", "install", "-q", "-r", str(ROOT / "requirements.in")])
-    frozen = subprocess.check_output([sys.executable, "-m", "pip", "freeze", "--exclude-editable"], text=True)
+    """Resolve requirements.in against the index and pin every resolved package in requirements.lock.
+
+    The pins come from pip's resolution report, not from `pip freeze`: the ROS wheels also leave
+    .egg-info metadata of names that are not on the index (rclpy, std_msgs, ...), which a frozen
+    lock would then fail to install.
+    """
+    import json
+    import tempfile
+    with tempfile.TemporaryDirectory() as tmp:
+        report = Path(tmp) / "report.json"
+        subprocess.check_call([sys.executable, "-m", "pip", "install", "-q", "--dry-run", "--ignore-installed",
+                               "--report", str(report), "-r", str(ROOT / "requirements.in")])
+        resolved = json.loads(report.read_text())["install"]
+    pins = sorted(f"{it['metadata']['name']}=={it['metadata']['version']}" for it in resolved)
     (ROOT / "requirements.lock").write_text(
-        "# Generated from requirements.in by `./clseg lock`; install with: pip install -r requirements.lock\n" + frozen)
-    print("[clseg] requirements.lock updated")
+        "# Generated from requirements.in by `./clseg lock`; install with: pip install -r requirements.lock\n"
+        + "\n".join(pins) + "\n")
+    print(f"[clseg] requirements.lock: {len(pins)} pinned packages")
     return 0
 
 
