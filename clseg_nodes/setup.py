@@ -6,6 +6,8 @@ PACKAGE = "clseg_nodes"
 # One console entry point per node; `./clseg launch` starts them as `<package>/<executable>`.
 NODES = {
     "relay": "clseg_nodes.relay_node:main",
+    "player": "clseg_nodes.player_node:main",
+    "recorder": "clseg_nodes.recorder_node:main",
 }
 
 setup(

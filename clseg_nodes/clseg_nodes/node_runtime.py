@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import importlib
+import signal
 import sys
 from typing import Any, Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -50,18 +52,35 @@ def message_class(type_name: str) -> type:
         raise ValueError(f"unknown message type '{type_name}': {exc}") from exc
 
 
+def _interrupt(signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Initialise rclpy, spin the node until Ctrl-C / SIGTERM, always destroy it.
 
-    Returns the process exit code: 0 on a clean shutdown, 1 when the node failed; the failure is
+    A node with a `finished` Future is spun until it completes (its exception, if any, fails the
+    process). Returns the process exit code: 0 on a clean shutdown, 1 when the node failed; the failure is
     logged through the node's logger (or stderr when the node could not be constructed).
     """
-    rclpy.init(args=args if args is not None else sys.argv)
+    # SIGINT and SIGTERM raise KeyboardInterrupt in the spinning thread, so that the node is
+    # destroyed (bags closed, files flushed) while its context is still valid.
+    rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     node: Node | None = None
     code = 0
     try:
         node = node_factory()
-        rclpy.spin(node)
+        # A node that finishes on its own (the bag player) exposes a Future `finished`. The wait
+        # times out every 0.1 s so that the Python signal handlers above get to run.
+        finished = getattr(node, "finished", None)
+        executor = rclpy.get_global_executor()
+        executor.add_node(node)
+        while rclpy.ok() and not (finished is not None and finished.done()):
+            executor.spin_once(timeout_sec=0.1)
+        if finished is not None and finished.done() and finished.exception() is not None:
+            raise finished.exception()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # noqa: BLE001 - report any failure with the node's name, then exit 1

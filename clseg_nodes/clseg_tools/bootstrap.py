@@ -122,11 +122,11 @@ def ros_env(base: dict[str, str] | None = None) -> dict[str, str]:
 def ensure_workspace() -> None:
     stamp = INSTALL / ".clseg-sources.sha256"
     nodes = ROOT / "clseg_nodes"
-    inputs = [ROOT / "clseg_msgs", nodes / "setup.py", nodes / "setup.cfg", nodes / "package.xml", LOCK]
+    inputs = [ROOT / "clseg_msgs", WS / "src" / "tf2_msgs", nodes / "setup.py", nodes / "setup.cfg", nodes / "package.xml", LOCK]
     want = digest(inputs) + " " + " ".join(sorted(p.name for p in nodes.iterdir() if (p / "__init__.py").is_file()))
     if stamp_ok(stamp, want):
         return
-    log("building ros2_ws with colcon (clseg_msgs, clseg_nodes)")
+    log("building ros2_ws with colcon (clseg_msgs, tf2_msgs, clseg_nodes)")
     env = ros_env()
     env["CMAKE_PREFIX_PATH"] = str(VENV)
     run([str(VENV / "bin" / "colcon"), "--log-base", str(WS / "log"), "build", "--merge-install",

@@ -31,6 +31,11 @@ def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
     return subprocess.call([sys.executable, "-m", module, *extra], cwd=ROOT)
 
 
+def cmd_convert(args: argparse.Namespace, extra: list[str]) -> int:
+    from clseg_tools.convert import main as convert_main
+    return convert_main(extra)
+
+
 def cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
     from clseg_tools.demo import demo
     return demo(extra)
@@ -74,13 +79,15 @@ def main(argv: list[str] | None = None) -> int:
     p = sub.add_parser("launch", help="start a node graph: ./clseg launch params/<graph>.yaml")
     p.add_argument("graph")
     p.set_defaults(fn=cmd_launch)
+    sub.add_parser("convert", help="dataset layouts -> standard bag (./clseg convert -h)", add_help=False
+                   ).set_defaults(fn=cmd_convert)
     p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
     p.add_argument("name", choices=["transport"])
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
     args, extra = parser.parse_known_args(argv)
-    if extra and args.command not in ("test", "bench", "demo"):
+    if extra and args.command not in ("test", "bench", "demo", "convert"):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     return args.fn(args, extra)
 

@@ -1,0 +1,218 @@
+"""player: replays a rosbag2 bag (MCAP or sqlite3) with `rosbags`; no rosbag2 installation needed.
+
+It publishes the raw CDR bytes it reads, on the recorded topic names (remap them with the usual
+`-r from:=to` rules), with the recorded QoS (latched topics such as /tf_static and /task_events stay
+latched), and publishes /clock with the bag time before each message, so that the graph runs with
+`use_sim_time`. The node exits when the bag is done (unless `loop`), which ends a launched graph.
+
+Lockstep mode makes offline evaluation deterministic on a slow machine: each message of
+`lockstep_topic` (a frame) is published only after every node in `lockstep_nodes` has acknowledged
+the previous frame on `frame_acks` (clseg_msgs/FrameAck, matched by header stamp).
+
+Subscribed topics
+  frame_acks (clseg_msgs/FrameAck)   acknowledgements, used in lockstep mode.
+Published topics
+  every recorded topic (its recorded type and QoS), /clock (rosgraph_msgs/Clock), and
+  task_events (clseg_msgs/TaskEvent, latched) when the bag has none: one task for the whole bag.
+Parameters
+  bag (string, required, read-only)            bag directory, or a single .mcap / .db3 file.
+  rate (double, 1.0)                           playback speed factor; 0 = as fast as possible.
+  loop (bool, false)                           start again at the end.
+  topics (string[], [] = all)                  topics to play.
+  start_offset (double, 0.0)                   seconds of the bag to skip.
+  start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
+  publish_clock (bool, true)                   publish /clock.
+  lockstep (bool, false)                       wait for acknowledgements, see above.
+  lockstep_topic (string, /camera/color/image_raw)   the topic whose messages are frames.
+  lockstep_nodes (string[], [])                nodes that must acknowledge each frame.
+  lockstep_timeout (double, 30.0)              seconds to wait for an acknowledgement, then go on.
+  task_id (int, 1), task_name (string, "")     the task event sent when the bag has none ("" = bag name).
+"""
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rclpy.time import Time
+from rosbags.interfaces import QosDurability, QosReliability
+from rosgraph_msgs.msg import Clock
+
+from clseg_core.bag_io import BagError, open_reader
+from clseg_msgs.msg import FrameAck, TaskEvent
+from clseg_nodes.node_runtime import declare, message_class, run
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def qos_from_bag(profiles: list) -> QoSProfile:
+    """The QoS a recorded publisher offered (first profile), with rclpy's defaults where unknown."""
+    if not profiles:
+        return QoSProfile(depth=10)
+    p = profiles[0]
+    latched = p.durability == QosDurability.TRANSIENT_LOCAL
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST, depth=max(1, int(p.depth or 10)),
+        reliability=ReliabilityPolicy.BEST_EFFORT if p.reliability == QosReliability.BEST_EFFORT
+        else ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+
+
+def header_stamp_ns(raw: bytes) -> int:
+    """Stamp of a CDR message that starts with a std_msgs/Header (after the 4-byte encapsulation)."""
+    sec, nsec = np.frombuffer(raw, dtype="<i4,<u4", count=1, offset=4)[0]
+    return int(sec) * 10**9 + int(nsec)
+
+
+class PlayerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("player")
+        self.bag = Path(declare(self, "bag", "", "Bag directory or .mcap/.db3 file", read_only=True))
+        self.rate = declare(self, "rate", 1.0, "Playback speed factor (0 = as fast as possible)",
+                            float_range=(0.0, 1000.0))
+        self.loop = declare(self, "loop", False, "Start again at the end")
+        self.topics = declare(self, "topics", [""], "Topics to play ([] = all)", read_only=True)
+        self.start_offset = declare(self, "start_offset", 0.0, "Seconds of the bag to skip", float_range=(0.0, 1e7))
+        self.start_delay = declare(self, "start_delay", 1.0, "Seconds to wait before playing", float_range=(0.0, 600.0))
+        self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
+        self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
+        self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
+        self.lockstep_nodes = [n for n in declare(self, "lockstep_nodes", [""], "Nodes that acknowledge each frame") if n]
+        self.lockstep_timeout = declare(self, "lockstep_timeout", 30.0, "Seconds to wait for an acknowledgement",
+                                        float_range=(0.1, 3600.0))
+        self.task_id = declare(self, "task_id", 1, "Task id when the bag has no task events", int_range=(0, 2**31 - 1))
+        self.task_name = declare(self, "task_name", "", "Task name when the bag has no task events ('' = bag name)")
+        self.topics = [t for t in self.topics if t]
+        if not str(self.bag) or str(self.bag) == ".":
+            raise ValueError("parameter 'bag' is required: the bag directory or .mcap/.db3 file to play")
+        if self.lockstep and not self.lockstep_nodes:
+            raise ValueError("lockstep is on but 'lockstep_nodes' is empty: name the nodes that acknowledge frames")
+
+        self.reader = open_reader(self.bag)  # BagError with a clear message for missing/corrupt bags
+        self.connections = [c for c in self.reader.connections if not self.topics or c.topic in self.topics]
+        missing = sorted(set(self.topics) - {c.topic for c in self.connections})
+        if missing:
+            raise BagError(f"bag {self.bag} has no topics {missing}; it has {sorted({c.topic for c in self.reader.connections})}")
+        self.publishers_by_conn: dict[int, object] = {}
+        by_topic: dict[str, object] = {}
+        for c in self.connections:
+            try:
+                msg_type = message_class(c.msgtype)
+            except ValueError as exc:
+                self.get_logger().warning(f"skipping {c.topic}: {exc}")
+                continue
+            if c.topic not in by_topic:
+                by_topic[c.topic] = self.create_publisher(msg_type, c.topic, qos_from_bag(c.ext.offered_qos_profiles))
+            self.publishers_by_conn[c.id] = by_topic[c.topic]
+        if not self.publishers_by_conn:
+            raise BagError(f"bag {self.bag}: nothing to play (no topic with a known message type)")
+        self.has_task_events = any(c.msgtype == "clseg_msgs/msg/TaskEvent" for c in self.connections)
+        self.task_pub = None if self.has_task_events else self.create_publisher(TaskEvent, "task_events", LATCHED)
+        self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10)) if self.publish_clock else None
+
+        self._acks: dict[int, set[str]] = {}
+        self._ack_cond = threading.Condition()
+        if self.lockstep:
+            self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
+        self.finished = Future()
+        self.stats = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
+        self._thread = threading.Thread(target=self._play_guarded, daemon=True)
+        self._thread.start()
+        self.get_logger().info(
+            f"playing {self.bag}: {len(by_topic)} topics, {self.reader.message_count} messages, "
+            f"{self.reader.duration / 1e9:.1f} s, rate {self.rate or 'max'}"
+            f"{', lockstep with ' + ', '.join(self.lockstep_nodes) if self.lockstep else ''}")
+
+    def _on_ack(self, msg: FrameAck) -> None:
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        with self._ack_cond:
+            self._acks.setdefault(stamp, set()).add(msg.node_name.lstrip("/"))
+            self._ack_cond.notify_all()
+
+    def _wait_for_acks(self, stamp: int) -> None:
+        want = {n.lstrip("/") for n in self.lockstep_nodes}
+        with self._ack_cond:
+            ok = self._ack_cond.wait_for(lambda: want <= self._acks.get(stamp, set()) or not rclpy.ok(),
+                                         self.lockstep_timeout)
+            got = self._acks.pop(stamp, set())
+        if not ok:
+            self.stats["ack_timeouts"] += 1
+            self.get_logger().warning(f"frame at {stamp} ns: no acknowledgement from {sorted(want - got)} "
+                                      f"within {self.lockstep_timeout:.0f} s; going on")
+
+    def _play_guarded(self) -> None:
+        try:
+            time.sleep(self.start_delay)
+            while True:
+                self._play_once()
+                if not self.loop or not rclpy.ok():
+                    break
+            self.finished.set_result(self.stats)
+        except Exception as exc:  # noqa: BLE001 - handed to run(), which logs it and exits 1
+            self.finished.set_exception(exc)
+        finally:
+            self.reader.close()
+
+    def _play_once(self) -> None:
+        start = self.reader.start_time + int(self.start_offset * 1e9)
+        if self.task_pub is not None:
+            self._task_event(TaskEvent.EVENT_START, start)
+        wall0 = time.monotonic()
+        bag0 = start
+        pending_frame: int | None = None
+        t_first = time.monotonic()
+        for conn, t, raw in self.reader.messages(connections=self.connections, start=start):
+            if not rclpy.ok():
+                return
+            pub = self.publishers_by_conn.get(conn.id)
+            if pub is None:
+                continue
+            is_frame = self.lockstep and conn.topic == self.lockstep_topic
+            if is_frame and pending_frame is not None:
+                waited = time.monotonic()
+                self._wait_for_acks(pending_frame)
+                wall0 += time.monotonic() - waited  # do not burst after waiting
+            if self.rate > 0:
+                delay = wall0 + (t - bag0) / 1e9 / self.rate - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+            if self.clock_pub is not None:
+                self.clock_pub.publish(Clock(clock=Time(nanoseconds=t).to_msg()))
+            data = bytes(raw)
+            pub.publish(data)
+            self.stats["messages"] += 1
+            self.stats["bytes"] += len(data)
+            if conn.topic == self.lockstep_topic:
+                self.stats["frames"] += 1
+            if is_frame:
+                pending_frame = header_stamp_ns(data)
+        if pending_frame is not None:
+            self._wait_for_acks(pending_frame)
+        if self.task_pub is not None:
+            self._task_event(TaskEvent.EVENT_END, self.reader.end_time)
+        wall = time.monotonic() - t_first
+        span = (self.reader.end_time - start) / 1e9
+        self.stats["wall_s"] = wall
+        self.get_logger().info(
+            f"done: {self.stats['messages']} messages, {self.stats['frames']} frames in {wall:.2f} s "
+            f"({self.stats['frames'] / max(wall, 1e-9):.1f} frames/s, {span / max(wall, 1e-9):.2f}x real time, "
+            f"{self.stats['bytes'] / max(wall, 1e-9) / 1e6:.0f} MB/s), {self.stats['ack_timeouts']} ack timeouts")
+
+    def _task_event(self, event: int, stamp_ns: int) -> None:
+        msg = TaskEvent(task_id=self.task_id, task_name=self.task_name or self.bag.name, event=event)
+        msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
+        msg.header.frame_id = "map"
+        self.task_pub.publish(msg)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(PlayerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,134 @@
+"""recorder: writes topics to a rosbag2 MCAP bag (any types, clseg_msgs included), for bag-out runs.
+
+Messages are stored as the raw CDR bytes received, with the receive time of the node's clock
+(the bag time under `use_sim_time`). Every `flush_period` seconds the pending chunk is written
+and flushed to disk, so a crash loses at most that much; `./clseg bag repair BAG` turns such an
+interrupted recording into a complete bag. On Ctrl-C / SIGTERM the bag is closed properly.
+
+Subscribed topics
+  the `topics` parameter, or every topic in the graph (discovered on a period) when it is empty.
+Parameters
+  output (string, required, read-only)   bag directory to create (must not exist).
+  topics (string[], [] = all, read-only) topics to record.
+  exclude (string[], [/rosout, /parameter_events], read-only)  topics never recorded.
+  flush_period (double, 1.0)             seconds between flushes to disk.
+  discovery_period (double, 1.0)         seconds between looks for new topics.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.rosbag2 import StoragePlugin, Writer
+
+from clseg_core.bag_io import typestore
+from clseg_nodes.node_runtime import declare, message_class, run
+
+_ZERO = QosTime(0, 0)
+
+
+class RecorderNode(Node):
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        out = declare(self, "output", "", "Bag directory to create", read_only=True)
+        self.wanted = [t for t in declare(self, "topics", [""], "Topics to record ([] = all)", read_only=True) if t]
+        self.exclude = set(declare(self, "exclude", ["/rosout", "/parameter_events"], "Topics never recorded",
+                                   read_only=True))
+        flush = declare(self, "flush_period", 1.0, "Seconds between flushes to disk", float_range=(0.05, 60.0))
+        discovery = declare(self, "discovery_period", 1.0, "Seconds between looks for new topics",
+                            float_range=(0.05, 60.0))
+        if not out:
+            raise ValueError("parameter 'output' is required: the bag directory to create")
+        self.path = Path(out)
+        if self.path.exists():
+            raise ValueError(f"output {self.path} exists already; choose a new directory")
+        self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        self.writer.open()
+        self.subs: dict[str, object] = {}
+        self.conns: dict[str, object] = {}
+        self.counts: dict[str, int] = {}
+        self._dirty = False
+        self._closed = False
+        self.create_timer(flush, self._flush)
+        self.create_timer(discovery, self._discover)
+        self._discover()
+        self.get_logger().info(f"recording {'all topics' if not self.wanted else self.wanted} to {self.path}")
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self.subs or topic in self.exclude or (self.wanted and topic not in self.wanted):
+                continue
+            infos = self.get_publishers_info_by_topic(topic)
+            if not infos:
+                continue
+            msgtype = types[0]
+            try:
+                msg_cls = message_class(msgtype)
+                ts = typestore()
+                ts.hash_rihs01(msgtype)
+            except Exception as exc:  # noqa: BLE001 - unknown type: say so once, do not record
+                self.get_logger().warning(f"not recording {topic}: type {msgtype} unknown here ({exc})")
+                self.exclude.add(topic)
+                continue
+            reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
+            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+                             durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
+            offered = Qos(QosHistory.KEEP_LAST, 1 if latched else 10,
+                          QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
+                          QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
+                          _ZERO, _ZERO, QosLiveliness.AUTOMATIC, _ZERO, False)
+            self.conns[topic] = self.writer.add_connection(topic, msgtype, typestore=typestore(),
+                                                           offered_qos_profiles=[offered])
+            self.counts[topic] = 0
+            self.subs[topic] = self.create_subscription(msg_cls, topic, lambda raw, t=topic: self._on_msg(t, raw),
+                                                        qos, raw=True)
+            self.get_logger().info(f"recording {topic} ({msgtype}{', latched' if latched else ''})")
+
+    def _on_msg(self, topic: str, raw: bytes) -> None:
+        if self._closed:
+            return
+        # Before the first /clock message a sim-time clock reads 0; fall back to wall time then.
+        stamp = self.get_clock().now().nanoseconds or time.time_ns()
+        self.writer.write(self.conns[topic], stamp, raw)
+        self.counts[topic] += 1
+        self._dirty = True
+
+    def _flush(self) -> None:
+        """Write the pending MCAP chunk and flush it, so that a crash loses at most one period."""
+        if not self._dirty or self._closed:
+            return
+        storage = self.writer.storage
+        if storage.chunk.bio.tell():
+            storage.close_chunk()
+        storage.bio.flush()
+        self._dirty = False
+
+    def destroy_node(self) -> None:
+        self._close()
+        super().destroy_node()
+
+    def _close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            t0 = time.monotonic()
+            try:
+                self.writer.close()
+            except OSError as exc:
+                self.get_logger().error(f"could not finish {self.path} ({exc}); what was flushed is on disk: "
+                                        f"run `./clseg bag repair {self.path}` once there is space")
+                return
+            total = sum(self.counts.values())
+            self.get_logger().info(f"closed {self.path}: {total} messages on {len(self.counts)} topics "
+                                   f"({time.monotonic() - t0:.2f} s to finish)")
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(RecorderNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,12 @@
+# Parameters of the bag player (clseg_nodes/player); see README "player".
+/**:
+  ros__parameters:
+    rate: 1.0
+    loop: false
+    start_offset: 0.0
+    start_delay: 1.0
+    publish_clock: true
+    lockstep: false
+    lockstep_topic: /camera/color/image_raw
+    lockstep_timeout: 30.0
+    task_id: 1
