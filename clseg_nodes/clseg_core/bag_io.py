@@ -85,6 +85,15 @@ def _header(stamp_ns: int, frame_id: str):
                                     frame_id=frame_id)
 
 
+def header_stamp_ns(raw: bytes) -> int:
+    """Stamp of a CDR message that starts with a std_msgs/Header, read without deserialising it
+    (little-endian CDR: 4-byte encapsulation, then int32 sec, uint32 nanosec)."""
+    if len(raw) < 12 or raw[1] != 1:
+        raise BagError("not a little-endian CDR message with a header")
+    sec, nsec = np.frombuffer(raw, dtype="<i4,<u4", count=1, offset=4)[0]
+    return int(sec) * 10**9 + int(nsec)
+
+
 def stamp_of(header) -> int:
     return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
 

@@ -21,6 +21,8 @@ Parameters
   topics (string[], [] = all)                  topics to play.
   start_offset (double, 0.0)                   seconds of the bag to skip.
   start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
+  wait_for_subscribers (bool, false)           before playing, wait until every played topic has a
+                                               subscriber (up to 60 s), so a recorder misses nothing.
   publish_clock (bool, true)                   publish /clock.
   lockstep (bool, false)                       wait for acknowledgements, see above.
   lockstep_topic (string, /camera/color/image_raw)   the topic whose messages are frames.
@@ -34,7 +36,6 @@ import threading
 import time
 from pathlib import Path
 
-import numpy as np
 import rclpy
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -43,7 +44,7 @@ from rclpy.time import Time
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
-from clseg_core.bag_io import BagError, open_reader
+from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
 from clseg_msgs.msg import FrameAck, TaskEvent
 from clseg_nodes.node_runtime import declare, message_class, run
 
@@ -63,12 +64,6 @@ def qos_from_bag(profiles: list) -> QoSProfile:
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
 
 
-def header_stamp_ns(raw: bytes) -> int:
-    """Stamp of a CDR message that starts with a std_msgs/Header (after the 4-byte encapsulation)."""
-    sec, nsec = np.frombuffer(raw, dtype="<i4,<u4", count=1, offset=4)[0]
-    return int(sec) * 10**9 + int(nsec)
-
-
 class PlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("player")
@@ -79,6 +74,8 @@ class PlayerNode(Node):
         self.topics = declare(self, "topics", [""], "Topics to play ([] = all)", read_only=True)
         self.start_offset = declare(self, "start_offset", 0.0, "Seconds of the bag to skip", float_range=(0.0, 1e7))
         self.start_delay = declare(self, "start_delay", 1.0, "Seconds to wait before playing", float_range=(0.0, 600.0))
+        self.wait_for_subscribers = declare(self, "wait_for_subscribers", False,
+                                            "Wait until every played topic has a subscriber")
         self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
         self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
         self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
@@ -145,8 +142,20 @@ class PlayerNode(Node):
             self.get_logger().warning(f"frame at {stamp} ns: no acknowledgement from {sorted(want - got)} "
                                       f"within {self.lockstep_timeout:.0f} s; going on")
 
+    def _wait_for_subscribers(self, timeout: float) -> None:
+        pubs = {p.topic_name: p for p in self.publishers_by_conn.values()}
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and rclpy.ok():
+            waiting = sorted(t for t, p in pubs.items() if p.get_subscription_count() == 0)
+            if not waiting:
+                return
+            time.sleep(0.05)
+        self.get_logger().warning(f"no subscriber after {timeout:.0f} s on {waiting}; playing anyway")
+
     def _play_guarded(self) -> None:
         try:
+            if self.wait_for_subscribers:
+                self._wait_for_subscribers(60.0)
             time.sleep(self.start_delay)
             while True:
                 self._play_once()

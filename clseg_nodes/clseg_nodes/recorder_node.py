@@ -13,18 +13,25 @@ Parameters
   exclude (string[], [/rosout, /parameter_events], read-only)  topics never recorded.
   flush_period (double, 1.0)             seconds between flushes to disk.
   discovery_period (double, 1.0)         seconds between looks for new topics.
+  ack_topic (string, "")                 when set, acknowledge every message recorded on this topic
+                                         on frame_acks, so that a lockstep player waits for the
+                                         recorder (bag-in / bag-out runs that must drop nothing).
+Published topics
+  frame_acks (clseg_msgs/FrameAck)       only when ack_topic is set.
 """
 from __future__ import annotations
 
 import time
 from pathlib import Path
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from clseg_core.bag_io import typestore
+from clseg_core.bag_io import header_stamp_ns, typestore
+from clseg_msgs.msg import FrameAck
 from clseg_nodes.node_runtime import declare, message_class, run
 
 _ZERO = QosTime(0, 0)
@@ -40,6 +47,9 @@ class RecorderNode(Node):
         flush = declare(self, "flush_period", 1.0, "Seconds between flushes to disk", float_range=(0.05, 60.0))
         discovery = declare(self, "discovery_period", 1.0, "Seconds between looks for new topics",
                             float_range=(0.05, 60.0))
+        self.ack_topic = declare(self, "ack_topic", "", "Acknowledge messages of this topic on frame_acks",
+                                 read_only=True)
+        self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100)) if self.ack_topic else None
         if not out:
             raise ValueError("parameter 'output' is required: the bag directory to create")
         self.path = Path(out)
@@ -52,8 +62,10 @@ class RecorderNode(Node):
         self.counts: dict[str, int] = {}
         self._dirty = False
         self._closed = False
-        self.create_timer(flush, self._flush)
-        self.create_timer(discovery, self._discover)
+        # Wall-clock timers: under use_sim_time the ROS clock stands still until /clock arrives.
+        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self.create_timer(flush, self._flush, clock=steady)
+        self.create_timer(discovery, self._discover, clock=steady)
         self._discover()
         self.get_logger().info(f"recording {'all topics' if not self.wanted else self.wanted} to {self.path}")
 
@@ -96,6 +108,11 @@ class RecorderNode(Node):
         self.writer.write(self.conns[topic], stamp, raw)
         self.counts[topic] += 1
         self._dirty = True
+        if self.ack_pub is not None and topic == self.ack_topic:
+            stamp = header_stamp_ns(raw)
+            ack = FrameAck(frame_index=self.counts[topic] - 1, node_name=self.get_fully_qualified_name())
+            ack.header.stamp.sec, ack.header.stamp.nanosec = stamp // 10**9, stamp % 10**9
+            self.ack_pub.publish(ack)
 
     def _flush(self) -> None:
         """Write the pending MCAP chunk and flush it, so that a crash loses at most one period."""

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import time
 
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
@@ -42,7 +43,7 @@ class RelayNode(Node):
         self._bytes = 0
         self._last_report = time.monotonic()
         if period > 0:
-            self.create_timer(period, self._report)
+            self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"relaying {type_name}: {self._sub.topic_name} -> {self._pub.topic_name}")
 
     def _forward(self, raw: bytes) -> None:

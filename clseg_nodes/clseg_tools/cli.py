@@ -36,6 +36,11 @@ def cmd_convert(args: argparse.Namespace, extra: list[str]) -> int:
     return convert_main(extra)
 
 
+def cmd_bag(args: argparse.Namespace, extra: list[str]) -> int:
+    from clseg_tools.bag_cli import main as bag_main
+    return bag_main(extra)
+
+
 def cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
     from clseg_tools.demo import demo
     return demo(extra)
@@ -81,13 +86,14 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(fn=cmd_launch)
     sub.add_parser("convert", help="dataset layouts -> standard bag (./clseg convert -h)", add_help=False
                    ).set_defaults(fn=cmd_convert)
+    sub.add_parser("bag", help="bag info / compare / repair (./clseg bag -h)", add_help=False).set_defaults(fn=cmd_bag)
     p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
     p.add_argument("name", choices=["transport"])
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
     args, extra = parser.parse_known_args(argv)
-    if extra and args.command not in ("test", "bench", "demo", "convert"):
+    if extra and args.command not in ("test", "bench", "demo", "convert", "bag"):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     return args.fn(args, extra)
 

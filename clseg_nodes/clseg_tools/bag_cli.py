@@ -1,0 +1,39 @@
+"""`./clseg bag info|compare|repair`: look at, compare and repair bags (no ROS graph needed)."""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from clseg_core import bag_tools
+from clseg_core.bag_io import BagError
+
+
+def main(argv: list[str]) -> int:
+    ap = argparse.ArgumentParser(prog="clseg bag", description=__doc__)
+    sub = ap.add_subparsers(dest="verb", required=True)
+    sub.add_parser("info", help="topics, types and message counts").add_argument("bag", type=Path)
+    p = sub.add_parser("compare", help="are the source's messages in the copy, byte for byte?")
+    p.add_argument("source", type=Path)
+    p.add_argument("copy", type=Path)
+    p.add_argument("--topics", nargs="*", default=None)
+    p = sub.add_parser("repair", help="recover an MCAP recording that was not closed")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--out", type=Path, default=None, help="default: <bag>.repaired")
+    args = ap.parse_args(argv)
+    try:
+        if args.verb == "info":
+            for topic, (msgtype, n) in sorted(bag_tools.info(args.bag).items()):
+                print(f"{n:8d}  {topic}  [{msgtype}]")
+            return 0
+        if args.verb == "compare":
+            diff = bag_tools.compare(args.source, args.copy, args.topics)
+            print(diff.summary())
+            print("identical" if diff.identical else "DIFFERENT")
+            return 0 if diff.identical else 1
+        out, n = bag_tools.repair(args.bag, args.out)
+        print(f"recovered {n} messages into {out}")
+        return 0
+    except BagError as exc:
+        print(f"[bag] error: {exc}", file=sys.stderr)
+        return 1
