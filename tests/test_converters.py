@@ -130,3 +130,42 @@ def test_convert_cli_reports_errors_without_a_traceback(tmp_path):
                           "--out", str(tmp_path / "o")], capture_output=True, text=True)
     assert res.returncode == 1
     assert "missing: not a directory" in res.stderr and "Traceback" not in res.stderr
+
+
+def _write_sens(path, n=12, bad_pose_at=4, truncate=False):
+    import struct
+    import zlib
+    K = np.eye(4)
+    K[:3, :3] = [[57.7, 0, 32], [0, 57.7, 24], [0, 0, 1]]
+    with open(path, "wb") as f:
+        f.write(struct.pack("<IQ", 4, 6) + b"kinect")
+        for m in (K, np.eye(4), K, np.eye(4)):
+            f.write(struct.pack("<16f", *m.reshape(-1)))
+        f.write(struct.pack("<iiIIIIfQ", 2, 1, 128, 96, 64, 48, 1000.0, n))
+        for i in range(n):
+            T = np.eye(4)
+            T[0, 3] = i * 0.1
+            if i == bad_pose_at:
+                T[:] = -np.inf
+            ok, jpg = cv2.imencode(".jpg", np.full((96, 128, 3), 10 * i, np.uint8))
+            depth = zlib.compress(np.full((48, 64), 1000 + i, np.uint16).tobytes())
+            f.write(struct.pack("<16f", *T.reshape(-1)) + struct.pack("<QQQQ", 0, 0, len(jpg), len(depth)))
+            f.write(jpg.tobytes() + depth)
+    if truncate:
+        data = path.read_bytes()
+        path.write_bytes(data[: len(data) - 50])
+
+
+def test_scannet_sens_file(tmp_path):
+    _write_sens(tmp_path / "scene.sens")
+    stats = cv.ConversionStats()
+    frames = list(cv.scannet_sens(tmp_path / "scene.sens", every=2, stats=stats))
+    assert len(frames) == 5 and stats.skipped_invalid_pose == 1  # 0 2 (4 skipped) 6 8 10
+    assert frames[1].depth[0, 0] == 1002 and frames[1].color.shape == (48, 64, 3)
+    assert frames[2].T_map_camera[0, 3] == pytest.approx(0.6)
+
+
+def test_truncated_sens_file_is_named(tmp_path):
+    _write_sens(tmp_path / "t.sens", truncate=True)
+    with pytest.raises(cv.ConversionError, match=r"t\.sens: truncated \.sens file in frame 11"):
+        list(cv.scannet_sens(tmp_path / "t.sens", every=1))

@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import csv
 import re
+import struct
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
@@ -238,6 +240,160 @@ def scannet_export(scene_dir: Path, every: int = 10, label_tsv: Path | None = No
             stats.frames += 1
         yield SensorFrame(stamp_ns=int(round(n / fps * 1e9)) + 1, color=color, depth=depth, K=K,
                           T_map_camera=T, labels=labels)
+
+
+def scannet_sens(path: Path, every: int = 10, stats: ConversionStats | None = None,
+                 fps: float = 30.0) -> Iterator[SensorFrame]:
+    """Frames of a ScanNet .sens file (the format of ScanNet's SensorData.py, version 4): jpeg
+    color, zlib-compressed uint16 depth, 4x4 camera-to-world poses. Color is resized to the depth
+    size; depth is converted to millimetres with the file's depth shift; -inf poses are skipped."""
+    path = Path(path)
+    if not path.is_file():
+        raise ConversionError(f"{path}: file not found")
+    with open(path, "rb") as f:
+        def read(fmt: str):
+            size = struct.calcsize(fmt)
+            buf = f.read(size)
+            if len(buf) != size:
+                raise ConversionError(f"{path}: truncated .sens file (ended at byte {f.tell()})")
+            return struct.unpack("<" + fmt, buf)
+
+        (version,) = read("I")
+        if version != 4:
+            raise ConversionError(f"{path}: .sens version {version}, only version 4 is supported")
+        (name_len,) = read("Q")
+        f.read(name_len)
+        mats = [np.array(read("16f"), np.float64).reshape(4, 4) for _ in range(4)]
+        K = mats[2][:3, :3].copy()  # intrinsic_depth
+        color_comp, depth_comp = read("ii")
+        cw, ch, dw, dh = read("IIII")
+        (depth_shift,) = read("f")
+        (n_frames,) = read("Q")
+        if color_comp != 2 or depth_comp != 1:
+            raise ConversionError(f"{path}: color compression {color_comp} / depth compression {depth_comp}; "
+                                  "only jpeg (2) / zlib (1), as ScanNet ships, are supported")
+        for i in range(n_frames):
+            T = np.array(read("16f"), np.float64).reshape(4, 4)
+            t_color, _t_depth, c_size, d_size = read("QQQQ")
+            color_bytes, depth_bytes = f.read(c_size), f.read(d_size)
+            if len(color_bytes) != c_size or len(depth_bytes) != d_size:
+                raise ConversionError(f"{path}: truncated .sens file in frame {i}")
+            if i % every:
+                continue
+            if not np.all(np.isfinite(T)):
+                if stats:
+                    stats.skipped_invalid_pose += 1
+                continue
+            err = rigid_error(T)
+            if err:
+                raise ConversionError(f"{path}: frame {i}: pose is not a rigid transform: {err}")
+            bgr = cv2.imdecode(np.frombuffer(color_bytes, np.uint8), cv2.IMREAD_COLOR)
+            if bgr is None:
+                raise ConversionError(f"{path}: frame {i}: color jpeg cannot be decoded")
+            try:
+                raw = np.frombuffer(zlib.decompress(depth_bytes), np.uint16)
+            except zlib.error as exc:
+                raise ConversionError(f"{path}: frame {i}: depth cannot be decompressed ({exc})") from exc
+            if raw.size != dw * dh:
+                raise ConversionError(f"{path}: frame {i}: depth has {raw.size} pixels, header says {dw}x{dh}")
+            depth = raw.reshape(dh, dw)
+            if depth_shift != 1000.0:
+                depth = np.clip(np.round(depth.astype(np.float64) * (1000.0 / depth_shift)), 0, 65535).astype(np.uint16)
+            color = match_size(bgr[..., ::-1].copy(), depth, f"{path} frame {i}", resize_color=True)
+            if stats:
+                stats.frames += 1
+            stamp = int(t_color) * 1000 if t_color else int(round(i / fps * 1e9)) + 1
+            yield SensorFrame(stamp_ns=stamp, color=color, depth=depth, K=K, T_map_camera=T)
+
+
+# --- Bags recorded from real drivers ---------------------------------------------------------
+
+DRIVER_KEYS = {"color_topic", "depth_topic", "camera_info_topic", "map_frame", "camera_frame", "labels_topic",
+               "sync_tolerance_ms", "tf_tolerance_ms"}
+
+
+def load_driver_profile(path: Path) -> dict:
+    """A driver profile from params/drivers/*.yaml (topic names, frames, tolerances)."""
+    import yaml
+    try:
+        prof = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as exc:
+        raise ConversionError(f"{path}: cannot read driver profile ({exc})") from exc
+    unknown = set(prof or {}) - DRIVER_KEYS
+    missing = {"color_topic", "depth_topic", "camera_info_topic"} - set(prof or {})
+    if unknown or missing:
+        raise ConversionError(f"{path}: unknown keys {sorted(unknown)} / missing keys {sorted(missing)}")
+    return {"map_frame": "map", "camera_frame": "", "labels_topic": "", "sync_tolerance_ms": 20,
+            "tf_tolerance_ms": 50, **prof}
+
+
+def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats | None = None) -> Iterator[SensorFrame]:
+    """Frames of a bag recorded from a camera driver plus a SLAM's tf: color (rgb8/bgr8/bgra8) paired
+    with the nearest depth (16UC1 / 32FC1) within the sync tolerance, the latest camera info, and the
+    camera pose looked up in tf (map -> camera optical frame) at the color stamp. Frames without a
+    depth partner or a pose are skipped and counted."""
+    from clseg_core.bag_io import BagError, image_array, open_reader, stamp_of, typestore
+    from clseg_core.tf_buffer import TfBuffer, TfLookupError
+
+    ts = typestore()
+    reader = open_reader(bag)
+    try:
+        topics = {c.topic: c for c in reader.connections}
+        for key in ("color_topic", "depth_topic", "camera_info_topic"):
+            if profile[key] not in topics:
+                raise ConversionError(f"bag {bag}: no {key.replace('_topic', '')} topic {profile[key]}; "
+                                      f"topics in the bag: {sorted(topics)}")
+        tf = TfBuffer()
+        tf_conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
+        for conn, _t, raw in reader.messages(connections=tf_conns):
+            for tr in ts.deserialize_cdr(raw, conn.msgtype).transforms:
+                q, v = tr.transform.rotation, tr.transform.translation
+                T = pose_to_matrix(np.array([v.x, v.y, v.z]), np.array([q.x, q.y, q.z, q.w]))
+                tf.add(tr.header.frame_id, tr.child_frame_id, stamp_of(tr.header), T, static=conn.topic == "/tf_static")
+        wanted = [topics[profile[k]] for k in ("color_topic", "depth_topic", "camera_info_topic", "labels_topic")
+                  if profile[k] and profile[k] in topics]
+        depths: list[tuple[int, np.ndarray]] = []
+        labels: dict[int, np.ndarray] = {}
+        colors: list[tuple[int, np.ndarray, str]] = []
+        info = None
+        for conn, _t, raw in reader.messages(connections=wanted):
+            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            try:
+                if conn.topic == profile["camera_info_topic"]:
+                    info = info if info is not None else msg
+                elif conn.topic == profile["depth_topic"]:
+                    depths.append((stamp_of(msg.header), image_array(msg)))
+                elif conn.topic == profile["labels_topic"]:
+                    labels[stamp_of(msg.header)] = image_array(msg)
+                else:
+                    colors.append((stamp_of(msg.header), image_array(msg), msg.header.frame_id))
+            except BagError as exc:
+                raise ConversionError(f"bag {bag}: {conn.topic}: {exc}") from exc
+    finally:
+        reader.close()
+    if info is None:
+        raise ConversionError(f"bag {bag}: no message on {profile['camera_info_topic']}")
+    K = np.asarray(info.k, np.float64).reshape(3, 3)
+    depth_stamps = np.array([s for s, _ in depths], np.int64)
+    tol = int(profile["sync_tolerance_ms"] * 1e6)
+    for n, (stamp, color, frame_id) in enumerate(colors[::every]):
+        j = _nearest(depth_stamps, stamp) if len(depth_stamps) else -1
+        if j < 0 or abs(int(depth_stamps[j]) - stamp) > tol:
+            if stats:
+                stats.skipped_invalid_pose += 1
+            continue
+        try:
+            T = tf.lookup(profile["map_frame"], profile["camera_frame"] or frame_id, stamp,
+                          int(profile["tf_tolerance_ms"] * 1e6))
+        except TfLookupError:
+            if stats:
+                stats.skipped_invalid_pose += 1
+            continue
+        depth = depths[j][1]
+        color = match_size(color, depth, f"bag {bag} color at {stamp}", resize_color=False)
+        if stats:
+            stats.frames += 1
+        yield SensorFrame(stamp_ns=stamp, color=color, depth=depth, K=K, T_map_camera=T, labels=labels.get(stamp))
 
 
 # --- Multi-scene bags -----------------------------------------------------------------------

@@ -464,6 +464,11 @@ class MaterialTable:
         return int(len(self.kind))
 
 
+# columns of Room.packed_materials()
+_P_OFFU, _P_OFFV, _P_INVS, _P_CONTRAST, _P_EMIT, _P_KIND, _P_AXIS, _P_ROT = range(6, 14)
+_P_COLS = 16
+
+
 def _srgb_to_lin(c: Sequence[float]) -> np.ndarray:
     return np.clip(np.asarray(c, dtype=np.float64) / 255.0, 0.0, 1.0) ** 2.2
 
@@ -526,6 +531,8 @@ class Room:
     seed: int
     _scene: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False, compare=False)
     _clearance: tuple | None = field(default=None, repr=False, compare=False)
+    _tri_axis: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _packed: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def scene(self) -> o3d.t.geometry.RaycastingScene:
         """The RaycastingScene of the room (built once; geometry id 0 is the whole room)."""
@@ -535,6 +542,36 @@ class Room:
                              o3d.core.Tensor(np.ascontiguousarray(self.triangles, dtype=np.uint32)))
             self._scene = sc
         return self._scene
+
+    def triangle_axis(self) -> np.ndarray:
+        """Per triangle, the map axis (0, 1, 2) closest to its normal (cached)."""
+        if self._tri_axis is None:
+            v = self.vertices.astype(np.float64)
+            tr = self.triangles.astype(np.int64)
+            nrm = np.cross(v[tr[:, 1]] - v[tr[:, 0]], v[tr[:, 2]] - v[tr[:, 0]])
+            self._tri_axis = np.argmax(np.abs(nrm), axis=1).astype(np.int8)
+        return self._tri_axis
+
+    def packed_materials(self) -> np.ndarray:
+        """Per triangle, one float32 row with everything shading needs (cached): linear base RGB,
+        color2 - base, texture offset (2), 1 / scale, contrast, emission, texture kind, the map
+        axis closest to the normal and the rotate flag (columns ``_P_*``)."""
+        if self._packed is None:
+            mt = self.materials
+            per_mat = np.zeros((len(mt), _P_COLS), dtype=np.float32)
+            per_mat[:, 0:3] = mt.base
+            per_mat[:, 3:6] = mt.color2 - mt.base
+            per_mat[:, _P_OFFU] = mt.offset[:, 0]
+            per_mat[:, _P_OFFV] = mt.offset[:, 1]
+            per_mat[:, _P_INVS] = 1.0 / mt.scale
+            per_mat[:, _P_CONTRAST] = mt.contrast
+            per_mat[:, _P_EMIT] = mt.emissive
+            per_mat[:, _P_KIND] = mt.kind
+            per_mat[:, _P_ROT] = mt.rotate
+            packed = per_mat[self.triangle_materials]
+            packed[:, _P_AXIS] = self.triangle_axis()
+            self._packed = packed
+        return self._packed
 
     def mesh(self) -> o3d.t.geometry.TriangleMesh:
         """The room as an Open3D tensor mesh with triangle attributes ``labels`` and ``materials``
@@ -1543,100 +1580,149 @@ def make_room(style: SynthStyle | str, seed: int) -> Room:
 # Rendering
 # ---------------------------------------------------------------------------------------------
 
-_DIR_CACHE: dict[tuple, np.ndarray] = {}
+_VIEW_CACHE: dict[tuple, dict[str, np.ndarray]] = {}
 
 
-def _pixel_dirs(K: np.ndarray, width: int, height: int) -> np.ndarray:
-    """Camera-frame ray directions (z = 1) through the pixel centres, (H*W) x 3 float32."""
+def _view(K: np.ndarray, width: int, height: int) -> dict[str, np.ndarray]:
+    """Per-(K, size) constants: camera-frame ray directions through the pixel centres with z = 1
+    (``dcam``, (H*W) x 3 float32), their lengths, the squared normalised radius for vignetting and
+    the representative pixel (even row and column) of each pixel for the half-resolution shadows."""
     key = (width, height, np.asarray(K, dtype=np.float64).tobytes())
-    d = _DIR_CACHE.get(key)
-    if d is None:
-        u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    v = _VIEW_CACHE.get(key)
+    if v is None:
+        u, w = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
         Kinv = np.linalg.inv(np.asarray(K, dtype=np.float64))
-        pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
+        pix = np.stack([u.ravel(), w.ravel(), np.ones(u.size)], axis=1)
         d = pix @ Kinv.T
-        d = (d / d[:, 2:3]).astype(np.float32)
-        if len(_DIR_CACHE) > 16:
-            _DIR_CACHE.clear()
-        _DIR_CACHE[key] = d
-    return d
+        d = d / d[:, 2:3]
+        cx, cy = (width - 1) / 2.0, (height - 1) / 2.0
+        r2 = ((u - cx) ** 2 + (w - cy) ** 2) / (cx * cx + cy * cy + 1e-9)
+        ys, xs = np.arange(0, height, 2), np.arange(0, width, 2)
+        rep = (ys[:, None] * width + xs[None, :]).ravel()
+        rep_of = ((np.arange(height)[:, None] // 2) * len(xs) + (np.arange(width)[None, :] // 2)).ravel()
+        v = {"dcam": d.astype(np.float32), "dlen": np.linalg.norm(d, axis=1).astype(np.float32),
+             "r2": r2.astype(np.float32), "rep": rep, "rep_of": rep_of}
+        if len(_VIEW_CACHE) > 16:
+            _VIEW_CACHE.clear()
+        _VIEW_CACHE[key] = v
+    return v
 
 
-def _hash2(ix: np.ndarray, iy: np.ndarray, seed: np.ndarray | int) -> np.ndarray:
-    """A float in [0, 1) per integer lattice point (int64 arithmetic, wraps at 32 bits)."""
-    h = (ix * 374761393 + iy * 668265263 + np.asarray(seed, dtype=np.int64) * 2246822519) & 0xFFFFFFFF
-    h = ((h ^ (h >> 13)) * 1274126177) & 0xFFFFFFFF
-    h = h ^ (h >> 16)
-    return (h & 0xFFFF).astype(np.float32) * (1.0 / 65536.0)
+_NOISE: dict[str, np.ndarray] = {}
+_NOISE_LEN = 1 << 21
 
 
-def _vnoise(u: np.ndarray, v: np.ndarray, seed: np.ndarray | int) -> np.ndarray:
+def _noise(rng: np.random.Generator, kind: str, n: int) -> np.ndarray:
+    """n standard-normal ("normal") or uniform [0, 1) ("uniform") float32 samples: a slice at an
+    offset drawn from ``rng`` of a fixed pre-drawn bank (10x cheaper than fresh draws, and still
+    deterministic for the rng). Sizes beyond the bank are drawn fresh."""
+    if n > _NOISE_LEN // 2:
+        return (rng.standard_normal(n, dtype=np.float32) if kind == "normal"
+                else rng.random(n, dtype=np.float32))
+    bank = _NOISE.get(kind)
+    if bank is None:
+        g = np.random.default_rng(0x5A17)
+        bank = g.standard_normal(_NOISE_LEN, dtype=np.float32) if kind == "normal" else g.random(_NOISE_LEN, dtype=np.float32)
+        _NOISE[kind] = bank
+    off = int(rng.integers(0, _NOISE_LEN - n))
+    return bank[off:off + n]
+
+
+_LATTICE = np.random.default_rng(0x1A77).random((256, 256), dtype=np.float64).astype(np.float32)
+_LATTICE_PAD = np.pad(_LATTICE, ((0, 1), (0, 1)), mode="wrap").ravel()   # 257 x 257, wrapped
+
+
+def _hash2(ix: np.ndarray, iy: np.ndarray) -> np.ndarray:
+    """A float in [0, 1) per integer lattice point (tiles, boards); ix, iy integral floats."""
+    i = ix.astype(np.int32)
+    j = iy.astype(np.int32)
+    return _LATTICE_PAD[(((j * 5 - i) & 255) * 257) + ((i * 7 + j * 3) & 255)]
+
+
+def _vnoise(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """Smooth value noise in [0, 1] (period 256 lattice cells)."""
     fu, fv = np.floor(u), np.floor(v)
-    iu, iv = fu.astype(np.int64), fv.astype(np.int64)
+    idx = (fv.astype(np.int32) & 255) * 257 + (fu.astype(np.int32) & 255)
     tu, tv = u - fu, v - fv
     tu = tu * tu * (3 - 2 * tu)
     tv = tv * tv * (3 - 2 * tv)
-    a = _hash2(iu, iv, seed)
-    b = _hash2(iu + 1, iv, seed)
-    c = _hash2(iu, iv + 1, seed)
-    d = _hash2(iu + 1, iv + 1, seed)
-    return (a + (b - a) * tu) * (1 - tv) + (c + (d - c) * tu) * tv
+    lat = _LATTICE_PAD
+    a = lat.take(idx)
+    b = lat.take(idx + 1)
+    c = lat.take(idx + 257)
+    d = lat.take(idx + 258)
+    b -= a
+    b *= tu
+    a += b
+    d -= c
+    d *= tu
+    c += d
+    c -= a
+    c *= tv
+    a += c
+    return a
 
 
-def _fbm(u: np.ndarray, v: np.ndarray, seed: np.ndarray | int) -> np.ndarray:
-    return 0.65 * _vnoise(u, v, seed) + 0.35 * _vnoise(2.03 * u + 17.1, 2.03 * v + 5.3, seed)
+def _fbm(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    return 0.65 * _vnoise(u, v) + 0.35 * _vnoise(2.03 * u + 17.1, 2.03 * v + 5.3)
 
 
-def _albedo(mt: MaterialTable, mat: np.ndarray, p: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Textured reflectance (linear RGB) at hit points p with normals n, materials mat."""
-    base = mt.base[mat]
-    a = np.argmax(np.abs(n), axis=1)
-    u = np.where(a == 0, p[:, 1], p[:, 0])
-    v = np.where(a == 2, p[:, 1], p[:, 2])
-    kind = mt.kind[mat]
-    textured = kind != 0
-    if not np.any(textured):
-        return base
-    idx = np.flatnonzero(textured)
-    m = mat[idx]
-    uu = u[idx] + mt.offset[m, 0]
-    vv = v[idx] + mt.offset[m, 1]
-    rot = mt.rotate[m]
-    uu, vv = np.where(rot, vv, uu), np.where(rot, uu, vv)
-    sc = mt.scale[m]
-    uu, vv = uu / sc, vv / sc
-    k = kind[idx]
-    f = np.zeros(len(idx), dtype=np.float32)
-    gain = np.ones(len(idx), dtype=np.float32)
-    seed = m.astype(np.int64)
-    for kk in np.unique(k):
-        s = k == kk
-        us, vs = uu[s], vv[s]
+def _albedo(A: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Textured reflectance (linear RGB) at hit points ``p`` from the packed per-pixel material
+    rows ``A`` (see :meth:`Room.packed_materials`). The texture coordinates are the two map
+    coordinates spanning the plane closest to the triangle (view-consistent)."""
+    base = A[:, 0:3]
+    kind = A[:, _P_KIND].astype(np.int8)
+    present = np.bincount(kind, minlength=len(TEXTURE_KINDS))
+    if present[0] == len(kind):
+        return np.ascontiguousarray(base)
+    ax = A[:, _P_AXIS]
+    u = np.where(ax == 0, p[:, 1], p[:, 0])
+    v = np.where(ax == 2, p[:, 1], p[:, 2])
+    u += A[:, _P_OFFU]
+    v += A[:, _P_OFFV]
+    rot = A[:, _P_ROT] > 0
+    if rot.any():
+        u, v = np.where(rot, v, u), np.where(rot, u, v)
+    inv = A[:, _P_INVS]
+    u *= inv
+    v *= inv
+    f = np.zeros(len(kind), dtype=np.float32)
+    gain = None
+    for kk in np.flatnonzero(present[1:]) + 1:
+        s = np.flatnonzero(kind == kk)
+        us, vs = u[s], v[s]
         if kk == 1:      # stripes
             f[s] = (us - np.floor(us)) < 0.5
         elif kk == 2:    # checker
             f[s] = (np.floor(us) + np.floor(vs)) % 2
         elif kk == 3:    # noise
-            f[s] = np.clip(1.6 * (_fbm(us, vs, seed[s]) - 0.5) + 0.5, 0, 1)
-        elif kk == 4:    # wood grain bands along u
-            w = 0.5 + 0.5 * np.sin(2 * np.pi * (vs + 1.8 * _vnoise(us * 0.08, vs * 0.25, seed[s])))
+            f[s] = np.clip(1.6 * (_fbm(us, vs) - 0.5) + 0.5, 0, 1)
+        elif kk == 4:    # wood: grain bands along u, warped by low-frequency noise
+            w = 0.5 + 0.5 * np.sin(2 * np.pi * (vs + 1.8 * _vnoise(us * 0.08, vs * 0.25)))
             f[s] = w * w
-        elif kk == 5:    # planks: boards 12 grains wide, staggered 1.2 m long
-            pv = np.floor(vs / 12.0)
-            sh = _hash2(pv.astype(np.int64), np.zeros_like(pv, dtype=np.int64), seed[s]) * 120.0
-            pu = np.floor((us + sh) / 100.0)
-            gain[s] = 0.82 + 0.36 * _hash2(pv.astype(np.int64), pu.astype(np.int64), seed[s] + 7)
-            w = 0.5 + 0.5 * np.sin(2 * np.pi * (vs + 1.5 * _vnoise(us * 0.06, vs * 0.3, seed[s])))
-            seam = ((vs / 12.0 - pv) < 0.04) | ((((us + sh) / 100.0) - pu) < 0.004)
+        elif kk == 5:    # planks: boards 12 grains wide and 100 grains long, staggered
+            pv = np.floor(vs * (1 / 12.0))
+            us2 = (us + _hash2(pv, pv * 0 + 3) * 120.0) * 0.01
+            pu = np.floor(us2)
+            if gain is None:
+                gain = np.ones(len(kind), dtype=np.float32)
+            gain[s] = 0.82 + 0.36 * _hash2(pv, pu)
+            w = 0.5 + 0.5 * np.sin(2 * np.pi * (vs + 1.5 * _vnoise(us * 0.06, vs * 0.3)))
+            seam = ((vs * (1 / 12.0) - pv) < 0.04) | ((us2 - pu) < 0.004)
             f[s] = np.where(seam, 1.0, 0.6 * w * w)
         elif kk == 6:    # tiles with grout
             iu, iv = np.floor(us), np.floor(vs)
-            gain[s] = 0.92 + 0.16 * _hash2(iu.astype(np.int64), iv.astype(np.int64), seed[s])
+            if gain is None:
+                gain = np.ones(len(kind), dtype=np.float32)
+            gain[s] = 0.92 + 0.16 * _hash2(iu, iv)
             f[s] = ((us - iu) < 0.035) | ((vs - iv) < 0.035)
-    c = (mt.contrast[m] * f)[:, None]
-    out = base.copy()
-    out[idx] = (base[idx] * (1 - c) + mt.color2[m] * c) * gain[:, None]
-    return out
+    f *= A[:, _P_CONTRAST]
+    alb = A[:, 3:6] * f[:, None]
+    alb += base
+    if gain is not None:
+        alb *= gain[:, None]
+    return alb
 
 
 def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
@@ -1645,106 +1731,138 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
 
     Returns (color H x W x 3 uint8 RGB, depth H x W float32 z-depth in metres with Kinect-like noise
     and 0 = invalid, labels H x W uint8 NYU40 ids of the surface each pixel's ray hits, 0 where
-    nothing is hit). Materials and geometry come from ``room``; light, camera and depth-sensor
-    effects from ``style``. ``rng`` draws the sensor noise. ``nthreads`` (0 = automatic) is
-    passed to the ray caster.
+    nothing is hit). Geometry and materials come from ``room``; light, camera and depth-sensor
+    effects from ``style``. ``rng`` draws the sensor noise. ``nthreads`` (0 = automatic) is passed
+    to the ray caster.
+
+    Colour = texture(material, 3D hit point) x (ambient + Lambert(directional light) + Lambert(point
+    light under the ceiling light, with half-resolution ray-cast shadows)) x light tint, or the
+    material's emission; then vignetting, exposure, gamma, optical blur and Gaussian noise.
+    Depth = z of the hit + N(0, (0.0012 + 0.0019 (z - 0.4)^2) * depth_noise_scale); holes at the
+    far side of depth discontinuities, at grazing angles (> ~80 deg), random dropouts and outside
+    0.3 .. 8 m.
     """
     style = get_style(style)
     W, H = int(width), int(height)
+    N = W * H
+    view = _view(K, W, H)
     T = np.asarray(T_map_camera, dtype=np.float64)
-    R, t = T[:3, :3], T[:3, 3]
-    dcam = _pixel_dirs(K, W, H)
-    dmap = dcam @ R.T.astype(np.float32)
-    rays = np.empty((H * W, 6), dtype=np.float32)
-    rays[:, :3] = t.astype(np.float32)
+    R = T[:3, :3].astype(np.float32)
+    t = T[:3, 3].astype(np.float32)
+    dmap = cv2.transform(view["dcam"].reshape(N, 1, 3), R).reshape(N, 3)
+    rays = np.empty((N, 6), dtype=np.float32)
+    rays[:, :3] = t
     rays[:, 3:] = dmap
     scene = room.scene()
     ans = scene.cast_rays(o3d.core.Tensor.from_numpy(rays), nthreads=nthreads)
-    zhit = ans["t_hit"].numpy()          # ray parameter = z-depth, since the camera-frame z of dcam is 1
-    prim = ans["primitive_ids"].numpy()
-    nrm = ans["primitive_normals"].numpy()
-    hit = np.isfinite(zhit)
-    hi = np.flatnonzero(hit)
-    tri = prim[hi].astype(np.int64)
+    zhit = ans["t_hit"].numpy()          # ray parameter = z-depth, as the camera-frame z of dcam is 1
+    hitm = np.isfinite(zhit)
+    full = bool(hitm.all())              # a closed room: every ray hits something
+    hi = slice(None) if full else np.flatnonzero(hitm)
+    tri = ans["primitive_ids"].numpy()[hi].astype(np.intp)
     z = zhit[hi]
     d = dmap[hi]
-    p = rays[hi, :3] + d * z[:, None]
-    n = nrm[hi]
+    n = ans["primitive_normals"].numpy()[hi]
+    p = d * z[:, None]
+    p += t
     dn = np.einsum("ij,ij->i", n, d)
-    n = np.where((dn > 0)[:, None], -n, n)
-    dlen = np.linalg.norm(d, axis=1)
-    cos_view = np.abs(dn) / dlen
+    n *= np.where(dn > 0, np.float32(-1), np.float32(1))[:, None]   # face the camera
+    cos_view = np.abs(dn) / view["dlen"][hi]
 
-    labels = np.zeros(H * W, dtype=np.uint8)
-    labels[hi] = room.triangle_labels[tri]
-    mat = room.triangle_materials[tri]
-    mt = room.materials
+    labels = np.zeros(N, dtype=np.uint8)
+    labels[hi] = room.triangle_labels.take(tri)
+    A = room.packed_materials().take(tri, axis=0)
 
     # -- colour --------------------------------------------------------------------------------
-    alb = _albedo(mt, mat, p, n)
+    alb = _albedo(A, p)
     ldir = -np.asarray(style.light_direction, dtype=np.float32)
     ldir /= np.linalg.norm(ldir)
-    shade = style.ambient + style.light_intensity * np.clip(n @ ldir, 0.0, None)
-    lp = room.light_position.astype(np.float32)
-    lv = lp - p
-    ld = np.linalg.norm(lv, axis=1) + 1e-6
-    lam = np.clip(np.einsum("ij,ij->i", n, lv) / ld, 0.0, None)
-    pl = style.point_light_intensity * lam / (1.0 + (ld / style.point_light_falloff_m) ** 2)
-    if style.shadows > 0 and len(hi):
-        lit = lam > 0
-        li = np.flatnonzero(lit)
-        srays = np.empty((len(li), 6), dtype=np.float32)
-        srays[:, :3] = p[li] + n[li] * 2e-3
-        srays[:, 3:] = lv[li]
+    shade = n[:, 0] * ldir[0] + n[:, 1] * ldir[1] + n[:, 2] * ldir[2]
+    np.clip(shade, 0.0, None, out=shade)
+    shade *= style.light_intensity
+    shade += style.ambient
+    lv = room.light_position.astype(np.float32) - p
+    ld = np.sqrt(np.einsum("ij,ij->i", lv, lv)) + 1e-6
+    lam = np.einsum("ij,ij->i", n, lv) / ld
+    np.clip(lam, 0.0, None, out=lam)
+    pl = lam * (style.point_light_intensity / (1.0 + (ld * (1.0 / style.point_light_falloff_m)) ** 2))
+    if style.shadows > 0 and len(z):
+        # shadow rays from one pixel of each 2 x 2 block, shared by the block
+        rep = view["rep"]
+        if full:
+            rs = rep
+        else:
+            slot = np.full(N, -1, dtype=np.intp)
+            slot[hi] = np.arange(len(z))
+            rs = slot[rep]
+        ok = rs >= 0
+        ok[ok] = lam[rs[ok]] > 0
+        sel = np.flatnonzero(ok)
+        j = rs[sel]
+        srays = np.empty((len(j), 6), dtype=np.float32)
+        srays[:, :3] = p[j] + n[j] * np.float32(3e-3)
+        srays[:, 3:] = lv[j]
         occ = scene.test_occlusions(o3d.core.Tensor.from_numpy(srays), tnear=0.0, tfar=0.97,
                                     nthreads=nthreads).numpy()
-        vis = np.ones(len(p), dtype=np.float32)
-        vis[li[occ]] = 1.0 - style.shadows
-        pl *= vis
-    shade = shade + pl
-    rad = alb * shade[:, None].astype(np.float32)
-    em = mt.emissive[mat]
-    emm = em > 0
-    if np.any(emm):
-        rad[emm] = mt.base[mat[emm]] * em[emm, None]
-    rad *= np.asarray(style.light_tint, dtype=np.float32) / 1.0
-    img = np.zeros((H * W, 3), dtype=np.float32)
-    img[hi] = rad
-    img = img.reshape(H, W, 3)
+        vis_rep = np.ones(len(rep), dtype=np.float32)
+        vis_rep[sel[occ]] = 1.0 - style.shadows
+        pl *= vis_rep[view["rep_of"][hi]]
+    shade += pl
+    rad = alb
+    rad *= shade[:, None]
+    em = A[:, _P_EMIT]
+    emm = np.flatnonzero(em > 0)
+    if len(emm):
+        rad[emm] = alb[emm] * (em[emm] / shade[emm])[:, None]   # emitters: no shading
+    rad *= np.asarray(style.light_tint, dtype=np.float32) * np.float32(style.exposure)
+    if full:
+        img = rad.reshape(H, W, 3)
+    else:
+        img = np.zeros((N, 3), dtype=np.float32)
+        img[hi] = rad
+        img = img.reshape(H, W, 3)
     if style.vignetting > 0:
-        yy, xx = np.ogrid[:H, :W]
-        r2 = ((xx - (W - 1) / 2) ** 2 + (yy - (H - 1) / 2) ** 2) / (((W - 1) / 2) ** 2 + ((H - 1) / 2) ** 2)
-        img *= (1.0 - style.vignetting * r2).astype(np.float32)[:, :, None]
-    img = np.clip(img * style.exposure, 0.0, 1.0) ** (1.0 / style.gamma)
+        img *= (1.0 - style.vignetting * view["r2"])[:, :, None]
+    np.clip(img, 0.0, 1.0, out=img)
+    img = cv2.pow(img, 1.0 / style.gamma)
     if style.blur_sigma > 0:
         img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma)
-    img = img * 255.0
+    img *= 255.0
     if style.color_noise_sigma > 0:
-        img += rng.standard_normal(img.shape, dtype=np.float32) * style.color_noise_sigma
-    color = np.clip(img + 0.5, 0, 255).astype(np.uint8)
+        img += _noise(rng, "normal", 3 * N).reshape(H, W, 3) * np.float32(style.color_noise_sigma)
+    img += 0.5
+    np.clip(img, 0, 255, out=img)
+    color = img.astype(np.uint8)
 
     # -- depth ---------------------------------------------------------------------------------
-    zc = np.zeros(H * W, dtype=np.float32)
-    zc[hi] = z
-    zc = zc.reshape(H, W)
-    cosv = np.ones(H * W, dtype=np.float32)
-    cosv[hi] = cos_view
-    cosv = cosv.reshape(H, W)
-    u1 = rng.random((H, W), dtype=np.float32)
-    u2 = rng.random((H, W), dtype=np.float32)
-    big = np.where(hit.reshape(H, W), zc, 100.0).astype(np.float32)
+    if full:
+        zc = z.reshape(H, W)
+        cosv = cos_view.reshape(H, W)
+    else:
+        zc = np.zeros(N, dtype=np.float32)
+        zc[hi] = z
+        zc = zc.reshape(H, W)
+        cosv = np.ones(N, dtype=np.float32)
+        cosv[hi] = cos_view
+        cosv = cosv.reshape(H, W)
+    hit2 = hitm.reshape(H, W)
+    u1 = _noise(rng, "uniform", N).reshape(H, W)
+    u2 = _noise(rng, "uniform", N).reshape(H, W)
+    big = zc if full else np.where(hit2, zc, np.float32(100.0))
     zmin = cv2.erode(big, np.ones((3, 3), np.uint8))
-    edge = (big - zmin) > (0.03 + 0.04 * big)              # far side of a depth discontinuity
+    edge = (big - zmin) > (0.03 + 0.04 * big)               # far side of a depth discontinuity
     holes = edge & (u1 < 0.85)
-    holes |= u2 < np.clip((0.2 - cosv) / 0.12, 0.0, 1.0)  # grazing angles
+    holes |= u2 < np.clip((0.2 - cosv) * (1 / 0.12), 0.0, 1.0)  # grazing angles (> ~80 deg)
     rate = style.depth_dropout
-    seeds = (u1 > 1.0 - rate / 10.0).astype(np.uint8)
+    seeds = (u1 > 1.0 - rate / 10.0).astype(np.uint8)          # small blobs ...
     holes |= cv2.dilate(seeds, np.ones((3, 3), np.uint8)).astype(bool)
-    holes |= (u2 > 1.0 - rate * 0.2) & ~edge
-    sigma = (0.0012 + 0.0019 * (zc - 0.4) ** 2) * style.depth_noise_scale
-    depth = zc + sigma * rng.standard_normal((H, W), dtype=np.float32)
-    valid = hit.reshape(H, W) & ~holes & (zc >= 0.3) & (zc <= 8.0)
-    depth = np.where(valid, depth, 0.0).astype(np.float32)
+    holes |= (u2 > 1.0 - rate * 0.2) & ~edge                   # ... and single pixels
+    sigma = (0.0012 + 0.0019 * (zc - 0.4) ** 2) * np.float32(style.depth_noise_scale)
+    depth = zc + sigma * _noise(rng, "normal", N).reshape(H, W)
+    invalid = holes | (zc < 0.3) | (zc > 8.0)
+    if not full:
+        invalid |= ~hit2
+    depth[invalid] = 0.0
     return color, depth, labels.reshape(H, W)
 
 

@@ -26,8 +26,11 @@ def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
     return launch(Path(args.graph))
 
 
+BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools.bench_player"}
+
+
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
-    module = {"transport": "clseg_tools.bench_transport"}[args.name]
+    module = BENCHMARKS[args.name]
     return subprocess.call([sys.executable, "-m", module, *extra], cwd=ROOT)
 
 
@@ -88,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
                    ).set_defaults(fn=cmd_convert)
     sub.add_parser("bag", help="bag info / compare / repair (./clseg bag -h)", add_help=False).set_defaults(fn=cmd_bag)
     p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
-    p.add_argument("name", choices=["transport"])
+    p.add_argument("name", choices=sorted(BENCHMARKS))
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
