@@ -122,10 +122,14 @@ def upsample_logits(logits8: torch.Tensor, input_size: tuple[int, int],
     """
     h, w = input_size
     oh, ow = output_size if output_size is not None else input_size
-    if logits8.shape[-2] * STRIDE == h and logits8.shape[-1] * STRIDE == w and (oh, ow) == (h, w):
+    if logits8.shape[-2] * STRIDE == h and logits8.shape[-1] * STRIDE == w:
+        # no padding: resizing by size uses the same scale (in / out) and needs no crop
         return F.interpolate(logits8, size=(oh, ow), mode="bilinear", align_corners=False)
-    up = F.interpolate(logits8, scale_factor=(STRIDE * oh / h, STRIDE * ow / w), mode="bilinear",
-                       align_corners=False, recompute_scale_factor=False)
+    # The 1e-6 margin keeps floor(in * scale) >= the wanted size despite rounding; it moves
+    # sample positions by less than 1e-3 pixel.
+    scale = (STRIDE * oh / h * (1 + 1e-6), STRIDE * ow / w * (1 + 1e-6))
+    up = F.interpolate(logits8, scale_factor=scale, mode="bilinear", align_corners=False,
+                       recompute_scale_factor=False)
     return up[..., :oh, :ow]
 
 
