@@ -1663,8 +1663,39 @@ def _vnoise(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     return a
 
 
+def _make_fbm_tile() -> np.ndarray:
+    """Two-octave value noise, contrast-stretched to [0, 1], periodic over 64 x 64 lattice cells,
+    sampled 16 x 16 per cell: a 1024 x 1024 uint8 tile (looked up instead of evaluated per pixel)."""
+    lat = _LATTICE[:64, :64]
+    c = np.arange(1024, dtype=np.float64) / 16.0
+
+    def vn(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        fx, fy = np.floor(x), np.floor(y)
+        ix, iy = fx.astype(np.int64), fy.astype(np.int64)
+        tx, ty = x - fx, y - fy
+        tx, ty = tx * tx * (3 - 2 * tx), ty * ty * (3 - 2 * ty)
+        g = lambda i, j: lat[j & 63, i & 63]  # noqa: E731
+        return ((g(ix, iy) * (1 - tx) + g(ix + 1, iy) * tx) * (1 - ty)
+                + (g(ix, iy + 1) * (1 - tx) + g(ix + 1, iy + 1) * tx) * ty)
+
+    x, y = np.meshgrid(c, c)
+    f = 0.65 * vn(x, y) + 0.35 * vn(2 * x + 17, 2 * y + 5)
+    return np.round(255 * np.clip(1.6 * (f - 0.5) + 0.5, 0, 1)).astype(np.uint8).ravel()
+
+
+_FBM_TILE = _make_fbm_tile()
+_FBM_LUT = (np.arange(256, dtype=np.float32) / 255.0)
+
+
 def _fbm(u: np.ndarray, v: np.ndarray) -> np.ndarray:
-    return 0.65 * _vnoise(u, v) + 0.35 * _vnoise(2.03 * u + 17.1, 2.03 * v + 5.3)
+    """Contrast-stretched two-octave value noise in [0, 1] at lattice coordinates (u, v)."""
+    iu = (u * 16.0).astype(np.int32)
+    iu &= 1023
+    iv = (v * 16.0).astype(np.int32)
+    iv &= 1023
+    iv <<= 10
+    iv |= iu
+    return _FBM_LUT.take(_FBM_TILE.take(iv))
 
 
 def _albedo(A: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -1697,7 +1728,7 @@ def _albedo(A: np.ndarray, p: np.ndarray) -> np.ndarray:
         elif kk == 2:    # checker
             f[s] = (np.floor(us) + np.floor(vs)) % 2
         elif kk == 3:    # noise
-            f[s] = np.clip(1.6 * (_fbm(us, vs) - 0.5) + 0.5, 0, 1)
+            f[s] = _fbm(us, vs)
         elif kk == 4:    # wood: grain bands along u, warped by low-frequency noise
             w = 0.5 + 0.5 * np.sin(2 * np.pi * (vs + 1.8 * _vnoise(us * 0.08, vs * 0.25)))
             f[s] = w * w
