@@ -1,0 +1,67 @@
+"""Approximate time synchronisation of several message streams without ROS (message_filters is
+not on PyPI). One stream is the reference (the colour image); each reference message is matched
+with the nearest-stamped message of every other stream within a tolerance, as soon as no closer
+message can still arrive (streams arrive in stamp order)."""
+from __future__ import annotations
+
+from collections import Counter, deque
+from typing import Any
+
+
+class FrameSync:
+    """Matches messages of `streams` to messages of `reference` by stamp.
+
+    `add()` returns the sets completed by the new message: (stamp_ns, {stream: item}) with the
+    reference's stamp. A reference message that cannot be matched is dropped and counted in
+    `dropped` with the reason ("no depth within 20.0 ms", "camera_info missing"...).
+    """
+
+    def __init__(self, reference: str, others: list[str], tolerance_ns: int, max_pending: int = 30) -> None:
+        self.reference = reference
+        self.others = list(others)
+        self.tolerance_ns = tolerance_ns
+        self.max_pending = max_pending
+        self.buffers: dict[str, deque[tuple[int, Any]]] = {s: deque(maxlen=max_pending) for s in [reference, *others]}
+        self.dropped: Counter[str] = Counter()
+
+    def add(self, stream: str, stamp_ns: int, item: Any) -> list[tuple[int, dict[str, Any]]]:
+        if stream not in self.buffers:
+            raise KeyError(f"unknown stream '{stream}'; streams: {sorted(self.buffers)}")
+        buf = self.buffers[stream]
+        if buf and stamp_ns < buf[-1][0]:
+            self.dropped[f"{stream} out of order"] += 1
+            return []
+        if stream == self.reference and len(buf) == buf.maxlen:
+            self._drop_oldest_reference()
+        buf.append((stamp_ns, item))
+        return self._match()
+
+    def _drop_oldest_reference(self) -> None:
+        stamp, _ = self.buffers[self.reference].popleft()
+        late = [s for s in self.others if not self.buffers[s] or self.buffers[s][-1][0] < stamp]
+        self.dropped[f"{', '.join(late) or 'partner'} missing or late"] += 1
+
+    def _match(self) -> list[tuple[int, dict[str, Any]]]:
+        out = []
+        refs = self.buffers[self.reference]
+        while refs:
+            t, ref_item = refs[0]
+            matched = {self.reference: ref_item}
+            for s in self.others:
+                buf = self.buffers[s]
+                if not buf or buf[-1][0] < t:
+                    return out  # a closer message may still come: wait (bounded by max_pending)
+                best = min(buf, key=lambda e: abs(e[0] - t))
+                if abs(best[0] - t) > self.tolerance_ns:
+                    refs.popleft()
+                    self.dropped[f"no {s} within {self.tolerance_ns / 1e6:.1f} ms"] += 1
+                    break
+                matched[s] = best[1]
+            else:
+                refs.popleft()
+                for s in self.others:  # older partners can no longer match a later reference
+                    buf = self.buffers[s]
+                    while len(buf) > 1 and buf[0][0] < t - self.tolerance_ns:
+                        buf.popleft()
+                out.append((t, matched))
+        return out
