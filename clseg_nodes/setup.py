@@ -8,6 +8,7 @@ NODES = {
     "relay": "clseg_nodes.relay_node:main",
     "player": "clseg_nodes.player_node:main",
     "recorder": "clseg_nodes.recorder_node:main",
+    "pose_intake": "clseg_nodes.pose_intake_node:main",
 }
 
 setup(

@@ -5,7 +5,7 @@ message can still arrive (streams arrive in stamp order)."""
 from __future__ import annotations
 
 from collections import Counter, deque
-from typing import Any
+from typing import Any, Callable
 
 
 class FrameSync:
@@ -16,13 +16,15 @@ class FrameSync:
     `dropped` with the reason ("no depth within 20.0 ms", "camera_info missing"...).
     """
 
-    def __init__(self, reference: str, others: list[str], tolerance_ns: int, max_pending: int = 30) -> None:
+    def __init__(self, reference: str, others: list[str], tolerance_ns: int, max_pending: int = 30,
+                 on_drop: Callable[[int, Any, str], None] | None = None) -> None:
         self.reference = reference
         self.others = list(others)
         self.tolerance_ns = tolerance_ns
         self.max_pending = max_pending
         self.buffers: dict[str, deque[tuple[int, Any]]] = {s: deque(maxlen=max_pending) for s in [reference, *others]}
         self.dropped: Counter[str] = Counter()
+        self.on_drop = on_drop  # called with (stamp, reference item, reason) for each dropped frame
 
     def add(self, stream: str, stamp_ns: int, item: Any) -> list[tuple[int, dict[str, Any]]]:
         if stream not in self.buffers:
@@ -37,9 +39,14 @@ class FrameSync:
         return self._match()
 
     def _drop_oldest_reference(self) -> None:
-        stamp, _ = self.buffers[self.reference].popleft()
+        stamp, item = self.buffers[self.reference].popleft()
         late = [s for s in self.others if not self.buffers[s] or self.buffers[s][-1][0] < stamp]
-        self.dropped[f"{', '.join(late) or 'partner'} missing or late"] += 1
+        self._dropped(stamp, item, f"{', '.join(late) or 'partner'} missing or late")
+
+    def _dropped(self, stamp: int, item: Any, reason: str) -> None:
+        self.dropped[reason] += 1
+        if self.on_drop is not None:
+            self.on_drop(stamp, item, reason)
 
     def _match(self) -> list[tuple[int, dict[str, Any]]]:
         out = []
@@ -54,7 +61,7 @@ class FrameSync:
                 best = min(buf, key=lambda e: abs(e[0] - t))
                 if abs(best[0] - t) > self.tolerance_ns:
                     refs.popleft()
-                    self.dropped[f"no {s} within {self.tolerance_ns / 1e6:.1f} ms"] += 1
+                    self._dropped(t, ref_item, f"no {s} within {self.tolerance_ns / 1e6:.1f} ms")
                     break
                 matched[s] = best[1]
             else:

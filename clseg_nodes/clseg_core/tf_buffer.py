@@ -83,6 +83,10 @@ class TfBuffer:
             edge.translations.insert(i, t)
             edge.rotations.insert(i, q)
 
+    def newest_stamp(self) -> int:
+        """Stamp of the newest non-static transform (0 if none)."""
+        return max((e.stamps[-1] for e in self._edges.values() if e.stamps and not e.static), default=0)
+
     def _chain(self, frame: str) -> list[str]:
         chain = [frame]
         while chain[-1] in self._edges:

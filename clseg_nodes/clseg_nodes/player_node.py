@@ -7,7 +7,8 @@ latched), and publishes /clock with the bag time before each message, so that th
 
 Lockstep mode makes offline evaluation deterministic on a slow machine: each message of
 `lockstep_topic` (a frame) is published only after every node in `lockstep_nodes` has acknowledged
-the previous frame on `frame_acks` (clseg_msgs/FrameAck, matched by header stamp).
+the previous frame on `frame_acks` (clseg_msgs/FrameAck, matched by header stamp), or any node has
+acknowledged it as dropped (it rejected the frame, so nobody downstream will see it).
 
 Subscribed topics
   frame_acks (clseg_msgs/FrameAck)   acknowledgements, used in lockstep mode.
@@ -128,7 +129,9 @@ class PlayerNode(Node):
     def _on_ack(self, msg: FrameAck) -> None:
         stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
         with self._ack_cond:
-            self._acks.setdefault(stamp, set()).add(msg.node_name.lstrip("/"))
+            # A node that rejected the frame acknowledges it as dropped: nobody downstream will.
+            names = {n.lstrip("/") for n in self.lockstep_nodes} if msg.dropped else {msg.node_name.lstrip("/")}
+            self._acks.setdefault(stamp, set()).update(names)
             self._ack_cond.notify_all()
 
     def _wait_for_acks(self, stamp: int) -> None:

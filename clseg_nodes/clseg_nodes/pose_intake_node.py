@@ -1,0 +1,228 @@
+"""pose_intake: synchronises colour, depth, camera info, the camera pose and the segmentation
+network's probabilities of the same frame into one clseg_msgs/RGBDFrame.
+
+The pose comes from tf (`map_frame` -> the colour image's frame at the image stamp; a frame whose
+pose is not in tf yet waits for it up to `tf_timeout`) or from a PoseStamped topic. Frames that
+cannot be matched, or are malformed (wrong encoding, size mismatch, no intrinsics), are dropped,
+counted by reason, logged on a period and acknowledged as dropped on `frame_acks` (so that a
+lockstep player goes on).
+
+Subscribed topics
+  color/image_raw (sensor_msgs/Image)            rgb8 / bgr8 / bgra8 colour.
+  depth/image_raw (sensor_msgs/Image)            REP 118 depth registered to colour (16UC1 mm, 32FC1 m).
+  color/camera_info (sensor_msgs/CameraInfo)     intrinsics (the latest is used).
+  /tf, /tf_static (tf2_msgs/TFMessage)           when pose_source = tf.
+  pose (geometry_msgs/PoseStamped)               when pose_source = pose_topic (camera-to-map).
+  segmentation/probabilities (clseg_msgs/ClassProbabilities)  when with_prediction.
+  ground_truth/labels (sensor_msgs/Image, mono8)  when with_ground_truth.
+  task_events (clseg_msgs/TaskEvent, latched)    the current task id.
+Published topics
+  frames (clseg_msgs/RGBDFrame)                  one message per matched frame.
+  frame_acks (clseg_msgs/FrameAck)               dropped frames, acknowledged as dropped.
+Parameters
+  pose_source (string, "tf", read-only)          "tf" or "pose_topic".
+  map_frame (string, "map")                      fixed frame of the poses.
+  camera_frame (string, "")                      "" = the colour image's header.frame_id.
+  sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
+  tf_timeout (double, 1.0)                       seconds a frame waits for its pose in tf.
+  with_prediction (bool, true, read-only)        wait for the segmentation probabilities of each frame.
+  with_ground_truth (bool, false, read-only)     attach ground-truth labels (evaluation).
+  keyframe_translation (double, 0.0 m), keyframe_rotation (double, 0.0 deg), keyframe_interval (double, 0.0 s)
+                                                 keyframe thresholds (all 0: every frame is a keyframe).
+  keyframes_only (bool, false)                   publish only keyframes.
+  report_period (double, 10.0)                   seconds between drop-count log lines.
+"""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import CameraInfo, Image
+from tf2_msgs.msg import TFMessage
+
+from clseg_core.geometry import pose_to_matrix, rigid_error
+from clseg_core.keyframes import KeyframeSelector
+from clseg_core.sync import FrameSync
+from clseg_core.tf_buffer import TfBuffer, TfLookupError
+from clseg_msgs.msg import ClassProbabilities, FrameAck, RGBDFrame, TaskEvent
+from clseg_nodes.conversions import camera_info_K, pose_to_T, stamp_ns, T_to_pose
+from clseg_nodes.node_runtime import declare, run
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class PoseIntakeNode(Node):
+    def __init__(self) -> None:
+        super().__init__("pose_intake")
+        self.pose_source = declare(self, "pose_source", "tf", "'tf' or 'pose_topic'", read_only=True)
+        self.map_frame = declare(self, "map_frame", "map", "Fixed frame of the camera poses")
+        self.camera_frame = declare(self, "camera_frame", "", "Camera frame ('' = colour header frame_id)")
+        tol_ms = declare(self, "sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]",
+                         float_range=(0.0, 1000.0))
+        self.tf_timeout_ns = int(declare(self, "tf_timeout", 1.0, "Seconds a frame waits for its pose",
+                                         float_range=(0.0, 60.0)) * 1e9)
+        self.with_prediction = declare(self, "with_prediction", True, "Pair each frame with the network's "
+                                       "probabilities", read_only=True)
+        self.with_gt = declare(self, "with_ground_truth", False, "Attach ground-truth labels", read_only=True)
+        self.keyframes = KeyframeSelector(
+            declare(self, "keyframe_translation", 0.0, "Keyframe: min translation [m]", float_range=(0.0, 100.0)),
+            declare(self, "keyframe_rotation", 0.0, "Keyframe: min rotation [deg]", float_range=(0.0, 360.0)),
+            declare(self, "keyframe_interval", 0.0, "Keyframe: min interval [s]", float_range=(0.0, 3600.0)))
+        self.keyframes_only = declare(self, "keyframes_only", False, "Publish only keyframes")
+        period = declare(self, "report_period", 10.0, "Seconds between drop reports", float_range=(0.1, 3600.0))
+        if self.pose_source not in ("tf", "pose_topic"):
+            raise ValueError(f"pose_source must be 'tf' or 'pose_topic', not '{self.pose_source}'")
+
+        others = ["depth"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
+        if self.pose_source == "pose_topic":
+            others.append("pose")
+        self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
+        self.tf = TfBuffer()
+        self.info: CameraInfo | None = None
+        self.task_id = 0
+        self.frame_index = 0
+        self.published = 0
+        self.waiting_for_tf: deque[tuple[int, dict]] = deque()
+        self.dropped_reported: dict[str, int] = {}
+
+        sensor = QoSProfile(depth=10)
+        self.create_subscription(Image, "color/image_raw", lambda m: self._add("color", m), sensor)
+        self.create_subscription(Image, "depth/image_raw", lambda m: self._add("depth", m), sensor)
+        self.create_subscription(CameraInfo, "color/camera_info", self._on_info, sensor)
+        if self.with_prediction:
+            self.create_subscription(ClassProbabilities, "segmentation/probabilities",
+                                     lambda m: self._add("prediction", m), sensor)
+        if self.with_gt:
+            self.create_subscription(Image, "ground_truth/labels", lambda m: self._add("gt", m), sensor)
+        if self.pose_source == "tf":
+            self.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, False), QoSProfile(depth=100))
+            self.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, True), TF_STATIC)
+        else:
+            self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
+        self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
+        self.pub = self.create_publisher(RGBDFrame, "frames", QoSProfile(depth=10))
+        self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"synchronising color + {', '.join(others)}; poses from "
+                               f"{'tf ' + self.map_frame + ' -> camera' if self.pose_source == 'tf' else 'the pose topic'}")
+
+    # --- inputs -------------------------------------------------------------------------
+    def _on_info(self, msg: CameraInfo) -> None:
+        self.info = msg
+
+    def _on_task(self, msg: TaskEvent) -> None:
+        if msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
+            self.task_id = msg.task_id
+            self.keyframes.reset()
+            self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
+
+    def _on_tf(self, msg: TFMessage, static: bool) -> None:
+        for tr in msg.transforms:
+            self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp_ns(tr.header.stamp), self._tf_matrix(tr), static)
+        self._retry_tf()
+
+    @staticmethod
+    def _tf_matrix(tr) -> np.ndarray:
+        t, q = tr.transform.translation, tr.transform.rotation
+        return pose_to_matrix(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))
+
+    def _add(self, stream: str, msg) -> None:
+        for stamp, parts in self.sync.add(stream, stamp_ns(msg.header.stamp), msg):
+            self._handle(stamp, parts)
+
+    # --- matching ------------------------------------------------------------------------
+    def _handle(self, stamp: int, parts: dict) -> None:
+        if self.pose_source == "pose_topic":
+            T = pose_to_T(parts["pose"].pose)
+            self._emit(stamp, parts, T)
+            return
+        self.waiting_for_tf.append((stamp, parts))
+        self._retry_tf()
+
+    def _retry_tf(self) -> None:
+        """Emit the frames whose pose tf can give; a frame waits while tf has not caught up with
+        its stamp, for at most tf_timeout (measured in frame time, so it works under sim time)."""
+        while self.waiting_for_tf:
+            stamp, parts = self.waiting_for_tf[0]
+            frame = self.camera_frame or parts["color"].header.frame_id
+            try:
+                T = self.tf.lookup(self.map_frame, frame, stamp, tolerance_ns=0)
+            except TfLookupError as exc:
+                newest_frame = self.waiting_for_tf[-1][0]
+                if self.tf.newest_stamp() < stamp and newest_frame - stamp < self.tf_timeout_ns:
+                    return  # its pose may still arrive
+                self.waiting_for_tf.popleft()
+                self._drop(parts["color"], f"no pose in tf ({exc})")
+                continue
+            self.waiting_for_tf.popleft()
+            self._emit(stamp, parts, T)
+
+    def _emit(self, stamp: int, parts: dict, T: np.ndarray) -> None:
+        color, depth = parts["color"], parts["depth"]
+        problem = self._check(color, depth, parts.get("prediction"), T)
+        if problem:
+            self._drop(color, problem)
+            return
+        key = self.keyframes(stamp, T)
+        if self.keyframes_only and not key:
+            self._drop(color, "not a keyframe")
+            return
+        msg = RGBDFrame(header=color.header, frame_index=self.frame_index, task_id=self.task_id, is_keyframe=key,
+                        color=color, depth=depth, camera_info=self.info, camera_to_map=T_to_pose(T))
+        msg.header.frame_id = self.map_frame
+        if "prediction" in parts:
+            msg.prediction = parts["prediction"]
+        if "gt" in parts:
+            msg.ground_truth = parts["gt"]
+        self.frame_index += 1
+        self.published += 1
+        self.pub.publish(msg)
+
+    def _check(self, color: Image, depth: Image, pred: ClassProbabilities | None, T: np.ndarray) -> str | None:
+        if self.info is None:
+            return "no camera info received yet"
+        try:
+            camera_info_K(self.info)
+        except ValueError as exc:
+            return str(exc)
+        if color.encoding not in ("rgb8", "bgr8", "bgra8", "rgba8"):
+            return f"colour encoding '{color.encoding}' is not rgb8/bgr8/bgra8/rgba8"
+        if depth.encoding not in ("16UC1", "32FC1", "mono16"):
+            return f"depth encoding '{depth.encoding}' is not REP 118 (16UC1 mm or 32FC1 m)"
+        if (depth.height, depth.width) != (color.height, color.width):
+            return (f"depth {depth.width}x{depth.height} is not registered to colour {color.width}x{color.height} "
+                    "(use the driver's aligned / registered depth)")
+        if pred is not None and (pred.height, pred.width) != (color.height, color.width):
+            return f"prediction {pred.width}x{pred.height} does not match colour {color.width}x{color.height}"
+        err = rigid_error(T)
+        return f"camera pose is not rigid: {err}" if err else None
+
+    def _drop(self, color: Image, reason: str) -> None:
+        self.sync.dropped[reason] += 1
+        self._ack_dropped(color, reason)
+
+    def _ack_dropped(self, color: Image, reason: str) -> None:
+        """Acknowledge a dropped frame, so that a lockstep player does not wait for it."""
+        self.ack_pub.publish(FrameAck(header=color.header, frame_index=self.frame_index,
+                                      node_name=self.get_fully_qualified_name(), dropped=True, reason=reason))
+
+    def _report(self) -> None:
+        new = {r: n - self.dropped_reported.get(r, 0) for r, n in self.sync.dropped.items()
+               if n > self.dropped_reported.get(r, 0)}
+        if new:
+            self.get_logger().warning(f"{self.published} frames published; dropped since last report: "
+                                      + ", ".join(f"{n} ({r})" for r, n in sorted(new.items())))
+            self.dropped_reported = dict(self.sync.dropped)
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(PoseIntakeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,104 @@
+"""pose_intake over DDS: player -> pose_intake -> recorder in lockstep. Every good frame becomes one
+RGBDFrame with the pose from tf; malformed frames are dropped with a reason and acknowledged so
+that the lockstep player goes on."""
+from __future__ import annotations
+
+import numpy as np
+import yaml
+
+from bag_fixtures import random_frames
+from clseg_core.bag_io import FrameBagWriter, image_msg, read_frames, typestore
+from clseg_core.bag_tools import info
+from clseg_core.geometry import pose_to_matrix
+from ros_helpers import ROOT, launched
+
+
+def graph(tmp_path, bag, out):
+    nodes = [
+        {"name": "recorder", "executable": "recorder", "required": False,
+         "parameters": {"output": str(out), "topics": ["/frames"], "ack_topic": "/frames", "discovery_period": 0.2}},
+        {"name": "pose_intake", "executable": "pose_intake", "params": [str(ROOT / "params" / "pose_intake.yaml")],
+         "parameters": {"with_prediction": False, "report_period": 0.5},
+         "remappings": {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
+                        "color/camera_info": "/camera/color/camera_info"}},
+        {"name": "player", "executable": "player",
+         "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["recorder"],
+                        "lockstep_timeout": 10.0, "start_delay": 3.0}},
+    ]
+    path = tmp_path / "intake_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": "intake", "use_sim_time": True, "nodes": nodes}}))
+    return path
+
+
+def run_graph(tmp_path, bag):
+    out = tmp_path / "frames_out"
+    with launched(graph(tmp_path, bag, out)) as g:
+        code = g.proc.wait(timeout=300)
+        g._reader.join(timeout=5)
+    assert code == 0, g.output
+    return out, g.output
+
+
+def recorded_frames(out):
+    ts = typestore()
+    from clseg_core.bag_io import open_reader
+    r = open_reader(out)
+    try:
+        return [ts.deserialize_cdr(raw, c.msgtype) for c, _t, raw in r.messages()]
+    finally:
+        r.close()
+
+
+def test_every_frame_is_bundled_with_its_pose(tmp_path):
+    src = list(random_frames(15))
+    bag = tmp_path / "src"
+    with FrameBagWriter(bag) as w:
+        for f in src:
+            w.write_frame(f)
+    out, log = run_graph(tmp_path, bag)
+    frames = recorded_frames(out)
+    assert len(frames) == 15, log
+    assert "0 ack timeouts" in log
+    for i, (m, f) in enumerate(zip(frames, src)):
+        assert m.frame_index == i and m.is_keyframe
+        assert m.header.stamp.sec * 10**9 + m.header.stamp.nanosec == f.stamp_ns
+        p, q = m.camera_to_map.position, m.camera_to_map.orientation
+        T = pose_to_matrix(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
+        np.testing.assert_allclose(T, f.T_map_camera, atol=1e-9)
+        assert (m.color.width, m.color.height, m.depth.encoding) == (64, 48, "16UC1")
+
+
+def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):
+    bag = tmp_path / "src"
+    src = list(random_frames(8))
+    with FrameBagWriter(bag) as w:
+        for f in src:
+            w.write_frame(f)
+    # Re-write two frames' depth into a broken copy: wrong size (frame 2) and wrong encoding (frame 5).
+    from clseg_core.bag_io import open_reader
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    broken = tmp_path / "broken"
+    ts = typestore()
+    r = open_reader(bag)
+    w = Writer(broken, version=9, storage_plugin=StoragePlugin.MCAP)
+    w.open()
+    conns = {}
+    depth_i = 0
+    for c, t, raw in r.messages():
+        if c.topic not in conns:
+            conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts, offered_qos_profiles=c.ext.offered_qos_profiles)
+        if c.topic == "/camera/depth/image_raw":
+            if depth_i == 2:
+                raw = ts.serialize_cdr(image_msg(np.zeros((24, 32), np.uint16), "16UC1", t), c.msgtype)
+            elif depth_i == 5:
+                raw = ts.serialize_cdr(image_msg(np.zeros((48, 64), np.uint8), "mono8", t), c.msgtype)
+            depth_i += 1
+        w.write(conns[c.topic], t, raw)
+    w.close()
+    r.close()
+    out, log = run_graph(tmp_path, broken)
+    frames = recorded_frames(out)
+    assert [m.frame_index for m in frames] == list(range(6)), log
+    assert "is not registered to colour 64x48" in log
+    assert "depth encoding 'mono8' is not REP 118" in log
+    assert "0 ack timeouts" in log  # dropped frames were acknowledged, the player never waited
