@@ -5,6 +5,7 @@
     loop: false
     start_offset: 0.0
     start_delay: 1.0
+    end_delay: 0.5
     publish_clock: true
     lockstep: false
     lockstep_topic: /camera/color/image_raw

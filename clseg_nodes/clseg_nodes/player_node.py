@@ -24,6 +24,8 @@ Parameters
   start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
   wait_for_subscribers (bool, false)           before playing, wait until every played topic has a
                                                subscriber (up to 60 s), so a recorder misses nothing.
+  end_delay (double, 0.5)                      seconds to wait after the last message (all reliable
+                                               messages acknowledged first) before exiting.
   publish_clock (bool, true)                   publish /clock.
   lockstep (bool, false)                       wait for acknowledgements, see above.
   lockstep_topic (string, /camera/color/image_raw)   the topic whose messages are frames.
@@ -38,6 +40,7 @@ import time
 from pathlib import Path
 
 import rclpy
+from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
@@ -77,6 +80,8 @@ class PlayerNode(Node):
         self.start_delay = declare(self, "start_delay", 1.0, "Seconds to wait before playing", float_range=(0.0, 600.0))
         self.wait_for_subscribers = declare(self, "wait_for_subscribers", False,
                                             "Wait until every played topic has a subscriber")
+        self.end_delay = declare(self, "end_delay", 0.5, "Seconds to wait after the last message before exiting",
+                                 float_range=(0.0, 600.0))
         self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
         self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
         self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
@@ -155,6 +160,14 @@ class PlayerNode(Node):
             time.sleep(0.05)
         self.get_logger().warning(f"no subscriber after {timeout:.0f} s on {waiting}; playing anyway")
 
+    def _drain(self) -> None:
+        """Before exiting (which stops a launched graph), let every reliable subscriber get and
+        process the last messages."""
+        for pub in {id(p): p for p in self.publishers_by_conn.values()}.values():
+            if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
+                pub.wait_for_all_acked(Duration(seconds=5))
+        time.sleep(self.end_delay)
+
     def _play_guarded(self) -> None:
         try:
             if self.wait_for_subscribers:
@@ -164,6 +177,7 @@ class PlayerNode(Node):
                 self._play_once()
                 if not self.loop or not rclpy.ok():
                     break
+            self._drain()
             self.finished.set_result(self.stats)
         except Exception as exc:  # noqa: BLE001 - handed to run(), which logs it and exits 1
             self.finished.set_exception(exc)
