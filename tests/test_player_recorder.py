@@ -136,3 +136,13 @@ def test_player_names_missing_topics(tmp_path):
         code = g.proc.wait(timeout=60)
         g._reader.join(timeout=5)
     assert code == 1 and "has no topics ['/nope']" in g.output
+
+
+def test_synthetic_scene_round_trip(tmp_path):
+    from clseg_core.sample import SceneSpec, synth_scenes
+    bag = cv.write_scenes(tmp_path / "synth", synth_scenes([SceneSpec("target_dark", 7, 30, 1)], 160, 120),
+                          log=lambda m: None)
+    out, _ = play_and_record(tmp_path, bag, lockstep=True, rate=0.0)
+    diff = compare(bag, out)
+    assert diff.identical, diff.summary()
+    assert diff.topics["/ground_truth/labels"].copy == 30

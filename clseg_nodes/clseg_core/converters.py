@@ -401,8 +401,9 @@ def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats 
 @dataclass
 class Scene:
     name: str
-    frames: Callable[[], Iterator[SensorFrame]]  # called twice: once to count, once to write
+    frames: Callable[[], Iterator[SensorFrame]]  # called twice (count, write) unless count is given
     task_id: int
+    count: int | None = None  # frames the scene yields, when known up front
 
 
 def write_scenes(out: Path, scenes: list[Scene], train_fraction: float = 0.8, storage: str = "mcap",
@@ -413,7 +414,7 @@ def write_scenes(out: Path, scenes: list[Scene], train_fraction: float = 0.8, st
     with FrameBagWriter(out, storage=storage, color_format=color_format) as writer:
         offset = 0
         for scene in scenes:
-            n = sum(1 for _ in scene.frames())
+            n = scene.count if scene.count is not None else sum(1 for _ in scene.frames())
             if n == 0:
                 raise ConversionError(f"scene {scene.name}: no usable frames")
             n_train = int(round(n * train_fraction))
