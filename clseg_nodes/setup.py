@@ -9,6 +9,7 @@ NODES = {
     "player": "clseg_nodes.player_node:main",
     "recorder": "clseg_nodes.recorder_node:main",
     "pose_intake": "clseg_nodes.pose_intake_node:main",
+    "segmentation": "clseg_nodes.segmentation_node:main",
 }
 
 setup(

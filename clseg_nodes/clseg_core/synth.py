@@ -113,7 +113,9 @@ class SynthStyle:
     Depth: ``depth_noise_scale`` multiplies the Kinect noise model, ``depth_dropout`` is the
         fraction of random dropouts.
     furniture: (item, expected count) pairs; a fractional part is the chance of one more. Items:
-        door, window, bed, nightstand, sofa, coffee_table, dining_table, desk, bookshelf, cabinet,
+        door, window, bed, nightstand, sofa, coffee_table, dining_table (free-standing with chairs,
+        or against a wall when the room is too small), chair (a lone chair against a wall), desk,
+        bookshelf, cabinet,
         dresser, floor_lamp, kitchen (base cabinets + counter + sink + wall cabinets),
         refrigerator, television, picture, whiteboard, shelves, box, floormat, plant.
     curtain_prob, blinds_prob: chance that a window gets curtains / blinds.
@@ -158,7 +160,7 @@ def _tex(kind: str, scale: float, contrast: float, color2: RGB | None = None, ro
 
 _CORE_FURNITURE: tuple[tuple[str, float], ...] = (
     ("door", 1.0), ("window", 1.6), ("bed", 1.0), ("nightstand", 1.3), ("sofa", 1.0),
-    ("coffee_table", 0.6), ("dining_table", 0.8), ("desk", 1.0), ("bookshelf", 1.4),
+    ("coffee_table", 0.6), ("dining_table", 0.9), ("chair", 0.6), ("desk", 1.0), ("bookshelf", 1.4),
     ("cabinet", 1.3), ("dresser", 0.6), ("floor_lamp", 1.0), ("kitchen", 0.5),
     ("refrigerator", 0.4), ("television", 0.7), ("picture", 2.5), ("whiteboard", 0.3),
     ("shelves", 0.6), ("box", 1.5), ("floormat", 0.8), ("plant", 0.6),
@@ -1024,6 +1026,23 @@ class _RoomBuilder:
             self.books_stack(g, 0.6 + tw * 0.3, 0.6 + td * 0.3, hi[2])
         return g
 
+    def b_wall_table_set(self) -> _Obj:
+        """A small table against a wall with one or two chairs facing it."""
+        w, d = self.u(0.7, 1.2), self.u(0.55, 0.8)
+        table = self.b_table(w, d, self.u(0.72, 0.76), "table")
+        lo, hi = table.mesh_bounds()
+        tw, td = hi[0] - lo[0], hi[1] - lo[1]
+        g = _Obj("table_set", L_TABLE)
+        g.merge(table, 0.0, (tw / 2, td / 2))
+        n = 2 if tw > 1.0 and self.rng.random() < 0.6 else 1
+        fm = self.hard()
+        for i in range(n):
+            ch = self.b_chair(None, fm)
+            g.merge(ch, math.pi + self.u(-0.3, 0.3), (tw * (i + 0.5) / n + self.u(-0.05, 0.05), td + self.u(0.0, 0.15)))
+        if self.rng.random() < 0.4:
+            self.books_stack(g, tw * 0.2, td * 0.3, hi[2])
+        return g
+
     def b_desk_set(self) -> _Obj:
         s = self.shape()
         w, d, h = self.u(1.0, 1.6), self.u(0.55, 0.75), self.u(0.72, 0.76)
@@ -1420,6 +1439,13 @@ class _RoomBuilder:
                 self.coffee_table_for(sofa)
         for _ in range(self.n_of("desk")):
             self.place_on_wall(self.b_desk_set(), gap=0.02)
+        for _ in range(self.n_of("dining_table")):
+            if self.place_free(self.b_dining_set(), margin=0.15) is None:
+                self.place_on_wall(self.b_wall_table_set(), gap=0.02)
+        for _ in range(self.n_of("chair")):
+            ch = _Obj("chair", L_CHAIR)
+            ch.merge(self.b_chair(), self.u(-0.35, 0.35))
+            self.place_on_wall(ch, gap=0.05)
         for _ in range(self.n_of("bookshelf")):
             self.place_on_wall(self.b_bookshelf(), gap=0.01)
         for _ in range(self.n_of("cabinet")):
@@ -1432,8 +1458,6 @@ class _RoomBuilder:
             self.place_on_wall(self.b_plant(), gap=0.05)
         for _ in range(self.n_of("box")):
             self.place_on_wall(self.b_box_stack(), gap=0.02)
-        for _ in range(self.n_of("dining_table")):
-            self.place_free(self.b_dining_set(), margin=0.15)
         # wall-mounted items (may hang above low furniture)
         for _ in range(self.n_of("television")):
             self.place_on_wall(self.b_wall_tv(), gap=0.0, on_wall=True)
@@ -1508,9 +1532,7 @@ class _RoomBuilder:
         return self.D - ob.hi[1], self.D - ob.lo[1]
 
     def finish(self, style_name: str, seed: int) -> Room:
-        parts = [self.shell] if self.shell.verts else []
         V, T, Lb, M = [], [], [], []
-        n = 0
         sv = np.concatenate(self.shell.verts)
         offs = np.cumsum([0] + [len(v) for v in self.shell.verts[:-1]])
         V.append(sv)
@@ -1518,7 +1540,6 @@ class _RoomBuilder:
         Lb.append(np.concatenate(self.shell.tri_label))
         M.append(np.concatenate(self.shell.tri_mat))
         n = len(sv)
-        del parts
         for ob in self.objects:
             V.append(ob.verts)
             T.append(ob.tris + n)
@@ -1683,7 +1704,7 @@ def _make_fbm_tile() -> np.ndarray:
     return np.round(255 * np.clip(1.6 * (f - 0.5) + 0.5, 0, 1)).astype(np.uint8).ravel()
 
 
-_FBM_TILE = _make_fbm_tile()
+_FBM: list[np.ndarray] = []          # the tile, made on first use
 _FBM_LUT = (np.arange(256, dtype=np.float32) / 255.0)
 
 
@@ -1695,7 +1716,9 @@ def _fbm(u: np.ndarray, v: np.ndarray) -> np.ndarray:
     iv &= 1023
     iv <<= 10
     iv |= iu
-    return _FBM_LUT.take(_FBM_TILE.take(iv))
+    if not _FBM:
+        _FBM.append(_make_fbm_tile())
+    return _FBM_LUT.take(_FBM[0].take(iv))
 
 
 def _albedo(A: np.ndarray, p: np.ndarray) -> np.ndarray:
@@ -1839,12 +1862,11 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
         vis_rep[sel[occ]] = 1.0 - style.shadows
         pl *= vis_rep[view["rep_of"][hi]]
     shade += pl
-    rad = alb
-    rad *= shade[:, None]
     em = A[:, _P_EMIT]
     emm = np.flatnonzero(em > 0)
-    if len(emm):
-        rad[emm] = alb[emm] * (em[emm] / shade[emm])[:, None]   # emitters: no shading
+    shade[emm] = em[emm]                  # emitters (window views, lamp shades, screens): no shading
+    rad = alb
+    rad *= shade[:, None]
     rad *= np.asarray(style.light_tint, dtype=np.float32) * np.float32(style.exposure)
     if full:
         img = rad.reshape(H, W, 3)
@@ -1885,7 +1907,7 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     holes = edge & (u1 < 0.85)
     holes |= u2 < np.clip((0.2 - cosv) * (1 / 0.12), 0.0, 1.0)  # grazing angles (> ~80 deg)
     rate = style.depth_dropout
-    seeds = (u1 > 1.0 - rate / 10.0).astype(np.uint8)          # small blobs ...
+    seeds = (u1 > 1.0 - rate / 20.0).astype(np.uint8)          # small blobs ...
     holes |= cv2.dilate(seeds, np.ones((3, 3), np.uint8)).astype(bool)
     holes |= (u2 > 1.0 - rate * 0.2) & ~edge                   # ... and single pixels
     sigma = (0.0012 + 0.0019 * (zc - 0.4) ** 2) * np.float32(style.depth_noise_scale)
@@ -1959,7 +1981,9 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
     at least 0.5 m (horizontally, and by construction vertically) from every surface.
     Returns ``n_frames`` 4 x 4 float64 T_map_camera (optical frame: z forward, x right, y down).
     """
-    rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, 0x7A3EC7])
+    # separate streams, so that a shorter trajectory is a prefix of a longer one
+    ss = np.random.SeedSequence([int(seed) & 0xFFFFFFFF, 0x7A3EC7])
+    rng, rng_h, rng_look, rng_jit = (np.random.default_rng(s) for s in ss.spawn(4))
     clr, gx, gy = _room_clearance(room)
     W, D, H = room.size
     dt = 1.0 / float(fps)
@@ -1970,7 +1994,7 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
         ok = (clr >= plan_c).astype(np.uint8)
         if not ok.any():
             raise RuntimeError("room has no free space for a camera")
-    ncomp, lab, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=8)
+    _, lab, stats, _ = cv2.connectedComponentsWithStats(ok, connectivity=8)
     big = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
     cells = np.argwhere(lab == big)
     cell_xy = (cells[:, ::-1].astype(np.float64) + 0.5) * _CLEAR_RES
@@ -2001,9 +2025,9 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
     history = [p.copy()]
     wp = pick_waypoint(p, history)
     tau = 0.9
+    band = 0.15
     alpha = 1.0 - math.exp(-dt / tau)
-    ph = rng.uniform(0, 2 * np.pi, size=8)
-    v = np.zeros(2)
+    ph = rng_h.uniform(0, 2 * np.pi, size=8)
     dirv = wp - p
     v = 0.4 * dirv / (np.linalg.norm(dirv) + 1e-9)
     t_wp = 0.0
@@ -2026,6 +2050,15 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
         sp = float(np.linalg.norm(v))
         if sp < 0.3:  # keep walking pace through turns
             v = v * (0.3 / (sp + 1e-9)) if sp > 1e-6 else vd
+        c = _sample(clr, p[0], p[1])
+        if c < hard_c + band:   # soft: fade out the velocity towards obstacles inside a band
+            g = np.array([_sample(gx, p[0], p[1]), _sample(gy, p[0], p[1])])
+            gn = float(np.linalg.norm(g))
+            if gn > 1e-9:
+                g /= gn
+                vn = float(v @ g)
+                if vn < 0:
+                    v = v - g * vn * min(1.0, (hard_c + band - c) / band)
         q = p + v * dt
         if _sample(clr, q[0], q[1]) < hard_c:
             g = np.array([_sample(gx, q[0], q[1]), _sample(gy, q[0], q[1])])
@@ -2044,47 +2077,53 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
 
     # --- heights -----------------------------------------------------------------------------------
     ts = np.arange(n_frames) * dt
-    h0 = rng.uniform(1.33, 1.55)
-    zc = (h0 + 0.07 * np.sin(2 * np.pi * ts / 7.1 + ph[2]) + 0.012 * np.sin(2 * np.pi * 1.8 * ts + ph[3]))
+    h0 = rng_h.uniform(1.33, 1.55)
+    zc = (h0 + 0.07 * np.sin(2 * np.pi * ts / 7.1 + ph[2]) + 0.008 * np.sin(2 * np.pi * 1.8 * ts + ph[3]))
     zc = np.clip(zc, _CAM_Z[0] + 0.02, min(_CAM_Z[1] - 0.02, H - _CLEARANCE - 0.08))
 
     # --- orientation: look-at targets with second-order yaw / pitch following ---------------------
-    tp, tw = _look_targets(room, rng)
+    tp, tw = _look_targets(room, rng_look)
 
-    def choose_target(pos: np.ndarray, yaw: float, prev: int) -> int:
+    def choose_target(pos: np.ndarray, yaw: float, prev: int, recent: np.ndarray) -> int:
+        """Weighted by interest, distance (not too close), a mild preference for small turns and
+        novelty: directions away from where the camera looked during the last seconds."""
         rel = tp[:, :2] - pos[None, :]
         dist = np.linalg.norm(rel, axis=1)
-        ang = np.arctan2(rel[:, 1], rel[:, 0]) - yaw
-        ang = (ang + np.pi) % (2 * np.pi) - np.pi
-        w = tw * (dist > 1.0) * (dist < 7.0) * (0.35 + np.cos(ang / 2) ** 2)
+        heading = np.arctan2(rel[:, 1], rel[:, 0])
+        ang = (heading - yaw + np.pi) % (2 * np.pi) - np.pi
+        novelty = 0.5 * (1.0 - (np.cos(heading) * recent[0] + np.sin(heading) * recent[1]))
+        w = (tw * (dist > 0.9) * (dist < 7.0) * np.clip(dist / 2.0, 0.3, 1.0)
+             * (0.7 + 0.3 * np.cos(ang / 2) ** 2) * (0.15 + novelty))
         if 0 <= prev < len(w):
             w[prev] = 0.0
         if w.sum() <= 0:
             w = tw.copy()
-        return int(rng.choice(len(w), p=w / w.sum()))
+        return int(rng_look.choice(len(w), p=w / w.sum()))
 
     p3 = np.array([xy[0, 0], xy[0, 1], zc[0]])
-    yaw = rng.uniform(-np.pi, np.pi)
-    cur = choose_target(p3[:2], yaw, -1)
+    yaw = rng_look.uniform(-np.pi, np.pi)
+    cur = choose_target(p3[:2], yaw, -1, np.zeros(2))
     rel = tp[cur] - p3
     yaw = math.atan2(rel[1], rel[0])
     pitch = 0.0
     yaw_rate = pitch_rate = 0.0
-    omega = 2.6
-    max_rate = math.radians(70.0)
-    dwell = rng.uniform(1.5, 3.5)
+    omega = 2.3
+    max_rate = math.radians(55.0)
+    dwell = rng_look.uniform(1.5, 3.5)
     tsw = 0.0
-    slide = rng.normal(0, 0.4, size=3)
+    slide = rng_look.normal(0, 0.4, size=3)
     yaws = np.zeros(n_frames)
     pitches = np.zeros(n_frames)
     for i in range(n_frames):
         p3 = np.array([xy[i, 0], xy[i, 1], zc[i]])
         tsw += dt
         if tsw > dwell:
-            cur = choose_target(p3[:2], yaw, cur)
+            k0 = max(0, i - int(4.0 * fps))
+            recent = np.array([np.cos(yaws[k0:i]).mean(), np.sin(yaws[k0:i]).mean()]) if i > k0 else np.zeros(2)
+            cur = choose_target(p3[:2], yaw, cur, recent)
             tsw = 0.0
-            dwell = rng.uniform(1.5, 3.5)
-            slide = rng.normal(0, 0.4, size=3)
+            dwell = rng_look.uniform(1.5, 3.5)
+            slide = rng_look.normal(0, 0.4, size=3)
             slide[2] *= 0.3
         tgt = tp[cur] + slide * (tsw / dwell - 0.5)   # slow sweep across the target
         rel = tgt - p3
@@ -2104,14 +2143,14 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
     def jitter(amp: float, freqs: Sequence[float]) -> np.ndarray:
         out = np.zeros(n_frames)
         for f in freqs:
-            out += amp * np.sin(2 * np.pi * f * ts + rng.uniform(0, 2 * np.pi)) / len(freqs) ** 0.5
+            out += amp * np.sin(2 * np.pi * f * ts + rng_jit.uniform(0, 2 * np.pi)) / len(freqs) ** 0.5
         return out
 
     roll = np.radians(jitter(2.5, [0.13, 0.31, 0.7]) + jitter(0.3, [2.1, 3.7]))
     pitches = pitches + np.radians(jitter(1.5, [0.21, 0.47]) + jitter(0.3, [1.9, 3.3]))
     yaws = yaws + np.radians(jitter(0.3, [2.3, 4.1]))
     pos = np.column_stack([xy, zc])
-    pos[:, :2] += np.column_stack([jitter(0.006, [1.3, 2.9]), jitter(0.006, [1.7, 3.1])])
+    pos[:, :2] += np.column_stack([jitter(0.004, [1.1, 2.3]), jitter(0.004, [1.4, 2.7])])
 
     poses = []
     up = np.array([0.0, 0.0, 1.0])

@@ -24,6 +24,8 @@ Parameters
   start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
   wait_for_subscribers (bool, false)           before playing, wait until every played topic has a
                                                subscriber (up to 60 s), so a recorder misses nothing.
+  wait_for_topics (string[], [])               before playing, wait until these topics have a subscriber
+                                               (up to 60 s): the nodes that must see the first frame.
   end_delay (double, 0.5)                      seconds to wait after the last message (all reliable
                                                messages acknowledged first) before exiting.
   publish_clock (bool, true)                   publish /clock.
@@ -82,6 +84,8 @@ class PlayerNode(Node):
                                             "Wait until every played topic has a subscriber")
         self.end_delay = declare(self, "end_delay", 0.5, "Seconds to wait after the last message before exiting",
                                  float_range=(0.0, 600.0))
+        self.wait_for_topics = [t for t in declare(self, "wait_for_topics", [""], "Topics that need a subscriber "
+                                                   "before playing", read_only=True) if t]
         self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
         self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
         self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
@@ -151,7 +155,11 @@ class PlayerNode(Node):
                                       f"within {self.lockstep_timeout:.0f} s; going on")
 
     def _wait_for_subscribers(self, timeout: float) -> None:
-        pubs = {p.topic_name: p for p in self.publishers_by_conn.values()}
+        pubs = {p.topic_name: p for p in self.publishers_by_conn.values()
+                if self.wait_for_subscribers or p.topic_name in self.wait_for_topics}
+        unknown = sorted(set(self.wait_for_topics) - set(pubs))
+        if unknown:
+            raise BagError(f"wait_for_topics {unknown} are not played from {self.bag}")
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and rclpy.ok():
             waiting = sorted(t for t, p in pubs.items() if p.get_subscription_count() == 0)
@@ -170,7 +178,7 @@ class PlayerNode(Node):
 
     def _play_guarded(self) -> None:
         try:
-            if self.wait_for_subscribers:
+            if self.wait_for_subscribers or self.wait_for_topics:
                 self._wait_for_subscribers(60.0)
             time.sleep(self.start_delay)
             while True:

@@ -1,0 +1,727 @@
+"""Voxel semantic map: an Open3D VoxelBlockGrid TSDF plus per-voxel class probabilities (thesis 4.4).
+
+Kimera-Semantics style fusion without ROS. Geometry is Open3D's tensor ``VoxelBlockGrid`` (TSDF
+integration, ray casting, marching cubes). Classes live next to it:
+
+* every voxel of the grid carries an int32 attribute ``slot`` (0 = no label yet, else row + 1 of
+  the class table). Because ``slot`` is a grid attribute, the hash map moves it with its block when
+  it rehashes, so a buffer-index move (BRIEF trap 3) can never scramble classes;
+* the class table is a compact torch array ``(labelled voxels, NUM_CLASSES)`` of normalised
+  log-probabilities, plus a cache of each row's top-3 class ids and probabilities (refreshed for
+  the rows an integration touched) so that a ray cast only gathers 3 ids + 3 probabilities a pixel.
+  Only voxels near observed surfaces get a row, which keeps memory ~10x below a dense 41-float
+  array per allocated voxel.
+
+Class 0 ("unlabeled") is not a class of the distribution: its log-probability is -inf, pixels with
+label 0 bring no class evidence, and ray-cast pixels without a hit or without a labelled voxel get
+label 0 and probability 0 (the thesis wrote 1/40 uniform there; a consumer can do that).
+
+Measurement models (per observation, in log space; the constant shared by all classes cancels in
+the normalisation, so each observation is a scatter-add on one or k entries):
+
+* ``kimera``: one-hot label with probability ``p_meas`` (0.8), the rest spread uniformly over the 39
+  other classes -- Kimera-Semantics' likelihood matrix;
+* ``confidence``: the network's top-k softmax probabilities tempered by ``confidence_weight`` w,
+  ``log p = w * log(prob)``; classes not in the top-k share the remaining mass uniformly.
+  With k = 1 and prob = p_meas it is exactly the kimera update.
+
+Voxel association: a back-projected pixel at map point p with unit ray direction d updates the
+voxels nearest to ``p + j * voxel_size * d`` for j in ``-label_band..label_band`` (grid points are
+where Open3D stores TSDF samples: voxel (i, j, k) sits at ``(i, j, k) * voxel_size``). Updating only
+the surface voxel left 10-14 % of ray-cast hits unlabelled (BRIEF), +-1 voxel fixes most of it.
+
+Ray-cast label lookup: nearest *labelled* voxel among the 8 grid points around the hit (the one
+with the largest trilinear weight that has a label). Not a trilinear blend of distributions: that
+would mix the classes of two objects at every boundary, and the nearest-voxel rule is what Kimera
+reads back; it also lets the lookup use the cached top-3 instead of 41 floats per neighbour.
+
+Voxel order in exported arrays: per block ``[z, y, x]`` (C order), i.e. voxel ``x + R*y + R*R*z``
+(R = block_resolution), the order of Open3D's buffers and of its ray-cast ``index`` output.
+
+Not thread-safe: call integrate / raycast / apply_blocks from one thread.
+"""
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import open3d as o3d
+import open3d.core as o3c
+import torch
+
+from clseg_core.frames import SensorFrame
+from clseg_core.geometry import rigid_error
+from clseg_core.nyu40 import NUM_CLASSES, PALETTE
+
+# Z_obj of thesis eq. 4.4 (r_sub = d_voxel * f_x / Z_obj): the farthest depth at which
+# neighbouring sampled pixels must still land at most one voxel apart. The thesis quotes 5 m and
+# "5 at 5 cm"; that needs ~5.8 m at f_x = 577 (0.05 * 577 / 5 = 5.77), so we use 6 m:
+# round(0.05 * 585 / 6) = round(4.9) = 5 for the Kinect at 640x480, 2 at 320x240 (f_x = 292.5).
+Z_OBJ_M = 6.0
+
+TOP_K = 3
+MEASUREMENT_MODELS = ("kimera", "confidence")
+_NUM_REAL = NUM_CLASSES - 1          # classes 1..40
+_PROB_EPS = 1e-6
+
+
+class FrameRejected(ValueError):
+    """The frame was not integrated; the map is unchanged.
+
+    kind: a short code a caller can act on: ``depth``, ``size``, ``intrinsics``, ``pose``,
+    ``pose_jump``; reason: the human-readable explanation.
+    """
+
+    def __init__(self, reason: str, kind: str = "invalid") -> None:
+        super().__init__(reason)
+        self.reason = reason
+        self.kind = kind
+
+
+@dataclass
+class IntegrationStats:
+    """What one integrate() call did; times in milliseconds."""
+
+    version: int
+    r_sub: int
+    label_points: int = 0        # back-projected pixels that carried a class
+    voxel_updates: int = 0       # (point, voxel) class updates applied
+    new_blocks: int = 0
+    new_label_voxels: int = 0
+    geometry_ms: float = 0.0
+    class_ms: float = 0.0
+    total_ms: float = 0.0
+
+
+@dataclass
+class RaycastResult:
+    """Per-pixel ray-cast of the map. labels/top_k_ids are 0 and probabilities 0 where no label."""
+
+    labels: np.ndarray           # H x W uint8, argmax class
+    confidence: np.ndarray       # H x W float32, probability of that class
+    top_k_ids: np.ndarray        # k x H x W uint8
+    top_k_probs: np.ndarray      # k x H x W float32
+    depth: np.ndarray            # H x W float32 metres, 0 = no hit
+    hit_mask: np.ndarray         # H x W bool, the ray hit a surface
+    raycast_ms: float = 0.0      # Open3D ray_cast
+    lookup_ms: float = 0.0       # class lookup
+
+
+@dataclass
+class MapStats:
+    """Size of the map. 'voxels' are all voxels of allocated blocks; bytes are in use (not capacity)."""
+
+    blocks: int
+    voxels: int
+    labeled_voxels: int
+    block_capacity: int
+    geometry_bytes: int          # tsdf + weight + slot (+ colour) of the allocated blocks
+    label_bytes: int             # class table rows in use (log-probs + top-3 cache)
+    reserved_bytes: int          # what is actually allocated (capacities of grid and table)
+    total_bytes: int = 0
+    bytes_per_voxel: float = 0.0
+    bytes_per_labeled_voxel: int = 0
+    geometry_bytes_per_voxel: int = 0
+    extra: dict = field(default_factory=dict)
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    Ti = np.eye(4)
+    R = T[:3, :3]
+    Ti[:3, :3] = R.T
+    Ti[:3, 3] = -R.T @ T[:3, 3]
+    return Ti
+
+
+def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
+    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
+
+
+class SemanticMap:
+    """TSDF + per-voxel class distribution map with Bayesian label fusion and ray-cast pseudo labels."""
+
+    def __init__(self, voxel_size: float = 0.05, block_resolution: int = 16, block_count: int = 2000,
+                 truncation: float = 4.0, depth_min: float = 0.1, depth_max: float = 5.0,
+                 r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
+                 p_meas: float = 0.8, confidence_weight: float = 1.0, label_band: int = 1,
+                 weight_threshold: float = 1.0, integrate_color: bool = False,
+                 max_translation: float = 0.5, max_rotation_deg: float = 30.0,
+                 range_map_down_factor: int = 8, label_capacity: int = 65536) -> None:
+        """voxel_size: metres. block_resolution: voxels per block edge (16 avoids BRIEF trap 2 by itself;
+        other values are safe too because the ray-cast fragment buffer is grown up front).
+        block_count: initial hash-map capacity in blocks; grows (rehash) when exceeded.
+        truncation: TSDF truncation in voxels. r_sub: pixel subsampling of the class update, None =
+        eq. 4.4 with Z_OBJ_M. th_net: minimum network confidence for a pixel's class to be fused.
+        label_band: voxels updated on each side of the surface along the ray.
+        weight_threshold: minimum TSDF weight (observations) of a ray-cast hit.
+        max_translation / max_rotation_deg: pose-jump limits between consecutive accepted frames.
+        range_map_down_factor: Open3D ray_cast's range-map subsampling. label_capacity: initial rows
+        of the class table (grows by doubling).
+        """
+        if measurement_model not in MEASUREMENT_MODELS:
+            raise ValueError(f"measurement_model must be one of {MEASUREMENT_MODELS}, got {measurement_model!r}")
+        if not 1.0 / _NUM_REAL < p_meas < 1.0:
+            raise ValueError(f"p_meas must be in (1/{_NUM_REAL}, 1), got {p_meas}")
+        if r_sub is not None and int(r_sub) < 1:
+            raise ValueError(f"r_sub must be >= 1 or None, got {r_sub}")
+        if voxel_size <= 0 or block_resolution < 1 or truncation <= 0 or label_band < 0:
+            raise ValueError("voxel_size, block_resolution and truncation must be positive, label_band >= 0")
+        self.params = dict(
+            voxel_size=float(voxel_size), block_resolution=int(block_resolution), block_count=int(block_count),
+            truncation=float(truncation), depth_min=float(depth_min), depth_max=float(depth_max),
+            r_sub=None if r_sub is None else int(r_sub), th_net=float(th_net),
+            measurement_model=measurement_model, p_meas=float(p_meas),
+            confidence_weight=float(confidence_weight), label_band=int(label_band),
+            weight_threshold=float(weight_threshold), integrate_color=bool(integrate_color),
+            max_translation=float(max_translation), max_rotation_deg=float(max_rotation_deg),
+            range_map_down_factor=int(range_map_down_factor), label_capacity=int(label_capacity))
+        for k, v in self.params.items():
+            if k != "block_count":            # block_count is the live count (property)
+                setattr(self, k, v)
+        self.num_classes = NUM_CLASSES
+        self._R3 = self.block_resolution ** 3
+        self._kimera_delta = math.log(self.p_meas) - math.log((1.0 - self.p_meas) / (_NUM_REAL - 1))
+        self._ray_cache: dict = {}
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+
+    def reset(self) -> None:
+        """Empty the map (geometry, classes, version, pose reference)."""
+        names, dtypes, channels = ["tsdf", "weight", "slot"], [o3c.float32, o3c.float32, o3c.int32], [[1], [1], [1]]
+        if self.integrate_color:
+            names.append("color"), dtypes.append(o3c.float32), channels.append([3])
+        self._attr_names = names
+        self._vbg = o3d.t.geometry.VoxelBlockGrid(names, dtypes, channels, self.voxel_size,
+                                                  self.block_resolution, max(16, self.params["block_count"]))
+        self._hm = self._vbg.hashmap()
+        cap = self._hm.capacity()
+        self._block_version = np.zeros(cap, np.int64)   # last map version that touched each buffer slot
+        self._frag_capacity = 0                          # ray-cast range fragments reserved (trap 2)
+        self._logp = torch.empty((self.label_capacity, NUM_CLASSES), dtype=torch.float32)
+        self._top_ids = torch.zeros((self.label_capacity, TOP_K), dtype=torch.uint8)
+        self._top_probs = torch.zeros((self.label_capacity, TOP_K), dtype=torch.float32)
+        self._dirty = torch.zeros(self.label_capacity, dtype=torch.bool)
+        self._n_slots = 0
+        self._version = 0
+        self._last_pose: np.ndarray | None = None
+        self._keys_cache: tuple[int, int, o3c.Tensor] | None = None
+
+    @property
+    def version(self) -> int:
+        """Number of frames integrated (after apply_blocks: the source map's version)."""
+        return self._version
+
+    @property
+    def last_pose(self) -> np.ndarray | None:
+        """T_map_camera of the last accepted frame (the pose-jump reference), None after reset/load."""
+        return None if self._last_pose is None else self._last_pose.copy()
+
+    def reset_pose_reference(self) -> None:
+        """Forget the previous pose, e.g. after a relocalisation, so the next frame is not a 'pose jump'."""
+        self._last_pose = None
+
+    @property
+    def block_count(self) -> int:
+        return int(self._hm.size())
+
+    @property
+    def voxel_count(self) -> int:
+        return self.block_count * self._R3
+
+    @property
+    def labeled_voxel_count(self) -> int:
+        return self._n_slots
+
+    def stats(self) -> MapStats:
+        """Voxel / block counts and memory in bytes (total and per voxel)."""
+        geo_pv = 4 + 4 + 4 + (12 if self.integrate_color else 0)
+        lab_pv = NUM_CLASSES * 4 + TOP_K * (1 + 4)
+        geo = self.voxel_count * geo_pv
+        lab = self._n_slots * lab_pv
+        reserved = self._hm.capacity() * (self._R3 * geo_pv + 12) + self._logp.shape[0] * (lab_pv + 1)
+        total = geo + lab
+        return MapStats(blocks=self.block_count, voxels=self.voxel_count, labeled_voxels=self._n_slots,
+                        block_capacity=int(self._hm.capacity()), geometry_bytes=geo, label_bytes=lab,
+                        reserved_bytes=int(reserved), total_bytes=total,
+                        bytes_per_voxel=total / max(1, self.voxel_count), bytes_per_labeled_voxel=lab_pv,
+                        geometry_bytes_per_voxel=geo_pv)
+
+    def r_sub_for(self, fx: float) -> int:
+        """The class-update pixel step for focal length fx (eq. 4.4 unless r_sub was given)."""
+        if self.r_sub is not None:
+            return self.r_sub
+        return max(1, int(round(self.voxel_size * fx / Z_OBJ_M)))
+
+    # ------------------------------------------------------------------ buffers
+
+    def _attr(self, name: str) -> np.ndarray:
+        # A fresh numpy view of the grid's buffer: never keep one across calls, a rehash frees it.
+        return self._vbg.attribute(name).numpy()
+
+    def _slot_flat(self) -> torch.Tensor:
+        return torch.from_numpy(self._attr("slot").reshape(-1))
+
+    def _ensure_block_capacity(self, n_incoming: int) -> None:
+        """Grow the hash map ourselves so neither our activate nor VBG.integrate's rehashes inside.
+
+        Open3D's activate reserves when size + len(keys) > capacity even if every key already exists,
+        and integrate activates again, hence the factor 2. Block versions are re-indexed here.
+        """
+        size, cap = self._hm.size(), self._hm.capacity()
+        need = size + 2 * n_incoming
+        if need <= cap:
+            return
+        new_cap = max(2 * cap, need)
+        old_buf = self._hm.active_buf_indices().to(o3c.int64)
+        old_keys = self._hm.key_tensor()[old_buf].numpy().copy()
+        old_ver = self._block_version[old_buf.numpy()]
+        self._hm.reserve(new_cap)
+        self._block_version = np.zeros(self._hm.capacity(), np.int64)
+        if len(old_keys):
+            buf, mask = self._hm.find(o3c.Tensor(old_keys))
+            assert mask.numpy().all(), "blocks lost in rehash"
+            self._block_version[buf.numpy().astype(np.int64)] = old_ver
+        self._keys_cache = None
+
+    def _activate(self, keys: o3c.Tensor) -> tuple[np.ndarray, int]:
+        """Activate block keys (capacity ensured first); initialise new blocks; return buffer indices."""
+        self._ensure_block_capacity(int(keys.shape[0]))
+        cap = self._hm.capacity()
+        buf, new = self._hm.activate(keys)
+        assert self._hm.capacity() == cap
+        new = new.numpy()
+        n_new = int(new.sum())
+        if n_new:
+            # Buffers are not guaranteed to be zero; tsdf 0 / weight 0 is Open3D's "unobserved".
+            nb = buf.numpy()[new].astype(np.int64)
+            for name in self._attr_names:
+                self._attr(name)[nb] = 0
+            self._keys_cache = None
+        buf, found = self._hm.find(keys)
+        return buf.numpy().astype(np.int64), n_new
+
+    def _ensure_label_capacity(self, n: int) -> None:
+        cap = self._logp.shape[0]
+        if n <= cap:
+            return
+        new_cap = max(2 * cap, n)
+        for name in ("_logp", "_top_ids", "_top_probs", "_dirty"):
+            old = getattr(self, name)
+            grown = torch.zeros((new_cap,) + tuple(old.shape[1:]), dtype=old.dtype)
+            grown[:cap] = old
+            setattr(self, name, grown)
+
+    def _slots_for(self, lin: torch.Tensor) -> tuple[torch.Tensor, int]:
+        """Class-table rows of linear voxel indices, creating rows (uniform prior) for new voxels."""
+        slot_flat = self._slot_flat()
+        s = slot_flat[lin]
+        new = s == 0
+        n_new = 0
+        if bool(new.any()):
+            new_lin = torch.unique(lin[new])
+            n_new = int(new_lin.numel())
+            first = self._n_slots
+            self._ensure_label_capacity(first + n_new)
+            slot_flat[new_lin] = torch.arange(first + 1, first + n_new + 1, dtype=torch.int32)
+            self._logp[first:first + n_new] = -math.log(_NUM_REAL)
+            self._logp[first:first + n_new, 0] = -math.inf
+            self._n_slots += n_new
+            s = slot_flat[lin]
+        return s.long() - 1, n_new
+
+    def _refresh_rows(self, rows: torch.Tensor) -> None:
+        """Normalise the given class-table rows and refresh their top-k cache."""
+        if rows.numel() == 0:
+            return
+        lp = self._logp[rows]
+        lp -= torch.logsumexp(lp, dim=1, keepdim=True)
+        self._logp[rows] = lp
+        vals, ids = lp.topk(TOP_K, dim=1)
+        self._top_ids[rows] = ids.to(torch.uint8)
+        self._top_probs[rows] = vals.exp()
+
+    def _active_keys(self) -> o3c.Tensor:
+        size = self._hm.size()
+        if self._keys_cache is None or self._keys_cache[0] != size or self._keys_cache[1] != self._hm.capacity():
+            buf = self._hm.active_buf_indices().to(o3c.int64)
+            self._keys_cache = (size, self._hm.capacity(), self._hm.key_tensor()[buf].contiguous())
+        return self._keys_cache[2]
+
+    def _ensure_fragments(self, n_blocks: int, width: int, height: int) -> None:
+        """Grow ray_cast's range-estimation fragment buffer before it could overflow (BRIEF trap 2).
+
+        Open3D 0.20 reallocates it to exactly the count it needed and then overflows on the next
+        call needing as many (seen as hangs / crashes). One projected block makes at most
+        ceil(w_down/16) * ceil(h_down/16) fragments; we reserve twice that bound for n_blocks with a
+        single ray_cast over copies of one block in front of the camera (one fragment each).
+        """
+        f = self.range_map_down_factor
+        per_block = math.ceil((width // f) / 16) * math.ceil((height // f) / 16)
+        need = n_blocks * per_block
+        if need < self._frag_capacity:
+            return
+        n = max(2 * need, 4096)
+        bs = self.voxel_size * self.block_resolution
+        kz = int(math.ceil(max(self.depth_min, 1.0) / bs)) + 1
+        keys = o3c.Tensor(np.tile(np.array([[0, 0, kz]], np.int32), (n, 1)))
+        K = o3c.Tensor(np.array([[width, 0, width / 2], [0, width, height / 2], [0, 0, 1.0]]))
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            self._vbg.ray_cast(keys, K, o3c.Tensor(np.eye(4)), width, height, ["depth"], 1.0,
+                               self.depth_min, max(self.depth_max, (kz + 2) * bs), self.weight_threshold,
+                               self.truncation, f)
+        self._frag_capacity = n
+
+    # ------------------------------------------------------------------ integration
+
+    def _validate(self, frame: SensorFrame, labels: np.ndarray | None, top_k_ids: np.ndarray | None,
+                  top_k_probs: np.ndarray | None) -> np.ndarray:
+        """Depth in metres (invalid = 0) of an acceptable frame, else FrameRejected. Touches nothing."""
+        depth = np.asarray(frame.depth)
+        if depth.ndim != 2:
+            raise FrameRejected(f"depth must be H x W, got shape {depth.shape}", "size")
+        h, w = depth.shape
+        color = np.asarray(frame.color)
+        if color.shape != (h, w, 3):
+            raise FrameRejected(f"color shape {color.shape} does not match depth {h}x{w}", "size")
+        if labels is not None and np.shape(labels) != (h, w):
+            raise FrameRejected(f"labels shape {np.shape(labels)} does not match depth {h}x{w}", "size")
+        if (top_k_ids is None) != (top_k_probs is None):
+            raise ValueError("top_k_ids and top_k_probs go together")
+        if top_k_ids is not None:
+            if np.ndim(top_k_ids) != 3 or np.shape(top_k_ids)[1:] != (h, w) or np.shape(top_k_probs) != np.shape(top_k_ids):
+                raise FrameRejected(f"top-k shapes {np.shape(top_k_ids)} / {np.shape(top_k_probs)} do not "
+                                    f"match depth {h}x{w} (expected k x H x W)", "size")
+        if self.measurement_model == "confidence" and labels is not None and top_k_probs is None:
+            raise ValueError("the 'confidence' measurement model needs top_k_ids / top_k_probs")
+        if self.th_net > 0 and labels is not None and top_k_probs is None:
+            raise ValueError("th_net > 0 needs top_k_probs (the network confidence)")
+        K = np.asarray(frame.K, dtype=np.float64)
+        if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] <= 0 or K[1, 1] <= 0:
+            raise FrameRejected(f"invalid intrinsics K = {K.tolist()}", "intrinsics")
+        T = np.asarray(frame.T_map_camera, dtype=np.float64)
+        err = rigid_error(T)
+        if err:
+            raise FrameRejected(f"pose is not rigid: {err}", "pose")
+        if depth.dtype != np.uint16 and not np.isfinite(depth).any():
+            raise FrameRejected("depth is NaN/inf everywhere", "depth")
+        d = frame.depth_m()
+        d[(d < self.depth_min) | (d > self.depth_max)] = 0.0
+        if not (d > 0).any():
+            raise FrameRejected(f"no valid depth in [{self.depth_min}, {self.depth_max}] m", "depth")
+        if self._last_pose is not None:
+            dt = float(np.linalg.norm(T[:3, 3] - self._last_pose[:3, 3]))
+            dr = _rotation_angle_deg(self._last_pose[:3, :3], T[:3, :3])
+            if dt > self.max_translation or dr > self.max_rotation_deg:
+                raise FrameRejected(f"pose jump of {dt:.2f} m / {dr:.1f} deg from the previous frame exceeds "
+                                    f"{self.max_translation} m / {self.max_rotation_deg} deg", "pose_jump")
+        return np.ascontiguousarray(d, dtype=np.float32)
+
+    def _rays(self, K: np.ndarray, h: int, w: int, r: int) -> tuple[np.ndarray, np.ndarray]:
+        """Camera-frame rays (z = 1) and their lengths of the subsampled pixel grid, cached."""
+        key = (h, w, r, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        hit = self._ray_cache.get(key)
+        if hit is None:
+            v, u = np.mgrid[0:h:r, 0:w:r].astype(np.float32)
+            rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
+            hit = (rays.astype(np.float32), np.linalg.norm(rays, axis=-1).astype(np.float32))
+            self._ray_cache = {key: hit}
+        return hit
+
+    def integrate(self, frame: SensorFrame, labels: np.ndarray | None = None,
+                  top_k_ids: np.ndarray | None = None, top_k_probs: np.ndarray | None = None) -> IntegrationStats:
+        """Fuse one RGB-D frame (geometry) and, when given, its per-pixel classes into the map.
+
+        labels: H x W uint8 class ids (0 = no class). top_k_ids / top_k_probs: k x H x W network
+        top-k classes and softmax probabilities (needed by the 'confidence' model and by th_net;
+        with the 'kimera' model top_k_ids[0] is the label when labels is None). frame.labels (ground
+        truth) is never used implicitly. Raises FrameRejected before touching the map.
+        """
+        t0 = time.perf_counter()
+        depth = self._validate(frame, labels, top_k_ids, top_k_probs)
+        K = np.asarray(frame.K, dtype=np.float64)
+        T = np.asarray(frame.T_map_camera, dtype=np.float64)
+        h, w = depth.shape
+        r = self.r_sub_for(K[0, 0])
+        stats = IntegrationStats(version=self._version + 1, r_sub=r)
+
+        # --- geometry (Open3D)
+        Kt, Et = o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T))
+        depth_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(depth))
+        block_coords = self._vbg.compute_unique_block_coordinates(depth_img, Kt, Et, 1.0, self.depth_max,
+                                                                  self.truncation)
+        buf, stats.new_blocks = self._activate(block_coords)
+        cap = self._hm.capacity()
+        if self.integrate_color:
+            color = np.ascontiguousarray(frame.color, dtype=np.float32) * np.float32(1.0 / 255.0)
+            self._vbg.integrate(block_coords, depth_img, o3d.t.geometry.Image(o3c.Tensor.from_numpy(color)),
+                                Kt, Et, 1.0, self.depth_max, self.truncation)
+        else:
+            self._vbg.integrate(block_coords, depth_img, Kt, Et, 1.0, self.depth_max, self.truncation)
+        if self._hm.capacity() != cap:  # cannot happen given _ensure_block_capacity; fail loudly if it does
+            raise RuntimeError("VoxelBlockGrid rehashed during integrate; block versions are stale")
+        self._block_version[buf] = stats.version
+        t1 = time.perf_counter()
+        stats.geometry_ms = (t1 - t0) * 1e3
+
+        # --- classes
+        if labels is not None or top_k_ids is not None:
+            self._update_classes(depth, K, T, r, labels, top_k_ids, top_k_probs, stats)
+        stats.class_ms = (time.perf_counter() - t1) * 1e3
+        self._version = stats.version
+        self._last_pose = T.copy()
+        stats.total_ms = (time.perf_counter() - t0) * 1e3
+        return stats
+
+    def _update_classes(self, depth: np.ndarray, K: np.ndarray, T: np.ndarray, r: int,
+                        labels: np.ndarray | None, top_k_ids: np.ndarray | None,
+                        top_k_probs: np.ndarray | None, stats: IntegrationStats) -> None:
+        h, w = depth.shape
+        rays, ray_len = self._rays(K, h, w, r)
+        z = depth[::r, ::r]
+        valid = z > 0
+        ids = probs = None
+        if top_k_ids is not None:
+            ids = np.asarray(top_k_ids)[:, ::r, ::r]
+            probs = np.asarray(top_k_probs, dtype=np.float32)[:, ::r, ::r]
+        lab = np.asarray(labels)[::r, ::r] if labels is not None else ids[0]
+        valid &= lab > 0
+        if self.th_net > 0:
+            valid &= probs[0] >= self.th_net
+        n = int(valid.sum())
+        stats.label_points = n
+        if n == 0:
+            return
+        R, t = T[:3, :3].astype(np.float32), T[:3, 3].astype(np.float32)
+        ray_c = rays[valid]                                         # N x 3, z = 1
+        p = (ray_c * z[valid][:, None]) @ R.T + t                   # map points
+        d = (ray_c / ray_len[valid][:, None]) @ R.T                 # unit ray directions
+        band = np.arange(-self.label_band, self.label_band + 1, dtype=np.float32) * np.float32(self.voxel_size)
+        q = p[None, :, :] + band[:, None, None] * d[None, :, :]    # B x N x 3
+        g = np.rint(q.reshape(-1, 3) * np.float32(1.0 / self.voxel_size)).astype(np.int32)
+        res = self.block_resolution
+        bk = np.floor_divide(g, res)
+        loc = g - bk * res
+        bk = np.ascontiguousarray(bk)
+        buf, found = self._hm.find(o3c.Tensor.from_numpy(bk))
+        found = found.numpy()
+        lin = (buf.numpy().astype(np.int64) * self._R3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0])[found]
+        obs = np.tile(np.arange(n), len(band))[found]              # observation (pixel) of each update
+        if lin.size == 0:
+            return
+        slots, stats.new_label_voxels = self._slots_for(torch.from_numpy(lin))
+        stats.voxel_updates = int(lin.size)
+        flat = self._logp.view(-1)
+        C = NUM_CLASSES
+        if self.measurement_model == "kimera":
+            cls = torch.from_numpy(lab[valid].astype(np.int64))[torch.from_numpy(obs)]
+            flat.index_add_(0, slots * C + cls, torch.full((slots.numel(),), self._kimera_delta))
+        else:
+            k = ids.shape[0]
+            pid = ids[:, valid].astype(np.int64)                    # k x N
+            pp = np.clip(probs[:, valid], _PROB_EPS, 1.0)
+            rest = np.clip(1.0 - pp.sum(0), _PROB_EPS, 1.0)
+            q_rest = rest / max(1, _NUM_REAL - k)                   # mass of each class outside the top-k
+            delta = self.confidence_weight * (np.log(pp) - np.log(q_rest)[None, :])
+            delta[pid == 0] = 0.0                                   # "unlabeled" carries no evidence
+            o = torch.from_numpy(obs)
+            for j in range(k):
+                flat.index_add_(0, slots * C + torch.from_numpy(pid[j])[o],
+                                torch.from_numpy(delta[j].astype(np.float32))[o])
+        self._dirty[slots] = True
+        rows = self._dirty.nonzero().squeeze(1)
+        self._dirty[rows] = False
+        self._refresh_rows(rows)
+
+    # ------------------------------------------------------------------ queries
+
+    def _slots_at_neighbors(self, index: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
+        """Row (or -1) of the labelled neighbour with the largest trilinear weight, per query."""
+        slots8 = self._slot_flat()[index]                           # Q x 8 (index 0 + ratio 0 = absent)
+        score = torch.where((slots8 > 0) & (ratio > 0), ratio, torch.tensor(-1.0))
+        best = score.argmax(dim=1, keepdim=True)
+        s = slots8.gather(1, best).squeeze(1).long() - 1
+        return torch.where(score.gather(1, best).squeeze(1) >= 0, s, torch.tensor(-1))
+
+    def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int) -> RaycastResult:
+        """Render labels, top-3 class distribution and depth of the map from a camera pose."""
+        K = np.asarray(K, dtype=np.float64)
+        T = np.asarray(T_map_camera, dtype=np.float64)
+        t0 = time.perf_counter()
+        hw = (height, width)
+        res = RaycastResult(labels=np.zeros(hw, np.uint8), confidence=np.zeros(hw, np.float32),
+                              top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
+                              top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
+                              depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
+        if self.block_count == 0:
+            return res
+        keys = self._active_keys()
+        self._ensure_fragments(int(keys.shape[0]), width, height)
+        out = self._vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T)), width, height,
+                                 ["depth", "index", "interp_ratio"], 1.0, self.depth_min, self.depth_max,
+                                 self.weight_threshold, self.truncation, self.range_map_down_factor)
+        t1 = time.perf_counter()
+        depth = out["depth"].numpy()[..., 0].copy()
+        hit = depth > 0
+        index = torch.from_numpy(out["index"].numpy().reshape(-1, 8))
+        ratio = torch.from_numpy(out["interp_ratio"].numpy().reshape(-1, 8))
+        sel = torch.from_numpy(hit.reshape(-1)).nonzero().squeeze(1)
+        s = self._slots_at_neighbors(index[sel], ratio[sel])
+        has = s >= 0
+        sel, s = sel[has], s[has]
+        ids = torch.zeros((height * width, TOP_K), dtype=torch.uint8)
+        probs = torch.zeros((height * width, TOP_K), dtype=torch.float32)
+        ids[sel] = self._top_ids[s]
+        probs[sel] = self._top_probs[s]
+        top_ids = ids.T.reshape(TOP_K, height, width).numpy()
+        top_probs = probs.T.reshape(TOP_K, height, width).numpy()
+        res.labels, res.confidence = top_ids[0].copy(), top_probs[0].copy()
+        res.top_k_ids, res.top_k_probs = top_ids, top_probs
+        res.depth, res.hit_mask = depth, hit
+        res.raycast_ms = (t1 - t0) * 1e3
+        res.lookup_ms = (time.perf_counter() - t1) * 1e3
+        return res
+
+    def class_probabilities_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(labels uint8, full distributions N x NUM_CLASSES float32) at map points, with the ray-cast
+        rule (nearest labelled grid point among the 8 around each point); zeros where unlabelled."""
+        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3) / self.voxel_size
+        base = np.floor(pts).astype(np.int64)
+        frac = (pts - base).astype(np.float32)
+        offs = np.array([[(k & 1) > 0, (k & 2) > 0, (k & 4) > 0] for k in range(8)], np.int64)  # Open3D order
+        g = base[:, None, :] + offs[None]                                     # N x 8 x 3
+        ratio = np.prod(np.where(offs[None] > 0, frac[:, None, :], 1.0 - frac[:, None, :]), axis=2)
+        res = self.block_resolution
+        bk = np.floor_divide(g, res).reshape(-1, 3).astype(np.int32)
+        loc = (g.reshape(-1, 3) - bk * res)
+        if self.block_count:
+            buf, found = self._hm.find(o3c.Tensor(np.ascontiguousarray(bk)))
+            found = found.numpy()
+            lin = np.where(found, buf.numpy().astype(np.int64) * self._R3
+                           + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0)
+            ratio = np.where(found.reshape(-1, 8), ratio, 0.0).astype(np.float32)
+        else:
+            lin = np.zeros(bk.shape[0], np.int64)
+            ratio = np.zeros_like(ratio, dtype=np.float32)
+        s = self._slots_at_neighbors(torch.from_numpy(lin.reshape(-1, 8)), torch.from_numpy(ratio))
+        probs = np.zeros((len(pts), NUM_CLASSES), np.float32)
+        labels = np.zeros(len(pts), np.uint8)
+        has = (s >= 0).numpy()
+        if has.any():
+            lp = self._logp[s[s >= 0]]
+            probs[has] = lp.exp().numpy()
+            labels[has] = self._top_ids[s[s >= 0], 0].numpy()
+        return labels, probs
+
+    # ------------------------------------------------------------------ replication / persistence
+
+    def blocks_touched_since(self, version: int) -> np.ndarray:
+        """Keys (N x 3 int32) of the blocks integrated or applied after map version `version`."""
+        buf = self._hm.active_buf_indices().to(o3c.int64)
+        b = buf.numpy()
+        sel = self._block_version[b] > version
+        return self._hm.key_tensor()[buf].numpy()[sel].copy()
+
+    def export_blocks(self, keys: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """The state of the given blocks (all when None) as plain arrays, for apply_blocks / save.
+
+        block_keys N x 3 int32; tsdf, weight N x R x R x R float32 ([n, z, y, x]); color N x R x R x R x 3
+        (0..255, when the map has colour); label_voxels M int64 = n * R^3 + z * R^2 + y * R + x (n =
+        row in block_keys); label_logp M x NUM_CLASSES float32 normalised log-probabilities; version,
+        voxel_size, block_resolution, num_classes as 0-d arrays. Keys not in the map are left out.
+        """
+        if keys is None:
+            buf_t = self._hm.active_buf_indices().to(o3c.int64)
+            keys = self._hm.key_tensor()[buf_t].numpy().copy()
+            buf = buf_t.numpy()
+        else:
+            keys = np.ascontiguousarray(np.asarray(keys, dtype=np.int32).reshape(-1, 3))
+            if len(keys) and self.block_count:
+                b, found = self._hm.find(o3c.Tensor(keys))
+                found = found.numpy()
+                keys, buf = keys[found], b.numpy().astype(np.int64)[found]
+            else:
+                keys, buf = keys[:0], np.zeros(0, np.int64)
+        R = self.block_resolution
+        out = {"block_keys": keys.astype(np.int32),
+               "tsdf": self._attr("tsdf")[buf][..., 0].copy(),
+               "weight": self._attr("weight")[buf][..., 0].copy()}
+        if self.integrate_color:
+            out["color"] = self._attr("color")[buf].copy()
+        slots = self._attr("slot")[buf].reshape(len(buf), -1)
+        lv = np.flatnonzero(slots > 0)
+        out["label_voxels"] = lv.astype(np.int64)
+        rows = torch.from_numpy(slots.reshape(-1)[lv].astype(np.int64) - 1)
+        out["label_logp"] = self._logp[rows].numpy().copy()
+        out["version"] = np.array(self._version, np.int64)
+        out["voxel_size"] = np.array(self.voxel_size)
+        out["block_resolution"] = np.array(R, np.int64)
+        out["num_classes"] = np.array(NUM_CLASSES, np.int64)
+        return out
+
+    def apply_blocks(self, update: dict[str, np.ndarray]) -> None:
+        """Overwrite / create the blocks of an export_blocks() result (e.g. from another process)."""
+        if not np.isclose(float(update["voxel_size"]), self.voxel_size) \
+                or int(update["block_resolution"]) != self.block_resolution \
+                or int(update["num_classes"]) != NUM_CLASSES:
+            raise ValueError("block update comes from a map with another voxel size, block resolution or class set")
+        keys = np.ascontiguousarray(np.asarray(update["block_keys"], np.int32).reshape(-1, 3))
+        version = int(update["version"])
+        if len(keys) == 0:
+            self._version = max(self._version, version)
+            return
+        buf, _ = self._activate(o3c.Tensor(keys))
+        self._attr("tsdf")[buf] = np.asarray(update["tsdf"], np.float32)[..., None]
+        self._attr("weight")[buf] = np.asarray(update["weight"], np.float32)[..., None]
+        if self.integrate_color:
+            if "color" in update:
+                self._attr("color")[buf] = np.asarray(update["color"], np.float32)
+            else:
+                self._attr("color")[buf] = 0
+        lv = np.asarray(update["label_voxels"], np.int64)
+        if lv.size:
+            lin = buf[lv // self._R3] * self._R3 + lv % self._R3
+            slots, _ = self._slots_for(torch.from_numpy(lin))
+            self._logp[slots] = torch.from_numpy(np.asarray(update["label_logp"], np.float32))
+            self._refresh_rows(slots)
+        self._block_version[buf] = version
+        self._version = max(self._version, version)
+
+    def save(self, path: str | Path) -> Path:
+        """Write the whole map (parameters included) to an .npz that load() reads back."""
+        path = Path(path)
+        if path.suffix != ".npz":
+            path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
+        data = self.export_blocks()
+        data["params_json"] = np.array(json.dumps(self.params))
+        np.savez(path, **data)
+        return path
+
+    @classmethod
+    def load(cls, path: str | Path) -> "SemanticMap":
+        """A map from save(); its version is the saved one, it has no pose reference."""
+        with np.load(Path(path), allow_pickle=False) as z:
+            data = {k: z[k] for k in z.files}
+        params = json.loads(str(data.pop("params_json")))
+        params["block_count"] = max(params["block_count"], 2 * len(data["block_keys"]) + 16)
+        params["label_capacity"] = max(params["label_capacity"], len(data["label_voxels"]))
+        m = cls(**params)
+        m.apply_blocks(data)
+        return m
+
+    def export_mesh(self, path: str | Path) -> tuple[int, int]:
+        """Marching-cubes mesh (PLY) with vertices coloured by argmax class (NYU40 palette; black =
+        no label). Returns (vertices, triangles)."""
+        mesh = self._vbg.extract_triangle_mesh(self.weight_threshold)
+        v = mesh.vertex.positions.numpy()
+        labels, _ = self.class_probabilities_at(v) if len(v) else (np.zeros(0, np.uint8), None)
+        mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))
+        if "normals" in mesh.vertex:
+            pass  # keep Open3D's normals
+        o3d.t.io.write_triangle_mesh(str(path), mesh)
+        return int(len(v)), int(mesh.triangle.indices.shape[0]) if len(v) else 0

@@ -1,0 +1,198 @@
+"""segmentation: Fast-SCNN inference on the colour stream, with hot-swapped weights.
+
+Inference runs in a worker thread on the newest frame only: when the network is slower than the
+camera, older frames are skipped (never queued) and counted. New weights arrive as
+clseg_msgs/Checkpoint; they are verified (SHA-256, optional HMAC signature, safetensors only,
+architecture, class count and tensor shapes) and swapped in between two frames without blocking
+the stream. A refused checkpoint is logged and the old weights stay.
+
+Subscribed topics
+  color/image_raw (sensor_msgs/Image)                     rgb8 / bgr8 / bgra8 / rgba8 colour.
+  color/image_raw/compressed (sensor_msgs/CompressedImage) jpeg / png colour.
+  checkpoints (clseg_msgs/Checkpoint, reliable, transient local)  new weights.
+Published topics (same header as the colour image)
+  segmentation/labels (sensor_msgs/Image, mono8)          NYU40 class id per pixel.
+  segmentation/probabilities (clseg_msgs/ClassProbabilities)  top-k classes and probabilities.
+  segmentation/overlay (sensor_msgs/Image, rgb8)          palette blended on the image; only
+                                                          computed while somebody subscribes.
+  frame_acks (clseg_msgs/FrameAck)                        after each frame, when ack_frames.
+Parameters
+  checkpoint (string, models/fast_scnn_synth_source.safetensors, read-only)  initial weights.
+  input_height, input_width (int, 240, 320, read-only)   network input size; 0, 0 = image size.
+  device (string, "cpu", read-only)                       "cpu" or "cuda" (falls back to cpu with a warning).
+  threads (int, 1, read-only)                             torch / onnxruntime intra-op threads.
+  k (int, 3, read-only)                                   classes per pixel in the probabilities.
+  backend (string, "torch", read-only)                    "torch" or "onnxruntime".
+  hmac_key (string, "", read-only)                        a key file path or the name of an environment
+                                                          variable holding the key: checkpoints must then
+                                                          carry a valid HMAC-SHA256 signature.
+  ack_frames (bool, false)                                acknowledge every frame (lockstep replay).
+  report_period (double, 10.0)                            seconds between timing / skip reports.
+"""
+from __future__ import annotations
+
+import os
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from sensor_msgs.msg import CompressedImage, Image
+
+from clseg_core.checkpoint import CheckpointError, load_checkpoint, load_checkpoint_bytes, load_hmac_key, model_shapes
+from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.nyu40 import NUM_CLASSES, PALETTE
+from clseg_core.segmenter import OnnxSegmenter, Segmenter
+from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
+from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
+from clseg_nodes.node_runtime import declare, run
+
+ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class SegmentationNode(Node):
+    def __init__(self) -> None:
+        super().__init__("segmentation")
+        ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights (.safetensors)", read_only=True)
+        h = declare(self, "input_height", 240, "Network input height (0 = image size)", read_only=True, int_range=(0, 4096))
+        w = declare(self, "input_width", 320, "Network input width (0 = image size)", read_only=True, int_range=(0, 4096))
+        device = declare(self, "device", "cpu", "'cpu' or 'cuda'", read_only=True)
+        threads = declare(self, "threads", 1, "Intra-op threads", read_only=True, int_range=(1, 64))
+        self.k = declare(self, "k", 3, "Classes per pixel in the probabilities", read_only=True, int_range=(1, 40))
+        backend = declare(self, "backend", "torch", "'torch' or 'onnxruntime'", read_only=True)
+        key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
+        self.ack_frames = declare(self, "ack_frames", False, "Acknowledge every frame on frame_acks")
+        period = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
+        if backend not in ("torch", "onnxruntime"):
+            raise ValueError(f"backend must be 'torch' or 'onnxruntime', not '{backend}'")
+        if device == "cuda" and not torch.cuda.is_available():
+            self.get_logger().warning("device 'cuda' requested but CUDA is not available; running on the CPU")
+            device = "cpu"
+        self.hmac_key = load_hmac_key(key_spec) if key_spec else None
+
+        model = build_model(NUM_CLASSES)
+        self.shapes = model_shapes(model)
+        state, meta = load_checkpoint(Path(ckpt), ARCHITECTURE, NUM_CLASSES, expected_shapes=self.shapes)
+        model.load_state_dict({k: v.float() for k, v in state.items()})
+        size = (h, w) if h and w else None
+        if backend == "torch":
+            self.segmenter = Segmenter(model, input_size=size, device=device, threads=threads, k=self.k)
+        else:
+            if size is None:
+                raise ValueError("the onnxruntime backend needs a fixed input size (input_height, input_width > 0)")
+            self.segmenter = OnnxSegmenter.from_model(model, size, k=self.k, threads=threads)
+        self.version = meta.version
+
+        self.pub_labels = self.create_publisher(Image, "segmentation/labels", QoSProfile(depth=5))
+        self.pub_probs = self.create_publisher(ClassProbabilities, "segmentation/probabilities", QoSProfile(depth=5))
+        self.pub_overlay = self.create_publisher(Image, "segmentation/overlay", QoSProfile(depth=2))
+        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.create_subscription(Image, "color/image_raw", self._on_image, qos_profile_sensor_data)
+        self.create_subscription(CompressedImage, "color/image_raw/compressed", self._on_image, qos_profile_sensor_data)
+        self.create_subscription(Checkpoint, "checkpoints", self._on_checkpoint, LATCHED)
+
+        self._pending = None
+        self._cond = threading.Condition()
+        self._running = True
+        self.stats = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": []}
+        self._worker = threading.Thread(target=self._work, daemon=True)
+        self._worker.start()
+        self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"Fast-SCNN ({backend}, {device}, {threads} thread(s), input "
+                               f"{f'{w}x{h}' if size else 'image size'}), weights {ckpt} version {meta.version}")
+
+    # --- frames --------------------------------------------------------------------------
+    def _on_image(self, msg) -> None:
+        with self._cond:
+            if self._pending is not None:
+                self.stats["skipped"] += 1  # the worker is busy: keep only the newest frame
+            self._pending = msg
+            self._cond.notify()
+
+    def _work(self) -> None:
+        while self._running:
+            with self._cond:
+                self._cond.wait_for(lambda: self._pending is not None or not self._running, timeout=0.5)
+                msg, self._pending = self._pending, None
+            if msg is not None:
+                self._process(msg)
+
+    def _process(self, msg) -> None:
+        try:
+            color = compressed_to_rgb(msg) if isinstance(msg, CompressedImage) else image_to_array(msg)
+            if color.ndim != 3:
+                raise ConversionError(f"colour image expected, got encoding '{msg.encoding}'")
+        except ConversionError as exc:
+            self.stats["bad"] += 1
+            self.get_logger().warning(f"frame at {msg.header.stamp.sec}.{msg.header.stamp.nanosec:09d} dropped: {exc}",
+                                      throttle_duration_sec=5.0)
+            self._ack(msg, dropped=True, reason=str(exc))
+            return
+        t0 = time.perf_counter()
+        labels, ids, probs = self.segmenter.predict(np.ascontiguousarray(color))
+        self.stats["infer_ms"].append((time.perf_counter() - t0) * 1e3)
+        self.pub_labels.publish(array_to_image(labels, "mono8", msg.header))
+        self.pub_probs.publish(probabilities_to_msg(ids, probs, NUM_CLASSES, msg.header))
+        if self.pub_overlay.get_subscription_count() > 0:
+            overlay = (0.5 * color + 0.5 * PALETTE[labels]).astype(np.uint8)
+            self.pub_overlay.publish(array_to_image(overlay, "rgb8", msg.header))
+        self.stats["frames"] += 1
+        self._ack(msg)
+
+    def _ack(self, msg, dropped: bool = False, reason: str = "") -> None:
+        if self.ack_frames:
+            self.pub_ack.publish(FrameAck(header=msg.header, frame_index=self.stats["frames"],
+                                          node_name=self.get_fully_qualified_name(), dropped=dropped, reason=reason))
+
+    # --- weights -------------------------------------------------------------------------
+    def _on_checkpoint(self, msg: Checkpoint) -> None:
+        """Verify and load new weights here (the executor thread); the worker keeps running on the
+        old ones and picks the new ones up at its next frame."""
+        try:
+            if msg.format != "safetensors":
+                raise CheckpointError(f"format '{msg.format}' refused: only safetensors checkpoints are accepted")
+            if not msg.sha256:
+                raise CheckpointError("checkpoint has no sha256; the publisher must fill it")
+            state, meta = load_checkpoint_bytes(bytes(msg.weights), ARCHITECTURE, NUM_CLASSES, sha256=msg.sha256,
+                                                hmac_key=self.hmac_key, signature=msg.signature or None,
+                                                expected_shapes=self.shapes)
+            if meta.architecture != msg.architecture or meta.num_classes != msg.num_classes:
+                raise CheckpointError(f"message says {msg.architecture}/{msg.num_classes} classes but the weights say "
+                                      f"{meta.architecture}/{meta.num_classes}")
+            t0 = time.perf_counter()
+            self.segmenter.load_state_dict(state)
+        except CheckpointError as exc:
+            self.get_logger().error(f"checkpoint version {msg.version} refused, keeping version {self.version}: {exc}")
+            return
+        self.version = msg.version
+        self.get_logger().info(f"swapped in checkpoint version {msg.version} (task {msg.task_id}, step "
+                               f"{msg.training_step}) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
+
+    def _report(self) -> None:
+        ms = self.stats["infer_ms"]
+        if ms:
+            self.get_logger().info(f"{self.stats['frames']} frames, {self.stats['skipped']} skipped (camera faster than "
+                                   f"the network), {self.stats['bad']} malformed; inference median {np.median(ms):.1f} ms, "
+                                   f"weights version {self.version}")
+            self.stats["infer_ms"] = ms[-1000:]
+
+    def destroy_node(self) -> None:
+        self._running = False
+        with self._cond:
+            self._cond.notify()
+        self._worker.join(timeout=5)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(SegmentationNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

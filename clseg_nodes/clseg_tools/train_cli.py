@@ -1,0 +1,79 @@
+"""Supervised Fast-SCNN training from standard bags (clseg_core.training.train) on the command line.
+
+    python -c "from clseg_tools.train_cli import main; main(['--bag', 'bags/x', '--out', 'runs/x'])"
+
+Prints the final metrics as JSON on stdout; progress and logs go to stderr. Exit code 0 on
+success, 1 when the bags, the settings or a checkpoint are refused (the message says why).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from pathlib import Path
+
+
+def _size(text: str) -> tuple[int, int]:
+    try:
+        h, w = (int(v) for v in text.lower().split("x"))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"size must be HxW, e.g. 240x320, not {text!r}") from None
+    if h < 8 or w < 8:
+        raise argparse.ArgumentTypeError(f"size {text} is too small (at least 8x8)")
+    return h, w
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="train", description="Train Fast-SCNN on the labelled frames of clseg bags "
+                                "(split 0 trains, split 1 validates).")
+    p.add_argument("--bag", type=Path, action="append", required=True, help="a standard-layout bag (repeatable)")
+    p.add_argument("--out", type=Path, required=True, help="output folder for the epoch checkpoints")
+    p.add_argument("--epochs", type=int, default=25, help="epochs (thesis: 25)")
+    p.add_argument("--batch-size", type=int, default=16, help="batch size (thesis: 16)")
+    p.add_argument("--lr-max", type=float, default=0.05, help="OneCycle peak learning rate (thesis: 0.05)")
+    p.add_argument("--lr-start", type=float, default=1e-5, help="OneCycle initial learning rate (thesis: 1e-5)")
+    p.add_argument("--size", type=_size, default=(240, 320), help="training size HxW (default 240x320)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--resume", type=Path, default=None, help="an epoch_NNN.safetensors of an interrupted run")
+    p.add_argument("--init", type=Path, default=None, help="start from these weights (fine-tuning)")
+    p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--no-augment", action="store_true", help="train without augmentation")
+    p.add_argument("--keep", type=int, default=3, help="epoch checkpoints to keep (0: all)")
+    p.add_argument("--fp16-export", type=Path, default=None,
+                   help="also write the final weights as an fp16 weights-only checkpoint here")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.INFO, format="[train] %(message)s", stream=sys.stderr)
+    from clseg_core.bag_io import BagError
+    from clseg_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from clseg_core.fast_scnn import ARCHITECTURE
+    from clseg_core.training import DEFAULT_NUM_CLASSES, train
+
+    try:
+        result = train(args.bag, args.out, epochs=args.epochs, batch_size=args.batch_size, lr_max=args.lr_max,
+                       input_size=args.size, seed=args.seed, resume=args.resume, threads=args.threads,
+                       lr_start=args.lr_start, augment=not args.no_augment, progress=not args.quiet,
+                       keep_checkpoints=args.keep or None, init_checkpoint=args.init)
+        if args.fp16_export is not None:
+            if result["checkpoint"] is None:
+                raise CheckpointError("no checkpoint was written, nothing to export")
+            state, meta = load_checkpoint(Path(result["checkpoint"]), ARCHITECTURE, DEFAULT_NUM_CLASSES)
+            args.fp16_export.parent.mkdir(parents=True, exist_ok=True)
+            save_checkpoint(args.fp16_export, state, meta, fp16=True)
+            result["fp16_export"] = str(args.fp16_export)
+    except (BagError, CheckpointError, ValueError) as exc:
+        print(f"[train] error: {exc}", file=sys.stderr)
+        return 1
+    summary = {k: (None if isinstance(v, float) and math.isnan(v) else v) for k, v in result.items() if k != "history"}
+    print(json.dumps(summary, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
