@@ -14,6 +14,19 @@ Pipeline
     applies camera effects; depth is the z-depth of the hit with Kinect-like noise and holes.
     :func:`generate_scene` ties these together into :class:`~clseg_core.frames.SensorFrame` s.
 
+Styles (:data:`STYLES`; each :class:`SynthStyle` has a ``description``)
+    source_a     bright modern: off-white walls, light oak planks, light wood / white / grey boxy
+                 furniture, neutral daylight, clean camera.
+    source_b     Scandinavian pastel: striped pastel wallpaper, tile or checker floors, birch /
+                 black / pastel slim and round furniture, cool strong directional daylight.
+    target_warm  warm evening: terracotta / ochre plaster, dark walnut or red carpet, dark grained
+                 wood, round shapes, plaid fabrics, tungsten lamp light, dusk windows, noisier.
+    target_dark  dark low light: navy / charcoal / green walls, dark carpet, black and white-gloss
+                 furniture, saturated accents, night windows, one short-range light with hard
+                 shadows, high gain and strong noise, noisier depth with more dropouts.
+    source_* are meant for pre-training, target_* for adaptation; room geometry statistics are
+    the same kind in all styles (the furniture mix differs a little).
+
 Conventions
     Map frame: z up, floor at z = 0, the room spans [0, W] x [0, D] x [0, H] metres.
     Camera optical frame: z forward, x right, y down; ``p_map = T_map_camera @ p_camera``.
@@ -176,6 +189,7 @@ def _counts(**over: float) -> tuple[tuple[str, float], ...]:
     return tuple(d.items())
 
 
+#: The named styles; see the module docstring and each style's ``description``.
 STYLES: dict[str, SynthStyle] = {
     "source_a": SynthStyle(
         name="source_a",

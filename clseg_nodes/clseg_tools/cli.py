@@ -59,6 +59,11 @@ def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
     return train_main(extra)
 
 
+def cmd_eval(args: argparse.Namespace, extra: list[str]) -> int:
+    from clseg_tools.evaluate import main as eval_main
+    return eval_main(extra)
+
+
 def cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
     from clseg_tools.demo import demo
     return demo(extra)
@@ -108,13 +113,14 @@ def main(argv: list[str] | None = None) -> int:
     sub.add_parser("sheet", help="contact sheet PNG of bags (./clseg sheet -h)", add_help=False).set_defaults(fn=cmd_sheet)
     sub.add_parser("synth", help="synthetic rooms with exact labels (./clseg synth -h)", add_help=False).set_defaults(fn=cmd_synth)
     sub.add_parser("train", help="supervised Fast-SCNN training from bags (./clseg train -h)", add_help=False).set_defaults(fn=cmd_train)
+    sub.add_parser("eval", help="bag-in / bag-out evaluation (./clseg eval -h)", add_help=False).set_defaults(fn=cmd_eval)
     p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
     p.add_argument("name", choices=sorted(BENCHMARKS))
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
     args, extra = parser.parse_known_args(argv)
-    if extra and args.command not in ("test", "bench", "demo", "convert", "bag", "sheet", "synth", "train"):
+    if extra and args.command not in ("test", "bench", "demo", "convert", "bag", "sheet", "synth", "train", "eval"):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     return args.fn(args, extra)
 

@@ -1,0 +1,11 @@
+# Parameters of the segmentation node (clseg_nodes/segmentation); see README "segmentation".
+/**:
+  ros__parameters:
+    input_height: 240
+    input_width: 320
+    device: cpu
+    threads: 1
+    k: 3
+    backend: torch
+    ack_frames: false
+    report_period: 10.0
