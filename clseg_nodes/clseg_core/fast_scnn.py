@@ -27,6 +27,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from clseg_core.nyu40 import NUM_CLASSES
+
 ARCHITECTURE = "fast_scnn"
 STRIDE = 8  # the classifier works on the 1/8 grid
 PPM_BINS = (1, 2, 3, 6)
@@ -136,7 +138,7 @@ def upsample_logits(logits8: torch.Tensor, input_size: tuple[int, int],
 class FastSCNN(nn.Module):
     """Fast-SCNN; `forward(x)` returns logits (N x num_classes x H x W) for a normalised input x."""
 
-    def __init__(self, num_classes: int = 41) -> None:
+    def __init__(self, num_classes: int = NUM_CLASSES) -> None:
         super().__init__()
         self.num_classes = num_classes
         # learning to downsample (1/8)
@@ -179,7 +181,7 @@ class FastSCNN(nn.Module):
         return upsample_logits(self.head(self.features(x)), size, output_size)
 
 
-def build_model(num_classes: int = 41) -> FastSCNN:
+def build_model(num_classes: int = NUM_CLASSES) -> FastSCNN:
     """A freshly initialised Fast-SCNN (Kaiming-normal convs, BN weight 1 / bias 0)."""
     model = FastSCNN(num_classes)
     for m in model.modules():

@@ -14,7 +14,7 @@ from typing import Callable
 
 from clseg_core.converters import Scene, write_scenes
 
-SAMPLE_VERSION = 1  # bump when the recipe changes, so that an old generated sample is rebuilt
+SAMPLE_VERSION = 2  # bump when the recipe changes, so that an old generated sample is rebuilt
 FPS = 30.0
 
 

@@ -134,10 +134,11 @@ class _Backend:
 class Segmenter(_Backend):
     """Torch backend. `input_size` (h, w) is the network input; None runs at each image's size.
 
-    `threads` sets torch's intra-op thread count for the whole process (torch has one pool).
-    `load_state_dict` swaps weights between two predictions: the new weights are loaded into a
-    copy of the model and the copy replaces the old one only when loading succeeded, so a
-    refused or partial state dict never leaves a half-updated network.
+    The Segmenter works on its own copy of `model` (in eval mode), so a trainer can keep
+    training the original. `threads` sets torch's intra-op thread count for the whole process
+    (torch has one pool). `load_state_dict` swaps weights between two predictions: the new weights
+    are loaded into a copy of the network, which replaces the old one only when loading succeeded,
+    so a refused or partial state dict never leaves a half-updated network.
     """
 
     def __init__(self, model: nn.Module, input_size: tuple[int, int] | None = None, device: str = "cpu",
@@ -148,7 +149,7 @@ class Segmenter(_Backend):
         self.input_size = tuple(input_size) if input_size is not None else None
         self.k = k
         self._lock = threading.Lock()
-        self._graph = SegmentationGraph(model.to(self.device).eval(), k)
+        self._graph = SegmentationGraph(copy.deepcopy(model).to(self.device).eval(), k)
 
     @property
     def model(self) -> nn.Module:

@@ -34,11 +34,12 @@ from clseg_core.checkpoint import (CheckpointError, CheckpointMeta, load_checkpo
                                    model_shapes, optimizer_state_path, save_checkpoint, save_optimizer_state)
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.metrics import ConfusionMatrix
+from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.segmenter import normalize, resize_image, resize_labels
 
 log = logging.getLogger(__name__)
 
-DEFAULT_NUM_CLASSES = 41  # NYU40 + unlabeled (clseg_core.nyu40.NUM_CLASSES)
+DEFAULT_NUM_CLASSES = NUM_CLASSES  # NYU40 + unlabeled
 IGNORE_INDEX = 0
 
 
@@ -55,16 +56,19 @@ class FrameSet:
         return len(self.images)
 
 
-def load_frames(bags: Sequence[Path], input_size: tuple[int, int], split: int,
-                num_classes: int = DEFAULT_NUM_CLASSES) -> FrameSet:
-    """Read every frame of `split` from the bags into memory once, resized to input_size (h, w):
-    images with the inference resize (area/bilinear), labels nearest. Frames without labels are
-    skipped; label ids >= num_classes become 0 (ignored)."""
-    images, labels, tasks = [], [], []
+def load_splits(bags: Sequence[Path], input_size: tuple[int, int], splits: Sequence[int] = (SPLIT_TRAIN, SPLIT_TEST),
+                num_classes: int = DEFAULT_NUM_CLASSES) -> dict[int, FrameSet]:
+    """Read the frames of `splits` from the bags into memory in one pass, resized to input_size
+    (h, w): images with the inference resize (area/bilinear), labels nearest. Frames without
+    labels are skipped; label ids >= num_classes become 0 (ignored)."""
+    input_size = (int(input_size[0]), int(input_size[1]))
+    images: dict[int, list] = {s: [] for s in splits}
+    labels: dict[int, list] = {s: [] for s in splits}
+    tasks: dict[int, list] = {s: [] for s in splits}
     unlabeled = out_of_range = 0
     for bag in bags:
         for bf in read_frames(Path(bag)):
-            if bf.split != split:
+            if bf.split not in images:
                 continue
             if bf.frame.labels is None:
                 unlabeled += 1
@@ -74,17 +78,23 @@ def load_frames(bags: Sequence[Path], input_size: tuple[int, int], split: int,
             if bad.any():
                 out_of_range += int(bad.sum())
                 lab = np.where(bad, IGNORE_INDEX, lab).astype(np.uint8)
-            images.append(resize_image(bf.frame.color, input_size))
-            labels.append(lab)
-            tasks.append(bf.task_id)
+            images[bf.split].append(resize_image(bf.frame.color, input_size))
+            labels[bf.split].append(lab)
+            tasks[bf.split].append(bf.task_id)
     if unlabeled:
-        log.warning("%d frames of split %d have no labels and are not used", unlabeled, split)
+        log.warning("%d frames have no labels and are not used", unlabeled)
     if out_of_range:
         log.warning("%d label pixels had ids >= %d and are ignored", out_of_range, num_classes)
     h, w = input_size
-    return FrameSet(np.stack(images) if images else np.zeros((0, h, w, 3), np.uint8),
-                    np.stack(labels) if labels else np.zeros((0, h, w), np.uint8),
-                    np.asarray(tasks, np.int64))
+    return {s: FrameSet(np.stack(images[s]) if images[s] else np.zeros((0, h, w, 3), np.uint8),
+                        np.stack(labels[s]) if labels[s] else np.zeros((0, h, w), np.uint8),
+                        np.asarray(tasks[s], np.int64)) for s in splits}
+
+
+def load_frames(bags: Sequence[Path], input_size: tuple[int, int], split: int,
+                num_classes: int = DEFAULT_NUM_CLASSES) -> FrameSet:
+    """The labelled frames of one split (see `load_splits`)."""
+    return load_splits(bags, input_size, (split,), num_classes)[split]
 
 
 class SegmentationDataset(Dataset):
@@ -172,8 +182,13 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     input_size = (int(input_size[0]), int(input_size[1]))
-    if epochs < 1 or batch_size < 1:
-        raise ValueError("epochs and batch_size must be at least 1")
+    if epochs < 1:
+        raise ValueError("epochs must be at least 1")
+    if batch_size < 2:
+        raise ValueError("batch_size must be at least 2: BatchNorm of the 1x1 pyramid-pooling bin needs two "
+                         "samples per batch in training")
+    if keep_checkpoints is not None and keep_checkpoints < 1:
+        raise ValueError("keep_checkpoints must be at least 1 (or None to keep all)")
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
@@ -185,8 +200,8 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
 
 def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum, weight_decay,
            pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes) -> dict[str, Any]:
-    train_frames = load_frames(bags, input_size, SPLIT_TRAIN, num_classes)
-    test_frames = load_frames(bags, input_size, SPLIT_TEST, num_classes)
+    frames = load_splits(bags, input_size, (SPLIT_TRAIN, SPLIT_TEST), num_classes)
+    train_frames, test_frames = frames[SPLIT_TRAIN], frames[SPLIT_TEST]
     if len(train_frames) < 2:
         raise ValueError(f"the bags {[str(b) for b in bags]} hold {len(train_frames)} labelled training frames "
                          "(split 0); training needs at least 2")
@@ -269,7 +284,8 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
                  record["loss"], record["val_acc"], record["val_miou"], record["images_per_s"])
 
         checkpoint = out_dir / _checkpoint_name(epoch + 1)
-        metrics = {k: record[k] for k in ("loss", "val_acc", "val_miou")}
+        # NaN (no test frames) as null: the header metrics are JSON for any reader
+        metrics = {k: None if math.isnan(record[k]) else record[k] for k in ("loss", "val_acc", "val_miou")}
         meta = CheckpointMeta(ARCHITECTURE, num_classes, version=epoch + 1, task_id=task_id, training_step=step,
                               metrics=metrics)
         # optimizer state first: a weights file is only ever next to its matching optimizer state

@@ -133,7 +133,7 @@ def ensure_workspace() -> None:
          "--symlink-install", "--build-base", str(WS / "build"), "--install-base", str(INSTALL),
          "--base-paths", str(WS / "src"), "--event-handlers", "console_cohesion-", "status-",
          "--cmake-args", f"-DPython3_EXECUTABLE={VENV / 'bin' / 'python'}", "-DBUILD_TESTING=OFF"],
-        cwd=WS, env=env, stdout=subprocess.DEVNULL if os.environ.get("CLSEG_QUIET_BUILD") else None)
+        cwd=WS, env=env, stdout=sys.stderr)  # keep stdout clean: `eval "$(./clseg env)"` reads it
     stamp.write_text(want)
 
 
