@@ -277,7 +277,8 @@ def optimizer_state_path(weights_path: Path) -> Path:
     return weights_path.with_name(weights_path.name.removesuffix(".safetensors") + ".optim.safetensors")
 
 
-def save_optimizer_state(path: Path, optimizer_state: Mapping[str, Any], extra: Mapping[str, Any] | None = None) -> Path:
+def save_optimizer_state(path: Path, optimizer_state: Mapping[str, Any],
+                         extra: Mapping[str, Any] | None = None) -> Path:
     """Write `optimizer.state_dict()` (tensors flattened, the rest JSON) plus JSON-serialisable
     `extra` (e.g. scheduler state, epoch) atomically as safetensors."""
     tensors: dict[str, torch.Tensor] = {}

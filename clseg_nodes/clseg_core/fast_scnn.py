@@ -117,16 +117,20 @@ def upsample_logits(logits8: torch.Tensor, input_size: tuple[int, int],
                     output_size: tuple[int, int] | None = None) -> torch.Tensor:
     """Bilinear upsampling of 1/8-grid logits of an (unpadded) input of `input_size` to `output_size`.
 
-    One interpolation with the exact scale (8 * output / input) maps every output pixel centre onto
-    the input pixel it covers, then the rows/columns that belong to the padding are cropped; so an
-    output size other than the input size (e.g. the camera size when the network runs smaller)
-    costs no second resize.
+    A single interpolation whose scale is exactly 8 * output / input maps every output pixel
+    centre onto the input position it covers; rows/columns that belong to the padding are cropped
+    afterwards. So an output size other than the input size (e.g. the camera size while the network
+    runs smaller) costs no second resize.
     """
     h, w = input_size
     oh, ow = output_size if output_size is not None else input_size
-    if logits8.shape[-2] * STRIDE == h and logits8.shape[-1] * STRIDE == w:
+    ph, pw = int(logits8.shape[-2]) * STRIDE, int(logits8.shape[-1]) * STRIDE
+    if (ph, pw) == (h, w):
         # no padding: resizing by size uses the same scale (in / out) and needs no crop
         return F.interpolate(logits8, size=(oh, ow), mode="bilinear", align_corners=False)
+    if (oh, ow) == (h, w):
+        # padded input, output at the input size: exact factor 8 to the padded size, then crop
+        return F.interpolate(logits8, size=(ph, pw), mode="bilinear", align_corners=False)[..., :oh, :ow]
     # The 1e-6 margin keeps floor(in * scale) >= the wanted size despite rounding; it moves
     # sample positions by less than 1e-3 pixel.
     scale = (STRIDE * oh / h * (1 + 1e-6), STRIDE * ow / w * (1 + 1e-6))

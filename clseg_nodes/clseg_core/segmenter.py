@@ -90,6 +90,7 @@ class SegmentationGraph(nn.Module):
             raise ValueError("class ids are returned as uint8; at most 256 classes are supported")
         self.model = model
         self.k = k
+        self.eval()  # inference only (an exporter restores this mode afterwards, not train mode)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         ids, probs = topk_classes(self.model(normalize(image)), self.k)
@@ -123,7 +124,7 @@ class _Backend:
         net_size = self.input_size or size
         ids, probs = self._run(np.ascontiguousarray(resize_image(color, net_size)))
         if net_size != size:
-            # (k, h, w) -> (h, w, k) for one cv2 call per map, then back
+            # (k, h, w) -> (h, w, k): one cv2 call resizes all k maps
             ids = np.ascontiguousarray(resize_labels(ids.transpose(1, 2, 0), size).reshape(*size, -1)
                                        .transpose(2, 0, 1))
             probs = np.ascontiguousarray(resize_labels(probs.transpose(1, 2, 0), size).reshape(*size, -1)

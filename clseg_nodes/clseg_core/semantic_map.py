@@ -67,6 +67,7 @@ TOP_K = 3
 MEASUREMENT_MODELS = ("kimera", "confidence")
 _NUM_REAL = NUM_CLASSES - 1          # classes 1..40
 _PROB_EPS = 1e-6
+_CORNERS = np.array([[k & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.int32)  # Open3D's order
 
 
 class FrameRejected(ValueError):
@@ -203,10 +204,7 @@ class SemanticMap:
         cap = self._hm.capacity()
         self._block_version = np.zeros(cap, np.int64)   # last map version that touched each buffer slot
         self._frag_capacity = 0                          # ray-cast range fragments reserved (trap 2)
-        self._logp = torch.empty((self.label_capacity, NUM_CLASSES), dtype=torch.float32)
-        self._top_ids = torch.zeros((self.label_capacity, TOP_K), dtype=torch.uint8)
-        self._top_probs = torch.zeros((self.label_capacity, TOP_K), dtype=torch.float32)
-        self._dirty = torch.zeros(self.label_capacity, dtype=torch.bool)
+        self._alloc_label_table(self.label_capacity)
         self._n_slots = 0
         self._version = 0
         self._last_pose: np.ndarray | None = None
@@ -244,7 +242,7 @@ class SemanticMap:
         lab_pv = NUM_CLASSES * 4 + TOP_K * (1 + 4)
         geo = self.voxel_count * geo_pv
         lab = self._n_slots * lab_pv
-        reserved = self._hm.capacity() * (self._R3 * geo_pv + 12) + self._logp.shape[0] * (lab_pv + 1)
+        reserved = self._hm.capacity() * (self._R3 * geo_pv + 8) + self._logp.shape[0] * (lab_pv + 1)
         total = geo + lab
         return MapStats(blocks=self.block_count, voxels=self.voxel_count, labeled_voxels=self._n_slots,
                         block_capacity=int(self._hm.capacity()), geometry_bytes=geo, label_bytes=lab,
@@ -264,8 +262,8 @@ class SemanticMap:
         # A fresh numpy view of the grid's buffer: never keep one across calls, a rehash frees it.
         return self._vbg.attribute(name).numpy()
 
-    def _slot_flat(self) -> torch.Tensor:
-        return torch.from_numpy(self._attr("slot").reshape(-1))
+    def _slot_flat(self) -> np.ndarray:
+        return self._attr("slot").reshape(-1)
 
     def _ensure_block_capacity(self, n_incoming: int) -> None:
         """Grow the hash map ourselves so neither our activate nor VBG.integrate's rehashes inside.
@@ -298,53 +296,134 @@ class SemanticMap:
         new = new.numpy()
         n_new = int(new.sum())
         if n_new:
-            # Buffers are not guaranteed to be zero; tsdf 0 / weight 0 is Open3D's "unobserved".
+            # Buffers are not guaranteed to be zero. Unobserved voxels get tsdf = +1 (weight 0): ray
+            # casting then strides over them like over unallocated space instead of voxel by voxel.
             nb = buf.numpy()[new].astype(np.int64)
             for name in self._attr_names:
-                self._attr(name)[nb] = 0
+                self._attr(name)[nb] = 1.0 if name == "tsdf" else 0
             self._keys_cache = None
-        buf, found = self._hm.find(keys)
+        buf, _ = self._hm.find(keys)
         return buf.numpy().astype(np.int64), n_new
+
+    def _alloc_label_table(self, cap: int, keep: int = 0) -> None:
+        """(Re)allocate the class table for cap rows, keeping the first `keep` rows.
+
+        The top-k cache is class-major (TOP_K x cap + 1) with a zero sentinel column at the end, so
+        that row -1 ("no label") gathers id 0 / probability 0 without masking.
+        """
+        logp = np.zeros((cap, NUM_CLASSES), np.float32)
+        ids = np.zeros((TOP_K, cap + 1), np.uint8)
+        probs = np.zeros((TOP_K, cap + 1), np.float32)
+        if keep:
+            logp[:keep] = self._logp[:keep]
+            ids[:, :keep] = self._top_ids[:, :keep]
+            probs[:, :keep] = self._top_probs[:, :keep]
+        self._logp, self._top_ids, self._top_probs = logp, ids, probs
+        self._dirty = np.zeros(cap, bool)
 
     def _ensure_label_capacity(self, n: int) -> None:
         cap = self._logp.shape[0]
-        if n <= cap:
-            return
-        new_cap = max(2 * cap, n)
-        for name in ("_logp", "_top_ids", "_top_probs", "_dirty"):
-            old = getattr(self, name)
-            grown = torch.zeros((new_cap,) + tuple(old.shape[1:]), dtype=old.dtype)
-            grown[:cap] = old
-            setattr(self, name, grown)
+        if n > cap:
+            self._alloc_label_table(max(2 * cap, n), keep=self._n_slots)
 
-    def _slots_for(self, lin: torch.Tensor) -> tuple[torch.Tensor, int]:
+    def _rows_for(self, lin: np.ndarray) -> tuple[np.ndarray, int]:
         """Class-table rows of linear voxel indices, creating rows (uniform prior) for new voxels."""
         slot_flat = self._slot_flat()
         s = slot_flat[lin]
         new = s == 0
         n_new = 0
-        if bool(new.any()):
-            new_lin = torch.unique(lin[new])
-            n_new = int(new_lin.numel())
+        if new.any():
+            new_lin = np.unique(lin[new])
+            n_new = int(new_lin.size)
             first = self._n_slots
             self._ensure_label_capacity(first + n_new)
-            slot_flat[new_lin] = torch.arange(first + 1, first + n_new + 1, dtype=torch.int32)
+            slot_flat[new_lin] = np.arange(first + 1, first + n_new + 1, dtype=np.int32)
             self._logp[first:first + n_new] = -math.log(_NUM_REAL)
-            self._logp[first:first + n_new, 0] = -math.inf
+            self._logp[first:first + n_new, 0] = -np.inf
             self._n_slots += n_new
             s = slot_flat[lin]
-        return s.long() - 1, n_new
+        return s.astype(np.int64) - 1, n_new
 
-    def _refresh_rows(self, rows: torch.Tensor) -> None:
-        """Normalise the given class-table rows and refresh their top-k cache."""
-        if rows.numel() == 0:
+    def _refresh_rows(self, rows: np.ndarray) -> None:
+        """Recompute the top-k cache of class-table rows (and keep their log values bounded).
+
+        Rows hold log-probabilities up to a per-row constant; normalising here would cost a second
+        pass over 41 floats a row, so only rows whose maximum drifted above 1e3 are re-based.
+        The top-k search packs each probability with its class id into one int32 (probabilities are
+        >= 0, so their float bits sort like ints; the 6 low mantissa bits carry the id): a top-k is
+        then k vectorised max passes instead of a (slow) per-row sort.
+        """
+        if rows.size == 0:
             return
-        lp = self._logp[rows]
-        lp -= torch.logsumexp(lp, dim=1, keepdim=True)
-        self._logp[rows] = lp
-        vals, ids = lp.topk(TOP_K, dim=1)
-        self._top_ids[rows] = ids.to(torch.uint8)
-        self._top_probs[rows] = vals.exp()
+        G = np.ascontiguousarray(self._logp[rows].T)            # C x n: reductions run along rows
+        m = G.max(0)
+        E = np.exp(G - m)
+        tot = E.sum(0)
+        E /= tot
+        key = (E.view(np.int32) & np.int32(~63)) | np.arange(NUM_CLASSES, dtype=np.int32)[:, None]
+        for j in range(TOP_K):
+            best = key.max(0)
+            self._top_ids[j, rows] = (best & 63).astype(np.uint8)
+            self._top_probs[j, rows] = (best & np.int32(~63)).view(np.float32)
+            if j + 1 < TOP_K:
+                np.putmask(key, key == best, -1)
+        big = m > 1e3
+        if big.any():
+            self._logp[rows[big]] -= (m[big] + np.log(tot[big]))[:, None]
+
+    def _split_grid(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integer grid points -> (block keys int32, in-block offset z*R*R + y*R + x)."""
+        res = self.block_resolution
+        if res & (res - 1) == 0:                  # power of two: shift / mask (floor for negatives too)
+            sh = res.bit_length() - 1
+            bk = g >> sh
+            loc = g & (res - 1)
+        else:
+            bk = np.floor_divide(g, res)
+            loc = g - bk * res
+        return np.ascontiguousarray(bk, dtype=np.int32), (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0]
+
+    def _grid_lin(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linear voxel index into the grid buffers of integer grid points, and which exist."""
+        bk, off = self._split_grid(g)
+        if len(g) == 0 or self.block_count == 0:
+            return np.zeros(len(g), np.int64), np.zeros(len(g), bool)
+        buf, found = self._hm.find(o3c.Tensor.from_numpy(bk))
+        found = found.numpy()
+        lin = buf.numpy().astype(np.int64) * self._R3 + off
+        return lin, found
+
+    def _grid_rows(self, g: np.ndarray) -> np.ndarray:
+        """Class-table row (-1 = none) of integer grid points g (n x 3)."""
+        lin, found = self._grid_lin(g)
+        rows = np.full(len(g), -1, np.int64)
+        rows[found] = self._slot_flat()[lin[found]].astype(np.int64) - 1
+        return rows
+
+    def _point_rows(self, points: np.ndarray, in_voxels: bool = False) -> np.ndarray:
+        """Row (-1 = none) for map points: the nearest grid point if labelled, else the labelled one of
+        the 8 surrounding grid points with the largest trilinear weight (the ray-cast lookup rule).
+        in_voxels: the points are already divided by the voxel size."""
+        x = np.asarray(points, dtype=np.float32).reshape(-1, 3)
+        if not in_voxels:
+            x = x * np.float32(1.0 / self.voxel_size)
+        rows = self._grid_rows(np.rint(x).astype(np.int32))
+        miss = np.flatnonzero(rows < 0)
+        if miss.size:
+            xm = x[miss]
+            base = np.floor(xm)
+            f1 = xm - base                                          # weight of the upper corner per axis
+            w8 = np.empty((miss.size, 8), np.float32)
+            for k, (cx, cy, cz) in enumerate(_CORNERS):
+                w8[:, k] = ((f1[:, 0] if cx else 1 - f1[:, 0]) * (f1[:, 1] if cy else 1 - f1[:, 1])
+                            * (f1[:, 2] if cz else 1 - f1[:, 2]))
+            g8 = (base.astype(np.int32)[:, None, :] + _CORNERS[None]).reshape(-1, 3)
+            r8 = self._grid_rows(g8).reshape(-1, 8)
+            w8[r8 < 0] = -1.0
+            best = w8.argmax(1)
+            pick = r8[np.arange(miss.size), best]
+            rows[miss] = pick                                       # -1 when no corner is labelled
+        return rows
 
     def _active_keys(self) -> o3c.Tensor:
         size = self._hm.size()
@@ -430,8 +509,13 @@ class SemanticMap:
             v, u = np.mgrid[0:h:r, 0:w:r].astype(np.float32)
             rays = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1)
             hit = (rays.astype(np.float32), np.linalg.norm(rays, axis=-1).astype(np.float32))
-            self._ray_cache = {key: hit}
+            self._cache_put(key, hit)
         return hit
+
+    def _cache_put(self, key: tuple, value: object) -> None:
+        if len(self._ray_cache) >= 8:      # a few camera models at most; drop all when it changes often
+            self._ray_cache.clear()
+        self._ray_cache[key] = value
 
     def integrate(self, frame: SensorFrame, labels: np.ndarray | None = None,
                   top_k_ids: np.ndarray | None = None, top_k_probs: np.ndarray | None = None) -> IntegrationStats:
@@ -504,119 +588,112 @@ class SemanticMap:
         band = np.arange(-self.label_band, self.label_band + 1, dtype=np.float32) * np.float32(self.voxel_size)
         q = p[None, :, :] + band[:, None, None] * d[None, :, :]    # B x N x 3
         g = np.rint(q.reshape(-1, 3) * np.float32(1.0 / self.voxel_size)).astype(np.int32)
-        res = self.block_resolution
-        bk = np.floor_divide(g, res)
-        loc = g - bk * res
-        bk = np.ascontiguousarray(bk)
-        buf, found = self._hm.find(o3c.Tensor.from_numpy(bk))
-        found = found.numpy()
-        lin = (buf.numpy().astype(np.int64) * self._R3 + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0])[found]
+        lin, found = self._grid_lin(g)
+        lin = lin[found]
         obs = np.tile(np.arange(n), len(band))[found]              # observation (pixel) of each update
         if lin.size == 0:
             return
-        slots, stats.new_label_voxels = self._slots_for(torch.from_numpy(lin))
+        rows, stats.new_label_voxels = self._rows_for(lin)
         stats.voxel_updates = int(lin.size)
-        flat = self._logp.view(-1)
+        flat = torch.from_numpy(self._logp).view(-1)            # shares memory with the table
         C = NUM_CLASSES
         if self.measurement_model == "kimera":
-            cls = torch.from_numpy(lab[valid].astype(np.int64))[torch.from_numpy(obs)]
-            flat.index_add_(0, slots * C + cls, torch.full((slots.numel(),), self._kimera_delta))
+            cls = lab[valid].astype(np.int64)[obs]
+            idx = torch.from_numpy(rows * C + cls)
+            flat.index_add_(0, idx, torch.full((idx.numel(),), self._kimera_delta, dtype=torch.float32))
         else:
             k = ids.shape[0]
             pid = ids[:, valid].astype(np.int64)                    # k x N
             pp = np.clip(probs[:, valid], _PROB_EPS, 1.0)
             rest = np.clip(1.0 - pp.sum(0), _PROB_EPS, 1.0)
             q_rest = rest / max(1, _NUM_REAL - k)                   # mass of each class outside the top-k
-            delta = self.confidence_weight * (np.log(pp) - np.log(q_rest)[None, :])
+            delta = (self.confidence_weight * (np.log(pp) - np.log(q_rest)[None, :])).astype(np.float32)
             delta[pid == 0] = 0.0                                   # "unlabeled" carries no evidence
-            o = torch.from_numpy(obs)
             for j in range(k):
-                flat.index_add_(0, slots * C + torch.from_numpy(pid[j])[o],
-                                torch.from_numpy(delta[j].astype(np.float32))[o])
-        self._dirty[slots] = True
-        rows = self._dirty.nonzero().squeeze(1)
-        self._dirty[rows] = False
-        self._refresh_rows(rows)
+                flat.index_add_(0, torch.from_numpy(rows * C + pid[j][obs]), torch.from_numpy(delta[j][obs]))
+        self._dirty[rows] = True
+        touched = np.flatnonzero(self._dirty[:self._n_slots])
+        self._dirty[touched] = False
+        self._refresh_rows(touched)
 
     # ------------------------------------------------------------------ queries
 
-    def _slots_at_neighbors(self, index: torch.Tensor, ratio: torch.Tensor) -> torch.Tensor:
-        """Row (or -1) of the labelled neighbour with the largest trilinear weight, per query."""
-        slots8 = self._slot_flat()[index]                           # Q x 8 (index 0 + ratio 0 = absent)
-        score = torch.where((slots8 > 0) & (ratio > 0), ratio, torch.tensor(-1.0))
-        best = score.argmax(dim=1, keepdim=True)
-        s = slots8.gather(1, best).squeeze(1).long() - 1
-        return torch.where(score.gather(1, best).squeeze(1) >= 0, s, torch.tensor(-1))
+    def _pixel_rays(self, K: np.ndarray, width: int, height: int) -> np.ndarray:
+        """(H*W) x 3 camera rays with z = 1 (Open3D's ray parameterisation: t = z-depth), cached."""
+        key = ("px", width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
+        hit = self._ray_cache.get(key)
+        if hit is None:
+            v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+            hit = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
+            hit = hit.astype(np.float32)
+            self._cache_put(key, hit)
+        return hit
 
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int) -> RaycastResult:
-        """Render labels, top-3 class distribution and depth of the map from a camera pose."""
+        """Render labels, top-3 class distribution and depth of the map from a camera pose.
+
+        Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
+        'index'/'interp_ratio' outputs cost ~35 % more ray-cast time here than our own lookup);
+        the hit point is rebuilt as o + depth * ray and looked up with the nearest-labelled-voxel rule.
+        """
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
         t0 = time.perf_counter()
         hw = (height, width)
         res = RaycastResult(labels=np.zeros(hw, np.uint8), confidence=np.zeros(hw, np.float32),
-                              top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
-                              top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
-                              depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
+                            top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
+                            top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
+                            depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
         if self.block_count == 0:
             return res
         keys = self._active_keys()
         self._ensure_fragments(int(keys.shape[0]), width, height)
-        out = self._vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T)), width, height,
-                                 ["depth", "index", "interp_ratio"], 1.0, self.depth_min, self.depth_max,
+        # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
+        # biases depth by up to a voxel along each axis; casting from a camera moved by +half a voxel
+        # turns that floor into a round (t, the z-depth, is unchanged by the shift).
+        T_cast = T.copy()
+        T_cast[:3, 3] += 0.5 * self.voxel_size
+        out = self._vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T_cast)), width, height,
+                                 ["depth"], 1.0, self.depth_min, self.depth_max,
                                  self.weight_threshold, self.truncation, self.range_map_down_factor)
         t1 = time.perf_counter()
         depth = out["depth"].numpy()[..., 0].copy()
-        hit = depth > 0
-        index = torch.from_numpy(out["index"].numpy().reshape(-1, 8))
-        ratio = torch.from_numpy(out["interp_ratio"].numpy().reshape(-1, 8))
-        sel = torch.from_numpy(hit.reshape(-1)).nonzero().squeeze(1)
-        s = self._slots_at_neighbors(index[sel], ratio[sel])
-        has = s >= 0
-        sel, s = sel[has], s[has]
-        ids = torch.zeros((height * width, TOP_K), dtype=torch.uint8)
-        probs = torch.zeros((height * width, TOP_K), dtype=torch.float32)
-        ids[sel] = self._top_ids[s]
-        probs[sel] = self._top_probs[s]
-        top_ids = ids.T.reshape(TOP_K, height, width).numpy()
-        top_probs = probs.T.reshape(TOP_K, height, width).numpy()
-        res.labels, res.confidence = top_ids[0].copy(), top_probs[0].copy()
-        res.top_k_ids, res.top_k_probs = top_ids, top_probs
-        res.depth, res.hit_mask = depth, hit
+        flat_depth = depth.reshape(-1)
+        pix = np.flatnonzero(flat_depth > 0)
+        inv = 1.0 / self.voxel_size                                 # hit points straight in voxel units
+        R, t = (T[:3, :3] * inv).astype(np.float32), (T[:3, 3] * inv).astype(np.float32)
+        pts = (self._pixel_rays(K, width, height)[pix] * flat_depth[pix, None]) @ R.T + t
+        rows = np.full(height * width, -1, np.int64)                # -1 = the zero sentinel column
+        rows[pix] = self._point_rows(pts, in_voxels=True)
+        for j in range(TOP_K):
+            res.top_k_ids[j].reshape(-1)[:] = np.take(self._top_ids[j], rows)
+            res.top_k_probs[j].reshape(-1)[:] = np.take(self._top_probs[j], rows)
+        res.labels[...] = res.top_k_ids[0]
+        res.confidence[...] = res.top_k_probs[0]
+        res.depth, res.hit_mask = depth, depth > 0
         res.raycast_ms = (t1 - t0) * 1e3
         res.lookup_ms = (time.perf_counter() - t1) * 1e3
         return res
 
     def class_probabilities_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(labels uint8, full distributions N x NUM_CLASSES float32) at map points, with the ray-cast
-        rule (nearest labelled grid point among the 8 around each point); zeros where unlabelled."""
-        pts = np.asarray(points, dtype=np.float64).reshape(-1, 3) / self.voxel_size
-        base = np.floor(pts).astype(np.int64)
-        frac = (pts - base).astype(np.float32)
-        offs = np.array([[(k & 1) > 0, (k & 2) > 0, (k & 4) > 0] for k in range(8)], np.int64)  # Open3D order
-        g = base[:, None, :] + offs[None]                                     # N x 8 x 3
-        ratio = np.prod(np.where(offs[None] > 0, frac[:, None, :], 1.0 - frac[:, None, :]), axis=2)
-        res = self.block_resolution
-        bk = np.floor_divide(g, res).reshape(-1, 3).astype(np.int32)
-        loc = (g.reshape(-1, 3) - bk * res)
-        if self.block_count:
-            buf, found = self._hm.find(o3c.Tensor(np.ascontiguousarray(bk)))
-            found = found.numpy()
-            lin = np.where(found, buf.numpy().astype(np.int64) * self._R3
-                           + (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0], 0)
-            ratio = np.where(found.reshape(-1, 8), ratio, 0.0).astype(np.float32)
-        else:
-            lin = np.zeros(bk.shape[0], np.int64)
-            ratio = np.zeros_like(ratio, dtype=np.float32)
-        s = self._slots_at_neighbors(torch.from_numpy(lin.reshape(-1, 8)), torch.from_numpy(ratio))
-        probs = np.zeros((len(pts), NUM_CLASSES), np.float32)
-        labels = np.zeros(len(pts), np.uint8)
-        has = (s >= 0).numpy()
+        """(labels uint8, distributions N x NUM_CLASSES float32) at map points, with the ray-cast
+        lookup rule; label 0 and an all-zero distribution where there is no labelled voxel."""
+        rows = self._point_rows(points)
+        has = rows >= 0
+        probs = np.zeros((len(rows), NUM_CLASSES), np.float32)
+        labels = np.zeros(len(rows), np.uint8)
         if has.any():
-            lp = self._logp[s[s >= 0]]
-            probs[has] = lp.exp().numpy()
-            labels[has] = self._top_ids[s[s >= 0], 0].numpy()
+            lp = self._logp[rows[has]]
+            lp = lp - lp.max(1, keepdims=True)
+            e = np.exp(lp)
+            probs[has] = e / e.sum(1, keepdims=True)
+            labels[has] = self._top_ids[0, rows[has]]
         return labels, probs
+
+    def _normalised_logp(self, rows: np.ndarray) -> np.ndarray:
+        lp = self._logp[rows].astype(np.float64)
+        m = lp.max(1, keepdims=True)
+        return (lp - (m + np.log(np.exp(lp - m).sum(1, keepdims=True)))).astype(np.float32)
 
     # ------------------------------------------------------------------ replication / persistence
 
@@ -656,8 +733,7 @@ class SemanticMap:
         slots = self._attr("slot")[buf].reshape(len(buf), -1)
         lv = np.flatnonzero(slots > 0)
         out["label_voxels"] = lv.astype(np.int64)
-        rows = torch.from_numpy(slots.reshape(-1)[lv].astype(np.int64) - 1)
-        out["label_logp"] = self._logp[rows].numpy().copy()
+        out["label_logp"] = self._normalised_logp(slots.reshape(-1)[lv].astype(np.int64) - 1)
         out["version"] = np.array(self._version, np.int64)
         out["voxel_size"] = np.array(self.voxel_size)
         out["block_resolution"] = np.array(R, np.int64)
@@ -686,9 +762,9 @@ class SemanticMap:
         lv = np.asarray(update["label_voxels"], np.int64)
         if lv.size:
             lin = buf[lv // self._R3] * self._R3 + lv % self._R3
-            slots, _ = self._slots_for(torch.from_numpy(lin))
-            self._logp[slots] = torch.from_numpy(np.asarray(update["label_logp"], np.float32))
-            self._refresh_rows(slots)
+            rows, _ = self._rows_for(lin)
+            self._logp[rows] = np.asarray(update["label_logp"], np.float32)
+            self._refresh_rows(rows)
         self._block_version[buf] = version
         self._version = max(self._version, version)
 

@@ -11,8 +11,14 @@ import argparse
 import json
 import logging
 import math
+import os
 import sys
 from pathlib import Path
+
+# Busy-waiting OpenMP threads collapse when the cores are shared (measured here at load 4 on 2
+# cores: 2 threads 1.4 images/s, with passive waiting 6.9). It only takes effect when set before
+# torch loads its OpenMP runtime, hence here, before clseg_core is imported.
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def _size(text: str) -> tuple[int, int]:
