@@ -6,6 +6,7 @@
     device: cpu
     threads: 1
     k: 3
+    output_scale: 0.5
     backend: torch
     ack_frames: false
     report_period: 10.0

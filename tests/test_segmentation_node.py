@@ -75,7 +75,7 @@ def recorded_labels(out):
 
 
 def offline(m, bag):
-    seg = Segmenter(m, input_size=SIZE, threads=1)
+    seg = Segmenter(m, input_size=SIZE, threads=1, output_scale=0.5)  # the node's default
     return [seg.predict(bf.frame.color)[0] for bf in read_frames(bag)]
 
 

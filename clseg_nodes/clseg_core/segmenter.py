@@ -81,8 +81,11 @@ class SegmentationGraph(nn.Module):
     """The inference graph both backends run: uint8 1 x h x w x 3 RGB -> (k x h x w uint8 class ids,
     k x h x w float32 probabilities)."""
 
-    def __init__(self, model: nn.Module, k: int = DEFAULT_K) -> None:
+    def __init__(self, model: nn.Module, k: int = DEFAULT_K, output_scale: float = 1.0) -> None:
         super().__init__()
+        if not 0.0 < output_scale <= 1.0:
+            raise ValueError(f"output_scale must be in (0, 1], not {output_scale}")
+        self.output_scale = output_scale
         num_classes = int(getattr(model, "num_classes", 0))
         if num_classes and not 1 <= k < num_classes:
             raise ValueError(f"k must be between 1 and {num_classes - 1}, not {k}")
@@ -93,7 +96,13 @@ class SegmentationGraph(nn.Module):
         self.eval()  # inference only (an exporter restores this mode afterwards, not train mode)
 
     def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        ids, probs = topk_classes(self.model(normalize(image)), self.k)
+        # output_scale < 1: the logits are upsampled from the network's 1/8 resolution only to this
+        # fraction of the input, where the per-pixel top-k (the costliest step on a CPU) is cheaper.
+        out = None
+        if self.output_scale < 1.0:
+            h, w = int(image.shape[1]), int(image.shape[2])  # constants in a traced (fixed-size) export
+            out = (max(1, int(h * self.output_scale + 0.5)), max(1, int(w * self.output_scale + 0.5)))
+        ids, probs = topk_classes(self.model(normalize(image), output_size=out), self.k)
         return ids[0].to(torch.uint8), probs[0]
 
 
@@ -123,7 +132,7 @@ class _Backend:
         size = color.shape[:2]
         net_size = self.input_size or size
         ids, probs = self._run(np.ascontiguousarray(resize_image(color, net_size)))
-        if net_size != size:
+        if ids.shape[1:] != size:
             # (k, h, w) -> (h, w, k): one cv2 call resizes all k maps
             ids = np.ascontiguousarray(resize_labels(ids.transpose(1, 2, 0), size).reshape(*size, -1)
                                        .transpose(2, 0, 1))
@@ -143,7 +152,7 @@ class Segmenter(_Backend):
     """
 
     def __init__(self, model: nn.Module, input_size: tuple[int, int] | None = None, device: str = "cpu",
-                 threads: int | None = 1, k: int = DEFAULT_K) -> None:
+                 threads: int | None = 1, k: int = DEFAULT_K, output_scale: float = 1.0) -> None:
         if threads is not None:
             torch.set_num_threads(threads)
         self.device = torch.device(device)
@@ -169,13 +178,13 @@ class Segmenter(_Backend):
         new_model = copy.deepcopy(self._graph.model)
         new_model.load_state_dict(state_dict, strict=True)
         new_model.eval()
-        graph = SegmentationGraph(new_model, self.k)
+        graph = SegmentationGraph(new_model, self.k, self.output_scale)
         with self._lock:
             self._graph = graph
 
 
-def _export(model: nn.Module, f, input_size: tuple[int, int], k: int, opset: int) -> None:
-    graph = SegmentationGraph(copy.deepcopy(model).cpu().eval(), k)
+def _export(model: nn.Module, f, input_size: tuple[int, int], k: int, opset: int, output_scale: float = 1.0) -> None:
+    graph = SegmentationGraph(copy.deepcopy(model).cpu().eval(), k, output_scale)
     dummy = torch.zeros(1, input_size[0], input_size[1], 3, dtype=torch.uint8)
     with warnings.catch_warnings():
         # The TorchScript exporter warns about shape-dependent Python values (traced as constants,
@@ -227,16 +236,18 @@ class OnnxSegmenter(_Backend):
         self.k = int(self._session.get_outputs()[0].shape[0])
         self._torch_model: nn.Module | None = None
         self._opset = 17
+        self._output_scale = 1.0
 
     @classmethod
     def from_model(cls, model: nn.Module, input_size: tuple[int, int], k: int = DEFAULT_K, threads: int = 1,
-                   opset: int = 17) -> "OnnxSegmenter":
+                   opset: int = 17, output_scale: float = 1.0) -> "OnnxSegmenter":
         """Export `model` in memory for `input_size` (h, w) and open it; keeps the model for hot swaps."""
         buf = io.BytesIO()
-        _export(model, buf, tuple(input_size), k, opset)
+        _export(model, buf, tuple(input_size), k, opset, output_scale)
         seg = cls(buf.getvalue(), threads)
         seg._torch_model = copy.deepcopy(model).cpu().eval()
         seg._opset = opset
+        seg._output_scale = output_scale
         return seg
 
     def _run(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -250,5 +261,6 @@ class OnnxSegmenter(_Backend):
                                "model: create it with OnnxSegmenter.from_model(model, input_size)")
         new_model = copy.deepcopy(self._torch_model)
         new_model.load_state_dict(state_dict, strict=True)
-        fresh = OnnxSegmenter.from_model(new_model, self.input_size, self.k, self._threads, self._opset)
+        fresh = OnnxSegmenter.from_model(new_model, self.input_size, self.k, self._threads, self._opset,
+                                         self._output_scale)
         self._session, self._torch_model = fresh._session, fresh._torch_model

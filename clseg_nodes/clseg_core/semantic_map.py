@@ -371,58 +371,55 @@ class SemanticMap:
         if big.any():
             self._logp[rows[big]] -= (m[big] + np.log(tot[big]))[:, None]
 
-    def _split_grid(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Integer grid points -> (block keys int32, in-block offset z*R*R + y*R + x)."""
+    def _grid_lin(self, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Linear index into the grid buffers of integer grid points (one int32 array per axis; SoA
+        because numpy is much faster on flat arrays than on N x 3 ones), and which points exist."""
+        n = len(gx)
+        if n == 0 or self.block_count == 0:
+            return np.zeros(n, np.int64), np.zeros(n, bool)
         res = self.block_resolution
+        keys = np.empty((n, 3), np.int32)
         if res & (res - 1) == 0:                  # power of two: shift / mask (floor for negatives too)
-            sh = res.bit_length() - 1
-            bk = g >> sh
-            loc = g & (res - 1)
+            sh, mask = res.bit_length() - 1, res - 1
+            np.right_shift(gx, sh, out=keys[:, 0])
+            np.right_shift(gy, sh, out=keys[:, 1])
+            np.right_shift(gz, sh, out=keys[:, 2])
+            off = ((gz & mask) * res + (gy & mask)) * res + (gx & mask)
         else:
-            bk = np.floor_divide(g, res)
-            loc = g - bk * res
-        return np.ascontiguousarray(bk, dtype=np.int32), (loc[:, 2] * res + loc[:, 1]) * res + loc[:, 0]
-
-    def _grid_lin(self, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Linear voxel index into the grid buffers of integer grid points, and which exist."""
-        bk, off = self._split_grid(g)
-        if len(g) == 0 or self.block_count == 0:
-            return np.zeros(len(g), np.int64), np.zeros(len(g), bool)
-        buf, found = self._hm.find(o3c.Tensor.from_numpy(bk))
-        found = found.numpy()
+            np.floor_divide(gx, res, out=keys[:, 0])
+            np.floor_divide(gy, res, out=keys[:, 1])
+            np.floor_divide(gz, res, out=keys[:, 2])
+            off = ((gz - keys[:, 2] * res) * res + (gy - keys[:, 1] * res)) * res + (gx - keys[:, 0] * res)
+        buf, found = self._hm.find(o3c.Tensor.from_numpy(keys))
         lin = buf.numpy().astype(np.int64) * self._R3 + off
-        return lin, found
+        return lin, found.numpy()
 
-    def _grid_rows(self, g: np.ndarray) -> np.ndarray:
-        """Class-table row (-1 = none) of integer grid points g (n x 3)."""
-        lin, found = self._grid_lin(g)
-        rows = np.full(len(g), -1, np.int64)
+    def _grid_rows(self, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> np.ndarray:
+        """Class-table row (-1 = none) of integer grid points."""
+        lin, found = self._grid_lin(gx, gy, gz)
+        rows = np.full(len(gx), -1, np.int64)
         rows[found] = self._slot_flat()[lin[found]].astype(np.int64) - 1
         return rows
 
-    def _point_rows(self, points: np.ndarray, in_voxels: bool = False) -> np.ndarray:
-        """Row (-1 = none) for map points: the nearest grid point if labelled, else the labelled one of
-        the 8 surrounding grid points with the largest trilinear weight (the ray-cast lookup rule).
-        in_voxels: the points are already divided by the voxel size."""
-        x = np.asarray(points, dtype=np.float32).reshape(-1, 3)
-        if not in_voxels:
-            x = x * np.float32(1.0 / self.voxel_size)
-        rows = self._grid_rows(np.rint(x).astype(np.int32))
+    def _point_rows(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """Row (-1 = none) of points given in voxel units (map coordinates / voxel_size): the nearest
+        grid point if it is labelled, else the labelled one of the 8 grid points around the point with
+        the largest trilinear weight (the ray-cast lookup rule)."""
+        def rint32(a: np.ndarray) -> np.ndarray:
+            return np.rint(a).astype(np.int32)
+        rows = self._grid_rows(rint32(x), rint32(y), rint32(z))
         miss = np.flatnonzero(rows < 0)
         if miss.size:
-            xm = x[miss]
-            base = np.floor(xm)
-            f1 = xm - base                                          # weight of the upper corner per axis
+            base = [np.floor(a[miss]) for a in (x, y, z)]
+            up = [a[miss] - b for a, b in zip((x, y, z), base)]   # weight of the upper corner per axis
             w8 = np.empty((miss.size, 8), np.float32)
-            for k, (cx, cy, cz) in enumerate(_CORNERS):
-                w8[:, k] = ((f1[:, 0] if cx else 1 - f1[:, 0]) * (f1[:, 1] if cy else 1 - f1[:, 1])
-                            * (f1[:, 2] if cz else 1 - f1[:, 2]))
-            g8 = (base.astype(np.int32)[:, None, :] + _CORNERS[None]).reshape(-1, 3)
-            r8 = self._grid_rows(g8).reshape(-1, 8)
+            for k, c in enumerate(_CORNERS):
+                w8[:, k] = np.prod([u if ck else 1.0 - u for u, ck in zip(up, c)], axis=0)
+            g8 = [(b.astype(np.int32)[:, None] + _CORNERS[None, :, ax]).reshape(-1) for ax, b in enumerate(base)]
+            r8 = self._grid_rows(*g8).reshape(-1, 8)
             w8[r8 < 0] = -1.0
             best = w8.argmax(1)
-            pick = r8[np.arange(miss.size), best]
-            rows[miss] = pick                                       # -1 when no corner is labelled
+            rows[miss] = r8[np.arange(miss.size), best]             # -1 when no corner is labelled
         return rows
 
     def _active_keys(self) -> o3c.Tensor:
@@ -587,8 +584,8 @@ class SemanticMap:
         d = (ray_c / ray_len[valid][:, None]) @ R.T                 # unit ray directions
         band = np.arange(-self.label_band, self.label_band + 1, dtype=np.float32) * np.float32(self.voxel_size)
         q = p[None, :, :] + band[:, None, None] * d[None, :, :]    # B x N x 3
-        g = np.rint(q.reshape(-1, 3) * np.float32(1.0 / self.voxel_size)).astype(np.int32)
-        lin, found = self._grid_lin(g)
+        g = np.rint(q.reshape(-1, 3) * np.float32(1.0 / self.voxel_size)).astype(np.int32).T
+        lin, found = self._grid_lin(g[0], g[1], g[2])
         lin = lin[found]
         obs = np.tile(np.arange(n), len(band))[found]              # observation (pixel) of each update
         if lin.size == 0:
@@ -618,14 +615,14 @@ class SemanticMap:
 
     # ------------------------------------------------------------------ queries
 
-    def _pixel_rays(self, K: np.ndarray, width: int, height: int) -> np.ndarray:
-        """(H*W) x 3 camera rays with z = 1 (Open3D's ray parameterisation: t = z-depth), cached."""
+    def _pixel_coords(self, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+        """Per pixel (flattened) normalised image coordinates (u - cx) / fx and (v - cy) / fy, cached."""
         key = ("px", width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
         hit = self._ray_cache.get(key)
         if hit is None:
-            v, u = np.mgrid[0:height, 0:width].astype(np.float32)
-            hit = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u)], -1).reshape(-1, 3)
-            hit = hit.astype(np.float32)
+            v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+            hit = (((u - K[0, 2]) / K[0, 0]).astype(np.float32).reshape(-1),
+                   ((v - K[1, 2]) / K[1, 1]).astype(np.float32).reshape(-1))
             self._cache_put(key, hit)
         return hit
 
@@ -660,11 +657,16 @@ class SemanticMap:
         depth = out["depth"].numpy()[..., 0].copy()
         flat_depth = depth.reshape(-1)
         pix = np.flatnonzero(flat_depth > 0)
-        inv = 1.0 / self.voxel_size                                 # hit points straight in voxel units
-        R, t = (T[:3, :3] * inv).astype(np.float32), (T[:3, 3] * inv).astype(np.float32)
-        pts = (self._pixel_rays(K, width, height)[pix] * flat_depth[pix, None]) @ R.T + t
+        # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units.
+        xn, yn = self._pixel_coords(K, width, height)
+        dz = flat_depth[pix]
+        xc, yc = xn[pix] * dz, yn[pix] * dz
+        A = T[:3, :3] / self.voxel_size
+        o = T[:3, 3] / self.voxel_size
+        x, y, z = (np.float32(A[i, 0]) * xc + np.float32(A[i, 1]) * yc + np.float32(A[i, 2]) * dz
+                   + np.float32(o[i]) for i in range(3))
         rows = np.full(height * width, -1, np.int64)                # -1 = the zero sentinel column
-        rows[pix] = self._point_rows(pts, in_voxels=True)
+        rows[pix] = self._point_rows(x, y, z)
         for j in range(TOP_K):
             res.top_k_ids[j].reshape(-1)[:] = np.take(self._top_ids[j], rows)
             res.top_k_probs[j].reshape(-1)[:] = np.take(self._top_probs[j], rows)
@@ -678,7 +680,8 @@ class SemanticMap:
     def class_probabilities_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(labels uint8, distributions N x NUM_CLASSES float32) at map points, with the ray-cast
         lookup rule; label 0 and an all-zero distribution where there is no labelled voxel."""
-        rows = self._point_rows(points)
+        x = np.asarray(points, dtype=np.float32).reshape(-1, 3) * np.float32(1.0 / self.voxel_size)
+        rows = self._point_rows(x[:, 0], x[:, 1], x[:, 2])
         has = rows >= 0
         probs = np.zeros((len(rows), NUM_CLASSES), np.float32)
         labels = np.zeros(len(rows), np.uint8)

@@ -22,6 +22,9 @@ Parameters
   device (string, "cpu", read-only)                       "cpu" or "cuda" (falls back to cpu with a warning).
   threads (int, 1, read-only)                             torch / onnxruntime intra-op threads.
   k (int, 3, read-only)                                   classes per pixel in the probabilities.
+  output_scale (double, 0.5, read-only)                   resolution (fraction of the network input) of the
+                                                          per-pixel top-k, nearest-upsampled to the image;
+                                                          1.0 = full (the top-k dominates the CPU time).
   backend (string, "torch", read-only)                    "torch" or "onnxruntime".
   hmac_key (string, "", read-only)                        a key file path or the name of an environment
                                                           variable holding the key: checkpoints must then
@@ -65,6 +68,8 @@ class SegmentationNode(Node):
         device = declare(self, "device", "cpu", "'cpu' or 'cuda'", read_only=True)
         threads = declare(self, "threads", 1, "Intra-op threads", read_only=True, int_range=(1, 64))
         self.k = declare(self, "k", 3, "Classes per pixel in the probabilities", read_only=True, int_range=(1, 40))
+        scale = declare(self, "output_scale", 0.5, "Top-k resolution as a fraction of the network input",
+                        read_only=True, float_range=(0.05, 1.0))
         backend = declare(self, "backend", "torch", "'torch' or 'onnxruntime'", read_only=True)
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge every frame on frame_acks")
@@ -82,11 +87,12 @@ class SegmentationNode(Node):
         model.load_state_dict({k: v.float() for k, v in state.items()})
         size = (h, w) if h and w else None
         if backend == "torch":
-            self.segmenter = Segmenter(model, input_size=size, device=device, threads=threads, k=self.k)
+            self.segmenter = Segmenter(model, input_size=size, device=device, threads=threads, k=self.k,
+                                       output_scale=scale)
         else:
             if size is None:
                 raise ValueError("the onnxruntime backend needs a fixed input size (input_height, input_width > 0)")
-            self.segmenter = OnnxSegmenter.from_model(model, size, k=self.k, threads=threads)
+            self.segmenter = OnnxSegmenter.from_model(model, size, k=self.k, threads=threads, output_scale=scale)
         self.version = meta.version
 
         self.pub_labels = self.create_publisher(Image, "segmentation/labels", QoSProfile(depth=5))
