@@ -378,28 +378,39 @@ class SemanticMap:
         if n == 0 or self.block_count == 0:
             return np.zeros(n, np.int64), np.zeros(n, bool)
         res = self.block_resolution
-        keys = np.empty((n, 3), np.int32)
         if res & (res - 1) == 0:                  # power of two: shift / mask (floor for negatives too)
             sh, mask = res.bit_length() - 1, res - 1
-            np.right_shift(gx, sh, out=keys[:, 0])
-            np.right_shift(gy, sh, out=keys[:, 1])
-            np.right_shift(gz, sh, out=keys[:, 2])
+            bx, by, bz = gx >> sh, gy >> sh, gz >> sh
             off = ((gz & mask) * res + (gy & mask)) * res + (gx & mask)
         else:
-            np.floor_divide(gx, res, out=keys[:, 0])
-            np.floor_divide(gy, res, out=keys[:, 1])
-            np.floor_divide(gz, res, out=keys[:, 2])
-            off = ((gz - keys[:, 2] * res) * res + (gy - keys[:, 1] * res)) * res + (gx - keys[:, 0] * res)
+            bx, by, bz = gx // res, gy // res, gz // res
+            off = ((gz - bz * res) * res + (gy - by * res)) * res + (gx - bx * res)
+        buf = self._block_buffers(bx, by, bz)
+        found = buf >= 0
+        return buf * self._R3 + off, found
+
+    def _block_buffers(self, bx: np.ndarray, by: np.ndarray, bz: np.ndarray) -> np.ndarray:
+        """Hash-map buffer index (int64, -1 = not allocated) of many block keys.
+
+        Queries come in bulk from one view, so they fall into a small box of block keys: look the
+        box up once (a dense table) and index it, ~2x faster than one hash find per query.
+        """
+        lo = np.array([bx.min(), by.min(), bz.min()], np.int64)
+        ext = np.array([bx.max(), by.max(), bz.max()], np.int64) - lo + 1
+        if ext.prod() <= max(4096, len(bx) // 4):
+            cells = (np.indices(tuple(ext)).reshape(3, -1).T + lo).astype(np.int32)
+            cbuf, cfound = self._hm.find(o3c.Tensor(cells))
+            table = np.where(cfound.numpy(), cbuf.numpy().astype(np.int64), -1)
+            return table[((bx - lo[0]) * ext[1] + (by - lo[1])) * ext[2] + (bz - lo[2])]
+        keys = np.stack([bx, by, bz], 1).astype(np.int32)
         buf, found = self._hm.find(o3c.Tensor.from_numpy(keys))
-        lin = buf.numpy().astype(np.int64) * self._R3 + off
-        return lin, found.numpy()
+        return np.where(found.numpy(), buf.numpy().astype(np.int64), -1)
 
     def _grid_rows(self, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> np.ndarray:
         """Class-table row (-1 = none) of integer grid points."""
         lin, found = self._grid_lin(gx, gy, gz)
-        rows = np.full(len(gx), -1, np.int64)
-        rows[found] = self._slot_flat()[lin[found]].astype(np.int64) - 1
-        return rows
+        slots = self._slot_flat()[np.where(found, lin, 0)]
+        return np.where(found, slots.astype(np.int64) - 1, -1)
 
     def _point_rows(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Row (-1 = none) of points given in voxel units (map coordinates / voxel_size): the nearest

@@ -26,7 +26,9 @@ def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
     return launch(Path(args.graph))
 
 
-BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools.bench_player"}
+BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools.bench_player",
+              "segmentation": "clseg_tools.bench_segmentation", "segmentation_node": "clseg_tools.bench_segmentation_node",
+              "mapper": "clseg_tools.bench_mapper"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:

@@ -1,0 +1,183 @@
+"""Segmentation node benchmark: topic in -> topic out latency and frames/s on one CPU thread, beside
+the bare forward pass and the bare `Segmenter.predict` of the same weights in the same run.
+
+For each size the node runs as its own process (threads 1, network input = image size); this
+process publishes one rgb8 image at a time and waits for both its labels and its probabilities
+(same stamp). The node's overhead is its median latency over the bare predict median.
+
+    ./clseg bench segmentation_node [--frames 100] [--backend torch|onnxruntime] [--output-scale 0.5]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import rclpy
+import torch
+import yaml
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
+from sensor_msgs.msg import Image
+from std_msgs.msg import Header
+
+from clseg_core.checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
+from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.segmenter import OnnxSegmenter, Segmenter, normalize
+from clseg_msgs.msg import ClassProbabilities
+from clseg_nodes.conversions import array_to_image, stamp_ns, to_stamp
+from clseg_tools.launcher import GraphRunner, load_graph
+
+ROOT = Path(__file__).resolve().parents[2]
+SHIPPED = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+
+
+def stats(ms: list[float]) -> str:
+    a = np.asarray(ms)
+    return f"median {np.median(a):6.1f} ms  p95 {np.percentile(a, 95):6.1f} ms  {1000 / np.median(a):5.1f} frames/s"
+
+
+def load_model(scratch: Path) -> tuple[torch.nn.Module, Path, str]:
+    model = build_model(NUM_CLASSES).eval()
+    if SHIPPED.is_file():
+        state, _ = load_checkpoint(SHIPPED, ARCHITECTURE, NUM_CLASSES)
+        model.load_state_dict({k: v.float() for k, v in state.items()})
+        return model, SHIPPED, "shipped checkpoint"
+    path = scratch / "random.safetensors"
+    save_checkpoint(path, model.state_dict(), CheckpointMeta(ARCHITECTURE, NUM_CLASSES))
+    return model, path, "random weights (no shipped checkpoint)"
+
+
+class Client(Node):
+    def __init__(self) -> None:
+        super().__init__("bench_segmentation_client")
+        self.pub = self.create_publisher(Image, "/bench/color", qos_profile_sensor_data)
+        self.got: dict[int, set[str]] = {}
+        self.t_done: dict[int, float] = {}
+        self.cond = threading.Condition()
+        self.create_subscription(Image, "/segmentation/labels", lambda m: self._done(m, "labels"), QoSProfile(depth=10))
+        self.create_subscription(ClassProbabilities, "/segmentation/probabilities",
+                                 lambda m: self._done(m, "probs"), QoSProfile(depth=10))
+
+    def _done(self, msg, kind: str) -> None:
+        now = time.perf_counter()
+        s = stamp_ns(msg.header.stamp)
+        with self.cond:
+            self.got.setdefault(s, set()).add(kind)
+            if len(self.got[s]) == 2:
+                self.t_done[s] = now
+                self.cond.notify_all()
+
+
+def bench_node(client: Client, ckpt: Path, size: tuple[int, int], frames: int, backend: str, scale: float,
+               scratch: Path, image: np.ndarray) -> list[float]:
+    h, w = size
+    g = scratch / f"seg_{w}x{h}_graph.yaml"
+    g.write_text(yaml.safe_dump({"graph": {"name": "bench_seg", "nodes": [{
+        "name": "segmentation", "executable": "segmentation",
+        "parameters": {"checkpoint": str(ckpt), "input_height": h, "input_width": w, "threads": 1,
+                       "backend": backend, "output_scale": scale, "report_period": 3600.0},
+        "remappings": {"color/image_raw": "/bench/color"}}]}}))
+    log = open(scratch / f"seg_{w}x{h}.log", "w")
+    runner = GraphRunner(load_graph(g), out=log)
+    t = threading.Thread(target=runner.run, daemon=True)
+    t.start()
+    deadline = time.monotonic() + 120
+    while client.pub.get_subscription_count() == 0 or client.count_publishers("/segmentation/probabilities") == 0:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"the segmentation node did not come up; see {scratch}")
+        time.sleep(0.1)
+    time.sleep(1.0)
+    with client.cond:
+        client.got.clear()
+        client.t_done.clear()
+    lat = []
+    try:
+        for i in range(frames + 5):
+            s = 10**9 + i
+            msg = array_to_image(image, "rgb8", Header(stamp=to_stamp(s), frame_id="camera_color_optical_frame"))
+            t0 = time.perf_counter()
+            client.pub.publish(msg)
+            with client.cond:
+                if not client.cond.wait_for(lambda: s in client.t_done, 10.0):
+                    raise RuntimeError(f"no output for frame {i} within 10 s")
+            if i >= 5:  # warm-up
+                lat.append((client.t_done[s] - t0) * 1e3)
+    finally:
+        runner.request_stop()
+        t.join(timeout=30)
+        log.close()
+    return lat
+
+
+def bench_bare(model: torch.nn.Module, size: tuple[int, int], frames: int, backend: str, scale: float,
+               image: np.ndarray) -> tuple[list[float], list[float]]:
+    torch.set_num_threads(1)
+    seg = (Segmenter(model, size, threads=1, output_scale=scale) if backend == "torch"
+           else OnnxSegmenter.from_model(model, size, threads=1, output_scale=scale))
+    x = normalize(torch.from_numpy(image)[None])
+    fwd, pred = [], []
+    with torch.inference_mode():
+        for i in range(frames + 5):
+            t0 = time.perf_counter()
+            model(x)
+            t1 = time.perf_counter()
+            seg.predict(image)
+            t2 = time.perf_counter()
+            if i >= 5:
+                fwd.append((t1 - t0) * 1e3)
+                pred.append((t2 - t1) * 1e3)
+    return fwd, pred
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=100)
+    ap.add_argument("--backend", choices=["torch", "onnxruntime"], default="torch")
+    ap.add_argument("--output-scale", type=float, default=0.5)
+    args = ap.parse_args(argv)
+    os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
+    scratch = Path(tempfile.mkdtemp(prefix="clseg-bench-seg-"))
+    model, ckpt, what = load_model(scratch)
+    rng = np.random.default_rng(0)
+    rclpy.init()
+    client = Client()
+    ex = SingleThreadedExecutor()
+    ex.add_node(client)
+    spinning = True
+
+    def spin() -> None:
+        while spinning:
+            ex.spin_once(timeout_sec=0.05)
+    spinner = threading.Thread(target=spin)
+    spinner.start()
+    try:
+        print(f"segmentation node benchmark: {what}, backend {args.backend}, one thread, top-k at "
+              f"{args.output_scale} of the input, {args.frames} frames per size, one in flight")
+        for size in ((240, 320), (480, 640)):
+            image = rng.integers(0, 256, (*size, 3), dtype=np.uint8)
+            node = bench_node(client, ckpt, size, args.frames, args.backend, args.output_scale, scratch, image)
+            fwd, pred = bench_bare(model, size, args.frames, args.backend, args.output_scale, image)
+            h, w = size
+            print(f"  {w}x{h}:")
+            print(f"    node, topic in -> labels + probabilities out: {stats(node)}")
+            print(f"    bare Segmenter.predict (resize, network, top-k): {stats(pred)}")
+            print(f"    bare network forward pass (torch): {stats(fwd)}")
+            print(f"    node overhead over bare predict: {np.median(node) / np.median(pred) - 1:+.0%}")
+        return 0
+    finally:
+        spinning = False
+        spinner.join()
+        ex.shutdown()
+        client.destroy_node()
+        rclpy.shutdown()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
