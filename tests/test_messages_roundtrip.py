@@ -39,7 +39,8 @@ def big_message(name: str, rng: np.random.Generator):
         msg.block_keys = rng.integers(-100, 100, 3 * n, dtype=np.int32)
         msg.tsdf = rng.normal(size=n * r3).astype(np.float32)
         msg.weight = rng.normal(size=n * r3).astype(np.float32)
-        msg.class_log_probs = rng.normal(size=n * r3 * c).astype(np.float32)
+        msg.label_voxels = rng.integers(0, n * r3, 2000, dtype=np.uint32)
+        msg.class_log_probs = rng.normal(size=2000 * c).astype(np.float32)
     return msg
 
 
