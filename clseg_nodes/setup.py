@@ -10,6 +10,8 @@ NODES = {
     "recorder": "clseg_nodes.recorder_node:main",
     "pose_intake": "clseg_nodes.pose_intake_node:main",
     "segmentation": "clseg_nodes.segmentation_node:main",
+    "mapper": "clseg_nodes.mapper_node:main",
+    "pseudo_labels": "clseg_nodes.pseudo_label_node:main",
 }
 
 setup(

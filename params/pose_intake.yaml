@@ -8,6 +8,7 @@
     tf_timeout: 1.0
     with_prediction: true
     with_ground_truth: false
+    with_frame_meta: false
     keyframe_translation: 0.0
     keyframe_rotation: 0.0
     keyframe_interval: 0.0

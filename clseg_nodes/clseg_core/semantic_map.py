@@ -1,57 +1,58 @@
 """Voxel semantic map: an Open3D VoxelBlockGrid TSDF plus per-voxel class probabilities (thesis 4.4).
 
-Kimera-Semantics style fusion without ROS. Geometry is Open3D's tensor ``VoxelBlockGrid`` (TSDF
-integration, ray casting, marching cubes). Classes live next to it:
+Kimera-Semantics style fusion, ROS-free. Geometry is Open3D's tensor ``VoxelBlockGrid`` (TSDF
+integration, ray casting, marching cubes); the classes live next to it:
 
 * every voxel of the grid carries an int32 attribute ``slot`` (0 = no label yet, else row + 1 of
   the class table). Because ``slot`` is a grid attribute, the hash map moves it with its block when
-  it rehashes, so a buffer-index move (BRIEF trap 3) can never scramble classes;
-* the class table is a compact torch array ``(labelled voxels, NUM_CLASSES)`` of normalised
-  log-probabilities, plus a cache of each row's top-3 class ids and probabilities (refreshed for
-  the rows an integration touched) so that a ray cast only gathers 3 ids + 3 probabilities a pixel.
-  Only voxels near observed surfaces get a row, which keeps memory ~10x below a dense 41-float
-  array per allocated voxel.
+  it rehashes, so a buffer-index move (BRIEF trap 3) cannot scramble classes; the map grows its hash
+  map itself (``_ensure_block_capacity``) and re-indexes its only buffer-indexed array (block versions);
+* the class table is a compact numpy array ``(labelled voxels, NUM_CLASSES)`` of log-probabilities
+  (up to a per-row constant), plus a cache of each row's top-3 class ids and probabilities that is
+  refreshed for the rows an integration touched, so a ray cast gathers 3 ids + 3 probabilities per
+  pixel instead of 41 floats. Only voxels near observed surfaces get a row: ~12 B per allocated
+  voxel + 179 B per labelled voxel instead of 170 B per allocated voxel for a dense table.
 
-Class 0 ("unlabeled") is not a class of the distribution: its log-probability is -inf, pixels with
-label 0 bring no class evidence, and ray-cast pixels without a hit or without a labelled voxel get
-label 0 and probability 0 (the thesis wrote 1/40 uniform there; a consumer can do that).
+Class 0 ("unlabeled") is not part of the distribution: its log-probability is -inf, pixels labelled
+0 (or >= NUM_CLASSES, e.g. 255 = ignore) bring no class evidence, and ray-cast pixels without a hit
+or without a labelled voxel get label 0 and probability 0 (the thesis used 1/40 uniform there).
 
-Measurement models (per observation, in log space; the constant shared by all classes cancels in
-the normalisation, so each observation is a scatter-add on one or k entries):
+Measurement models (per observation, in log space; a constant shared by all classes cancels in the
+normalisation, so each observation is a scatter-add on 1 or k entries):
 
 * ``kimera``: one-hot label with probability ``p_meas`` (0.8), the rest spread uniformly over the 39
   other classes -- Kimera-Semantics' likelihood matrix;
 * ``confidence``: the network's top-k softmax probabilities tempered by ``confidence_weight`` w,
-  ``log p = w * log(prob)``; classes not in the top-k share the remaining mass uniformly.
-  With k = 1 and prob = p_meas it is exactly the kimera update.
+  ``log p = w * log(prob)``; classes outside the top-k share the remaining mass uniformly. With
+  k = 1, w = 1 and prob = p_meas it is exactly the kimera update.
 
-Voxel association: a back-projected pixel at map point p with unit ray direction d updates the
-voxels nearest to ``p + j * voxel_size * d`` for j in ``-label_band..label_band`` (grid points are
-where Open3D stores TSDF samples: voxel (i, j, k) sits at ``(i, j, k) * voxel_size``). Updating only
-the surface voxel left 10-14 % of ray-cast hits unlabelled (BRIEF), +-1 voxel fixes most of it.
+Voxel association: a back-projected pixel (every r_sub-th, eq. 4.4) at map point p with unit ray
+direction d updates the voxels nearest to ``p + j * voxel_size * d``, j in ``-label_band..label_band``.
+Open3D stores TSDF samples at grid points: voxel (i, j, k) sits at ``(i, j, k) * voxel_size``.
 
-Ray-cast label lookup: nearest *labelled* voxel among the 8 grid points around the hit (the one
-with the largest trilinear weight that has a label). Not a trilinear blend of distributions: that
-would mix the classes of two objects at every boundary, and the nearest-voxel rule is what Kimera
-reads back; it also lets the lookup use the cached top-3 instead of 41 floats per neighbour.
+Ray-cast label lookup: the nearest grid point to the hit if it is labelled, else the labelled one of
+the 8 grid points around the hit with the largest trilinear weight. Not a trilinear blend of the 8
+distributions: that would mix the classes of two objects at every boundary (and lower confidences
+there artificially); the nearest voxel is what Kimera reads back, and it lets the lookup use the
+cached top-3.
 
 Voxel order in exported arrays: per block ``[z, y, x]`` (C order), i.e. voxel ``x + R*y + R*R*z``
 (R = block_resolution), the order of Open3D's buffers and of its ray-cast ``index`` output.
 
-Not thread-safe: call integrate / raycast / apply_blocks from one thread.
+Not thread-safe: call integrate / raycast / apply_blocks / save from one thread.
 """
 from __future__ import annotations
 
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import open3d as o3d
 import open3d.core as o3c
-import torch
+import torch  # only for index_add_ (a scatter-add numpy lacks at speed)
 
 from clseg_core.frames import SensorFrame
 from clseg_core.geometry import rigid_error
@@ -127,7 +128,6 @@ class MapStats:
     bytes_per_voxel: float = 0.0
     bytes_per_labeled_voxel: int = 0
     geometry_bytes_per_voxel: int = 0
-    extra: dict = field(default_factory=dict)
 
 
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
@@ -146,15 +146,19 @@ def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 class SemanticMap:
     """TSDF + per-voxel class distribution map with Bayesian label fusion and ray-cast pseudo labels."""
 
-    def __init__(self, voxel_size: float = 0.05, block_resolution: int = 16, block_count: int = 2000,
+    def __init__(self, voxel_size: float = 0.05, block_resolution: int = 8, block_count: int = 4096,
                  truncation: float = 4.0, depth_min: float = 0.1, depth_max: float = 5.0,
                  r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
                  p_meas: float = 0.8, confidence_weight: float = 1.0, label_band: int = 1,
                  weight_threshold: float = 1.0, integrate_color: bool = False,
                  max_translation: float = 0.5, max_rotation_deg: float = 30.0,
                  range_map_down_factor: int = 8, label_capacity: int = 65536) -> None:
-        """voxel_size: metres. block_resolution: voxels per block edge (16 avoids BRIEF trap 2 by itself;
-        other values are safe too because the ray-cast fragment buffer is grown up front).
+        """voxel_size: metres.
+        block_resolution: voxels per block edge. 8, not Open3D's 16: its ray cast jumps one block
+        length through unallocated space, and 16 x 5 cm = 80 cm jumps over the +-truncation surface
+        band (40 cm) often enough to lose ~6 % of the hits (measured); 8 is also faster to ray-cast
+        and integrate. BRIEF trap 2 (the range-fragment buffer overflow that 16 avoided) is handled
+        for any resolution by growing that buffer up front (_ensure_fragments).
         block_count: initial hash-map capacity in blocks; grows (rehash) when exceeded.
         truncation: TSDF truncation in voxels. r_sub: pixel subsampling of the class update, None =
         eq. 4.4 with Z_OBJ_M. th_net: minimum network confidence for a pixel's class to be fused.
@@ -455,7 +459,8 @@ class SemanticMap:
             return
         n = max(2 * need, 4096)
         bs = self.voxel_size * self.block_resolution
-        kz = int(math.ceil(max(self.depth_min, 1.0) / bs)) + 1
+        # Far enough that the block spans <= 4 range-map pixels (one fragment), in front of the camera.
+        kz = int(math.ceil(max(self.depth_min, 1.0, width * bs / (4.0 * f)) / bs)) + 1
         keys = o3c.Tensor(np.tile(np.array([[0, 0, kz]], np.int32), (n, 1)))
         K = o3c.Tensor(np.array([[width, 0, width / 2], [0, width, height / 2], [0, 0, 1.0]]))
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
@@ -582,7 +587,7 @@ class SemanticMap:
             ids = np.asarray(top_k_ids)[:, ::r, ::r]
             probs = np.asarray(top_k_probs, dtype=np.float32)[:, ::r, ::r]
         lab = np.asarray(labels)[::r, ::r] if labels is not None else ids[0]
-        valid &= lab > 0
+        valid &= (lab > 0) & (lab < NUM_CLASSES)                   # 0 = unlabeled, >= 41 e.g. 255 = ignore
         if self.th_net > 0:
             valid &= probs[0] >= self.th_net
         n = int(valid.sum())
@@ -616,7 +621,9 @@ class SemanticMap:
             rest = np.clip(1.0 - pp.sum(0), _PROB_EPS, 1.0)
             q_rest = rest / max(1, _NUM_REAL - k)                   # mass of each class outside the top-k
             delta = (self.confidence_weight * (np.log(pp) - np.log(q_rest)[None, :])).astype(np.float32)
-            delta[pid == 0] = 0.0                                   # "unlabeled" carries no evidence
+            bad = (pid <= 0) | (pid >= NUM_CLASSES)                 # "unlabeled" / ignore: no evidence
+            delta[bad] = 0.0
+            pid[bad] = 0
             for j in range(k):
                 flat.index_add_(0, torch.from_numpy(rows * C + pid[j][obs]), torch.from_numpy(delta[j][obs]))
         self._dirty[rows] = True

@@ -26,6 +26,8 @@ Parameters
                                                subscriber (up to 60 s), so a recorder misses nothing.
   wait_for_topics (string[], [])               before playing, wait until these topics have a subscriber
                                                (up to 60 s): the nodes that must see the first frame.
+  wait_for_nodes (string[], [])                before playing, wait until these nodes are in the graph
+                                               (up to 120 s; the pipeline of a lockstep evaluation).
   end_delay (double, 0.5)                      seconds to wait after the last message (all reliable
                                                messages acknowledged first) before exiting.
   publish_clock (bool, true)                   publish /clock.
@@ -86,6 +88,8 @@ class PlayerNode(Node):
                                  float_range=(0.0, 600.0))
         self.wait_for_topics = [t for t in declare(self, "wait_for_topics", [""], "Topics that need a subscriber "
                                                    "before playing", read_only=True) if t]
+        self.wait_for_nodes = [n.lstrip("/") for n in declare(self, "wait_for_nodes", [""], "Nodes that must be up "
+                                                              "before playing", read_only=True) if n]
         self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
         self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
         self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
@@ -154,6 +158,15 @@ class PlayerNode(Node):
             self.get_logger().warning(f"frame at {stamp} ns: no acknowledgement from {sorted(want - got)} "
                                       f"within {self.lockstep_timeout:.0f} s; going on")
 
+    def _wait_for_nodes(self, timeout: float) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline and rclpy.ok():
+            missing = sorted(set(self.wait_for_nodes) - set(self.get_node_names()))
+            if not missing:
+                return
+            time.sleep(0.1)
+        raise BagError(f"nodes {missing} did not come up within {timeout:.0f} s; not playing")
+
     def _wait_for_subscribers(self, timeout: float) -> None:
         pubs = {p.topic_name: p for p in self.publishers_by_conn.values()
                 if self.wait_for_subscribers or p.topic_name in self.wait_for_topics}
@@ -178,6 +191,8 @@ class PlayerNode(Node):
 
     def _play_guarded(self) -> None:
         try:
+            if self.wait_for_nodes:
+                self._wait_for_nodes(120.0)
             if self.wait_for_subscribers or self.wait_for_topics:
                 self._wait_for_subscribers(60.0)
             time.sleep(self.start_delay)
@@ -207,10 +222,12 @@ class PlayerNode(Node):
             if pub is None:
                 continue
             is_frame = self.lockstep and conn.topic == self.lockstep_topic
-            if is_frame and pending_frame is not None:
+            # A task event (e.g. the end of a task) must not overtake the frame before it either.
+            if (is_frame or (self.lockstep and conn.msgtype == "clseg_msgs/msg/TaskEvent")) and pending_frame is not None:
                 waited = time.monotonic()
                 self._wait_for_acks(pending_frame)
                 wall0 += time.monotonic() - waited  # do not burst after waiting
+                pending_frame = None
             if self.rate > 0:
                 delay = wall0 + (t - bag0) / 1e9 / self.rate - time.monotonic()
                 if delay > 0:

@@ -15,6 +15,7 @@ Subscribed topics
   pose (geometry_msgs/PoseStamped)               when pose_source = pose_topic (camera-to-map).
   segmentation/probabilities (clseg_msgs/ClassProbabilities)  when with_prediction.
   ground_truth/labels (sensor_msgs/Image, mono8)  when with_ground_truth.
+  frame_meta (clseg_msgs/FrameMeta)              when with_frame_meta.
   task_events (clseg_msgs/TaskEvent, latched)    the current task id.
 Published topics
   frames (clseg_msgs/RGBDFrame)                  one message per matched frame.
@@ -27,6 +28,8 @@ Parameters
   tf_timeout (double, 1.0)                       seconds a frame waits for its pose in tf.
   with_prediction (bool, true, read-only)        wait for the segmentation probabilities of each frame.
   with_ground_truth (bool, false, read-only)     attach ground-truth labels (evaluation).
+  with_frame_meta (bool, false, read-only)       take each frame's task id from frame_meta (recordings
+                                                 made by clseg's converters) instead of task events.
   keyframe_translation (double, 0.0 m), keyframe_rotation (double, 0.0 deg), keyframe_interval (double, 0.0 s)
                                                  keyframe thresholds (all 0: every frame is a keyframe).
   keyframes_only (bool, false)                   publish only keyframes.
@@ -48,7 +51,7 @@ from clseg_core.geometry import pose_to_matrix, rigid_error
 from clseg_core.keyframes import KeyframeSelector
 from clseg_core.sync import FrameSync
 from clseg_core.tf_buffer import TfBuffer, TfLookupError
-from clseg_msgs.msg import ClassProbabilities, FrameAck, RGBDFrame, TaskEvent
+from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import camera_info_K, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.node_runtime import declare, run
 
@@ -69,6 +72,7 @@ class PoseIntakeNode(Node):
         self.with_prediction = declare(self, "with_prediction", True, "Pair each frame with the network's "
                                        "probabilities", read_only=True)
         self.with_gt = declare(self, "with_ground_truth", False, "Attach ground-truth labels", read_only=True)
+        self.with_meta = declare(self, "with_frame_meta", False, "Task id per frame from frame_meta", read_only=True)
         self.keyframes = KeyframeSelector(
             declare(self, "keyframe_translation", 0.0, "Keyframe: min translation [m]", float_range=(0.0, 100.0)),
             declare(self, "keyframe_rotation", 0.0, "Keyframe: min rotation [deg]", float_range=(0.0, 360.0)),
@@ -78,7 +82,8 @@ class PoseIntakeNode(Node):
         if self.pose_source not in ("tf", "pose_topic"):
             raise ValueError(f"pose_source must be 'tf' or 'pose_topic', not '{self.pose_source}'")
 
-        others = ["depth"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
+        others = (["depth"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
+                  + (["meta"] if self.with_meta else []))
         if self.pose_source == "pose_topic":
             others.append("pose")
         self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
@@ -99,6 +104,8 @@ class PoseIntakeNode(Node):
                                      lambda m: self._add("prediction", m), sensor)
         if self.with_gt:
             self.create_subscription(Image, "ground_truth/labels", lambda m: self._add("gt", m), sensor)
+        if self.with_meta:
+            self.create_subscription(FrameMeta, "frame_meta", lambda m: self._add("meta", m), sensor)
         if self.pose_source == "tf":
             self.create_subscription(TFMessage, "/tf", lambda m: self._on_tf(m, False), QoSProfile(depth=100))
             self.create_subscription(TFMessage, "/tf_static", lambda m: self._on_tf(m, True), TF_STATIC)
@@ -172,7 +179,8 @@ class PoseIntakeNode(Node):
         if self.keyframes_only and not key:
             self._drop(color, "not a keyframe")
             return
-        msg = RGBDFrame(header=color.header, frame_index=self.frame_index, task_id=self.task_id, is_keyframe=key,
+        task_id = parts["meta"].task_id if "meta" in parts else self.task_id
+        msg = RGBDFrame(header=color.header, frame_index=self.frame_index, task_id=task_id, is_keyframe=key,
                         color=color, depth=depth, camera_info=self.info, camera_to_map=T_to_pose(T))
         msg.header.frame_id = self.map_frame
         if "prediction" in parts:

@@ -5,15 +5,17 @@ separate processes over DDS, and the recorder writes every output topic to OUT/o
 (OUT/report.md, OUT/report.json, OUT/examples.png) compares the outputs with the ground truth of IN,
 per task and over all frames.
 
-Stages in this version: segmentation (network predictions). The semantic mapper and the ray-cast
-pseudo labels join the same graph when they exist.
+Graph: player (lockstep) -> segmentation -> pose_intake -> mapper -> pseudo_labels (online and
+hindsight) -> recorder; with --no-map only player -> segmentation -> recorder.
 """
 from __future__ import annotations
 
 import argparse
 import json
 import os
+import re
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -30,79 +32,201 @@ ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
 LABELS = "/segmentation/labels"
+PSEUDO = "/pseudo_labels"
+THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
+CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw",
+          "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
+          "ground_truth/labels": "/ground_truth/labels"}
 
 
-def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Path) -> dict:
+def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Path, map_params: Path,
+               with_map: bool) -> dict:
     """The graph of an evaluation run, as a graph file would write it."""
-    seg_overrides = {"checkpoint": str(checkpoint)} if checkpoint else {}
-    return {"graph": {"name": "eval", "use_sim_time": True, "nodes": [
+    seg = {"checkpoint": str(checkpoint)} if checkpoint else {}
+    topics = [LABELS, "/segmentation/probabilities"] + ([PSEUDO] if with_map else [])
+    acker = "pseudo_labels" if with_map else "recorder"
+    nodes = [
         {"name": "recorder", "executable": "recorder", "required": False, "params": [str(PARAMS / "recorder.yaml")],
-         "parameters": {"output": str(outputs), "topics": [LABELS, "/segmentation/probabilities"],
-                        "ack_topic": LABELS, "discovery_period": 0.2}},
-        {"name": "segmentation", "executable": "segmentation", "params": [str(seg_params)],
-         "parameters": seg_overrides, "remappings": {"color/image_raw": COLOR}},
-        {"name": "player", "executable": "player", "params": [str(PARAMS / "player.yaml")],
-         "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["recorder"],
-                        "wait_for_topics": [COLOR], "start_delay": 2.0,
-                        "topics": [COLOR, "/camera/depth/image_raw", "/camera/color/camera_info", "/tf",
-                                   "/camera/pose", "/task_events"]}},
-    ]}}
+         "parameters": {"output": str(outputs), "topics": topics, "discovery_period": 0.2,
+                        **({} if with_map else {"ack_topic": LABELS})}},
+        {"name": "segmentation", "executable": "segmentation", "params": [str(seg_params)], "parameters": seg,
+         "remappings": {"color/image_raw": COLOR}}]
+    if with_map:
+        nodes += [
+            {"name": "pose_intake", "executable": "pose_intake", "params": [str(PARAMS / "pose_intake.yaml")],
+             "parameters": {"with_prediction": True, "with_frame_meta": True}, "remappings": CAMERA},
+            {"name": "mapper", "executable": "mapper", "params": [str(map_params)]},
+            {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [str(map_params)],
+             "parameters": {"mode": "both"}}]
+    nodes.append({"name": "player", "executable": "player", "required": False, "params": [str(PARAMS / "player.yaml")],
+                  "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": [acker],
+                                 "wait_for_nodes": [n["name"] for n in nodes], "start_delay": 2.0,
+                                 "topics": [COLOR, "/camera/depth/image_raw", "/camera/color/camera_info", "/tf",
+                                            "/camera/pose", "/task_events", "/frame_meta"]}})
+    return {"graph": {"name": "eval", "use_sim_time": True, "nodes": nodes}}
 
 
-def run_graph(graph: dict, out: Path) -> None:
+class LineLog:
+    """The launcher's output: written to a file and kept, so that the run can be watched."""
+
+    def __init__(self, path: Path) -> None:
+        self.file = open(path, "w")
+        self.lines: list[str] = []
+
+    def write(self, text: str) -> None:
+        self.file.write(text)
+        self.lines.extend(line for line in text.splitlines() if line)
+
+    def flush(self) -> None:
+        self.file.flush()
+
+
+def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_timeout: float = 120.0) -> None:
+    """Run the graph until the player is done and, with the map, every task's hindsight labels are
+    out (or nothing happened for idle_timeout seconds)."""
     path = out / "eval_graph.yaml"
     path.write_text(yaml.safe_dump(graph, sort_keys=False))
-    with open(out / "graph.log", "w") as log:
-        code = GraphRunner(load_graph(path), out=log).run()
-    if code != 0:
-        tail = "\n".join((out / "graph.log").read_text().splitlines()[-15:])
-        raise RuntimeError(f"the evaluation graph failed (exit {code}); last lines of {out / 'graph.log'}:\n{tail}")
+    log = LineLog(out / "graph.log")
+    runner = GraphRunner(load_graph(path), out=log)
+    result: dict = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
+    thread.start()
+
+    def finished() -> bool:
+        if not any("[player" in ln and "done:" in ln for ln in log.lines):
+            return False
+        done = {int(m.group(1)) for ln in log.lines if (m := re.search(r"task (\d+): \d+ hindsight", ln))}
+        return not with_map or set(tasks) <= done
+
+    last_len, last_change = 0, time.monotonic()
+    while thread.is_alive() and not finished():
+        time.sleep(0.5)
+        if len(log.lines) != last_len:
+            last_len, last_change = len(log.lines), time.monotonic()
+        elif time.monotonic() - last_change > idle_timeout:
+            break
+    runner.request_stop()
+    thread.join(timeout=120)
+    log.file.close()
+    if result.get("code", 1) != 0 or not finished():
+        tail = "\n".join(log.lines[-15:])
+        raise RuntimeError(f"the evaluation graph did not finish cleanly; last lines of {out / 'graph.log'}:\n{tail}")
 
 
-def recorded_images(bag: Path, topic: str) -> dict[int, np.ndarray]:
+def recorded(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, dict[int, tuple[np.ndarray, np.ndarray]]]]:
+    """Network labels by stamp, and pseudo labels by mode and stamp (label, confidence)."""
     ts = typestore()
     reader = open_reader(bag)
+    net: dict[int, np.ndarray] = {}
+    pseudo: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {0: {}, 1: {}}
     try:
-        conns = [c for c in reader.connections if c.topic == topic]
-        out = {}
-        for c, _t, raw in reader.messages(connections=conns):
+        for c, _t, raw in reader.messages():
             msg = ts.deserialize_cdr(raw, c.msgtype)
-            out[stamp_of(msg.header)] = image_array(msg)
-        return out
+            if c.topic == LABELS:
+                net[stamp_of(msg.header)] = image_array(msg)
+            elif c.topic == PSEUDO:
+                pseudo[int(msg.mode)][stamp_of(msg.header)] = (image_array(msg.label), image_array(msg.confidence))
+        return net, pseudo
     finally:
         reader.close()
 
 
-def score(bag: Path, predictions: dict[int, np.ndarray]) -> tuple[dict, list]:
-    """Acc / mIoU per task and over all frames with ground truth; frames without a prediction count
-    as missing (and are reported)."""
-    per_task: dict[int, ConfusionMatrix] = {}
-    total = ConfusionMatrix(NUM_CLASSES)
+class Scores:
+    """Confusion matrices of one group of frames (a task, or all)."""
+
+    def __init__(self) -> None:
+        self.net = ConfusionMatrix(NUM_CLASSES)
+        self.dense = {m: ConfusionMatrix(NUM_CLASSES) for m in (0, 1)}
+        self.sparse = {m: ConfusionMatrix(NUM_CLASSES) for m in (0, 1)}
+        self.ratio = {m: [0, 0] for m in (0, 1)}
+        self.thresholds = {th: [0, 0, 0] for th in THRESHOLDS}  # correct, labelled, all (hindsight)
+
+    def add(self, gt: np.ndarray, net: np.ndarray | None, pseudo: dict[int, tuple]) -> None:
+        valid = gt > 0
+        if net is not None:
+            self.net.update(net, gt)
+        for mode, (lab, conf) in pseudo.items():
+            self.dense[mode].update(lab, gt)
+            self.sparse[mode].update(lab, np.where(lab > 0, gt, 0))
+            self.ratio[mode][0] += int(((lab > 0) & valid).sum())
+            self.ratio[mode][1] += int(valid.sum())
+            if mode == 1:
+                for th in THRESHOLDS:
+                    keep = (lab > 0) & valid & (conf >= th)
+                    self.thresholds[th][0] += int((keep & (lab == gt)).sum())
+                    self.thresholds[th][1] += int(keep.sum())
+                    self.thresholds[th][2] += int(valid.sum())
+
+    def summary(self) -> dict:
+        out = {"network": {"acc": self.net.pixel_accuracy(), "miou": self.net.mean_iou()}}
+        for mode, name in ((0, "online"), (1, "hindsight")):
+            if self.ratio[mode][1]:
+                out[f"pseudo_{name}"] = {
+                    "dense_acc": self.dense[mode].pixel_accuracy(), "dense_miou": self.dense[mode].mean_iou(),
+                    "sparse_acc": self.sparse[mode].pixel_accuracy(), "sparse_miou": self.sparse[mode].mean_iou(),
+                    "labelled_ratio": self.ratio[mode][0] / self.ratio[mode][1]}
+        if self.ratio[1][1]:
+            out["hindsight_thresholds"] = {str(th): {"sparse_acc": c / max(lab, 1), "labelled_ratio": lab / max(n, 1)}
+                                           for th, (c, lab, n) in self.thresholds.items()}
+        return out
+
+
+def score(bag: Path, net: dict[int, np.ndarray], pseudo: dict) -> tuple[dict, list]:
+    per_task: dict[int, Scores] = {}
+    total = Scores()
     missing, examples = 0, []
     for bf in read_frames(bag):
         gt = bf.frame.labels
         if gt is None:
             continue
-        pred = predictions.get(bf.frame.stamp_ns)
+        s = bf.frame.stamp_ns
+        pred = net.get(s)
+        ps = {m: pseudo[m][s] for m in (0, 1) if s in pseudo[m]}
         if pred is None:
             missing += 1
-            continue
-        per_task.setdefault(bf.task_id, ConfusionMatrix(NUM_CLASSES)).update(pred, gt)
-        total.update(pred, gt)
-        if bf.frame_index % 40 == 0 and len(examples) < 6:
-            examples.append((bf.task_id, bf.frame.color, gt, pred))
-    result = {"tasks": {str(t): {"acc": cm.pixel_accuracy(), "miou": cm.mean_iou()} for t, cm in sorted(per_task.items())},
-              "all": {"acc": total.pixel_accuracy(), "miou": total.mean_iou()}, "frames_without_prediction": missing}
-    return result, examples
+        for group in (per_task.setdefault(bf.task_id, Scores()), total):
+            group.add(gt, pred, ps)
+        if bf.frame_index % 40 == 0 and len(examples) < 8 and pred is not None:
+            examples.append((bf.frame.color, gt, pred, ps.get(1, ps.get(0, (None, None)))[0]))
+    return {"tasks": {str(t): sc.summary() for t, sc in sorted(per_task.items())}, "all": total.summary(),
+            "frames_without_prediction": missing}, examples
 
 
 def examples_png(examples: list, path: Path) -> None:
     rows = []
-    for task, color, gt, pred in examples:
-        cells = [color, colorize(gt), colorize(pred)]
+    for color, gt, pred, pseudo in examples:
+        cells = [color, colorize(gt), colorize(pred)] + ([colorize(pseudo)] if pseudo is not None else [])
         rows.append(np.hstack([cv2.resize(c, (320, 240), interpolation=cv2.INTER_NEAREST) for c in cells]))
     if rows:
+        width = max(r.shape[1] for r in rows)
+        rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
         cv2.imwrite(str(path), np.vstack(rows)[..., ::-1])
+
+
+def pct(v: float) -> str:
+    return f"{v * 100:.1f}"
+
+
+def report_md(result: dict, bag: Path) -> str:
+    lines = [f"# clseg evaluation of {bag.name}", "",
+             f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s", "",
+             "Pseudo labels: dense = unlabeled pixels count as wrong; sparse = only labelled pixels.", "",
+             "| task | network Acc | network mIoU | online dense Acc / mIoU | online sparse Acc | online labelled | "
+             "hindsight dense Acc / mIoU | hindsight sparse Acc | hindsight labelled |", "|---|---|---|---|---|---|---|---|---|"]
+    for name, r in list(result["tasks"].items()) + [("all", result["all"])]:
+        row = [name, pct(r["network"]["acc"]), pct(r["network"]["miou"])]
+        for mode in ("online", "hindsight"):
+            p = r.get(f"pseudo_{mode}")
+            row += ([f"{pct(p['dense_acc'])} / {pct(p['dense_miou'])}", pct(p["sparse_acc"]), pct(p["labelled_ratio"])]
+                    if p else ["-", "-", "-"])
+        lines.append("| " + " | ".join(row) + " |")
+    th = result["all"].get("hindsight_thresholds")
+    if th:
+        lines += ["", "Hindsight pseudo labels by confidence threshold th_repro (all frames, like thesis tables 4.4/4.5):",
+                  "", "| th_repro | sparse Acc | labelled |", "|---|---|---|"]
+        lines += [f"| {k} | {pct(v['sparse_acc'])} | {pct(v['labelled_ratio'])} |" for k, v in th.items()]
+    lines += ["", "examples.png: image | ground truth | network | pseudo label (hindsight)"]
+    return "\n".join(lines) + "\n"
 
 
 def main(argv: list[str]) -> int:
@@ -111,6 +235,8 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
     ap.add_argument("--checkpoint", type=Path, default=None, help="network weights (default: the shipped checkpoint)")
     ap.add_argument("--params", type=Path, default=PARAMS / "segmentation.yaml", help="segmentation parameter file")
+    ap.add_argument("--map-params", type=Path, default=PARAMS / "mapper.yaml", help="mapper / pseudo-label parameters")
+    ap.add_argument("--no-map", action="store_true", help="network predictions only (no mapper, no pseudo labels)")
     args = ap.parse_args(argv)
     if args.out.exists():
         print(f"[eval] error: {args.out} exists already; choose a new output folder", file=sys.stderr)
@@ -118,23 +244,21 @@ def main(argv: list[str]) -> int:
     args.out.mkdir(parents=True)
     t0 = time.monotonic()
     try:
-        print(f"[eval] running the graph on {args.bag} (lockstep; log in {args.out / 'graph.log'})")
-        run_graph(eval_graph(args.bag.resolve(), args.out / "outputs", args.checkpoint, args.params), args.out)
-        preds = recorded_images(args.out / "outputs", LABELS)
-        result, examples = score(args.bag, preds)
+        tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
+        print(f"[eval] running the graph on {args.bag} (tasks {tasks}, lockstep; log in {args.out / 'graph.log'})")
+        graph = eval_graph(args.bag.resolve(), args.out / "outputs", args.checkpoint, args.params, args.map_params,
+                           not args.no_map)
+        run_graph(graph, args.out, tasks, not args.no_map)
+        net, pseudo = recorded(args.out / "outputs")
+        result, examples = score(args.bag, net, pseudo)
     except (BagError, RuntimeError) as exc:
         print(f"[eval] error: {exc}", file=sys.stderr)
         return 1
     result.update(bag=str(args.bag), checkpoint=str(args.checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(preds))
+                  frames_predicted=len(net))
     (args.out / "report.json").write_text(json.dumps(result, indent=2))
     examples_png(examples, args.out / "examples.png")
-    lines = [f"# clseg evaluation of {args.bag.name}", "", f"weights: {result['checkpoint']}; "
-             f"{len(preds)} frames predicted in {result['wall_s']:.0f} s", "",
-             "| task | network Acc | network mIoU |", "|---|---|---|"]
-    lines += [f"| {t} | {v['acc'] * 100:.1f} | {v['miou'] * 100:.1f} |" for t, v in result["tasks"].items()]
-    lines += [f"| all | {result['all']['acc'] * 100:.1f} | {result['all']['miou'] * 100:.1f} |", "",
-              "examples.png: image | ground truth | network prediction"]
-    (args.out / "report.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    md = report_md(result, args.bag)
+    (args.out / "report.md").write_text(md)
+    print(md)
     return 0

@@ -1,0 +1,165 @@
+"""pseudo_labels: ray-casts the semantic map from each frame's camera pose and publishes the
+result as `/pseudo_labels` (thesis 4.4: label, re-projected confidence, top-3).
+
+The node keeps a replica of the map fed only by the mapper's block updates, so it can run in
+another process or on another machine. Pixels whose confidence is below th_repro, or whose ray hits
+nothing, are unlabeled (0). Modes:
+  online     each frame against the map as it is right after that frame was integrated;
+  hindsight  at the end of a task, every keyframe of the task against the final map (the thesis'
+             choice: the map is better in hindsight);
+  both       both of the above (PseudoLabel.mode tells them apart).
+
+Subscribed topics
+  frames (clseg_msgs/RGBDFrame)                  the frames (poses, intrinsics) to label.
+  map_updates (clseg_msgs/MapBlockUpdate)        the mapper's block updates (one per frame).
+  frame_acks (clseg_msgs/FrameAck)               frames the mapper rejected (dropped) are not labelled.
+  task_events (clseg_msgs/TaskEvent, latched)    a task's end triggers the hindsight pass.
+Published topics
+  pseudo_labels (clseg_msgs/PseudoLabel)         one per labelled frame (and mode).
+  frame_acks (clseg_msgs/FrameAck)               every frame once it is done here (lockstep replay).
+Parameters
+  mode (string, "online", read-only)             "online", "hindsight" or "both".
+  th_repro (double, 0.0)                         minimum re-projected confidence of a label.
+  the map parameters of the mapper (voxel_size, block_resolution, ...), which must match its own.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Header
+
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
+from clseg_nodes.conversions import array_to_image, camera_info_K, pose_to_T, probabilities_to_msg, stamp_ns
+from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
+from clseg_nodes.node_runtime import declare, run
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+@dataclass
+class View:
+    """What is needed to label a frame later: its header, pose, intrinsics and size."""
+
+    header: Header
+    frame_index: int
+    task_id: int
+    K: np.ndarray
+    T: np.ndarray
+    width: int
+    height: int
+    keyframe: bool
+
+
+class PseudoLabelNode(Node):
+    def __init__(self) -> None:
+        super().__init__("pseudo_labels")
+        self.mode = declare(self, "mode", "online", "'online', 'hindsight' or 'both'", read_only=True)
+        self.th_repro = declare(self, "th_repro", 0.0, "Minimum re-projected confidence", float_range=(0.0, 1.0))
+        if self.mode not in ("online", "hindsight", "both"):
+            raise ValueError(f"mode must be 'online', 'hindsight' or 'both', not '{self.mode}'")
+        self.map = map_from_params(self)
+        self.task_id = 0
+        self.pending: dict[int, View] = {}      # frames waiting for their map update
+        self.integrated: set[int] = set()        # stamps whose update arrived before the frame
+        self.dropped: set[int] = set()
+        self.keyframes: dict[int, list[View]] = {}
+        self.done_hindsight: set[int] = set()
+        self.count = 0
+        self.pub = self.create_publisher(PseudoLabel, "pseudo_labels", QoSProfile(depth=20))
+        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
+        self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_QOS)
+        self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
+        self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
+        self.get_logger().info(f"pseudo labels ({self.mode}), th_repro {self.th_repro}, replica of "
+                               f"{self.map.voxel_size * 100:.0f} cm map")
+
+    # --- inputs ----------------------------------------------------------------------------
+    def _on_frame(self, msg: RGBDFrame) -> None:
+        s = stamp_ns(msg.header.stamp)
+        view = View(header=msg.color.header, frame_index=msg.frame_index, task_id=msg.task_id,
+                    K=camera_info_K(msg.camera_info), T=pose_to_T(msg.camera_to_map), width=msg.color.width,
+                    height=msg.color.height, keyframe=msg.is_keyframe)
+        if s in self.dropped:
+            self.dropped.discard(s)
+            return
+        if s in self.integrated:
+            self.integrated.discard(s)
+            self._frame_ready(view)
+        else:
+            self.pending[s] = view
+
+    def _on_ack(self, msg: FrameAck) -> None:
+        if not msg.dropped or msg.node_name == self.get_fully_qualified_name():
+            return
+        s = stamp_ns(msg.header.stamp)
+        if self.pending.pop(s, None) is None:
+            self.dropped.add(s)  # the frame itself may still come
+        self.integrated.discard(s)
+
+    def _on_update(self, msg: MapBlockUpdate) -> None:
+        if msg.is_snapshot:
+            if msg.task_id != self.task_id:
+                self._hindsight(self.task_id)  # the old task's map is about to go
+                self.task_id = msg.task_id
+            self.map.reset()
+        self.map.apply_blocks(export_from_msg(msg))
+        s = stamp_ns(msg.header.stamp)
+        view = self.pending.pop(s, None)
+        if view is not None:
+            self._frame_ready(view)
+        elif not msg.is_snapshot:
+            self.integrated.add(s)
+
+    def _on_task(self, msg: TaskEvent) -> None:
+        if msg.event == TaskEvent.EVENT_END:
+            self._hindsight(msg.task_id)
+
+    # --- labelling -------------------------------------------------------------------------
+    def _frame_ready(self, view: View) -> None:
+        """The frame is in the replica: label it online and/or keep it for hindsight, then ack."""
+        if self.mode in ("online", "both"):
+            self._publish(view, PseudoLabel.MODE_ONLINE)
+        if self.mode in ("hindsight", "both") and view.keyframe:
+            self.keyframes.setdefault(view.task_id, []).append(view)
+        self.pub_ack.publish(FrameAck(header=view.header, frame_index=view.frame_index,
+                                      node_name=self.get_fully_qualified_name()))
+
+    def _hindsight(self, task_id: int) -> None:
+        views = self.keyframes.pop(task_id, [])
+        if self.mode == "online" or task_id in self.done_hindsight or not views:
+            return
+        self.done_hindsight.add(task_id)
+        for view in views:
+            self._publish(view, PseudoLabel.MODE_HINDSIGHT)
+        self.get_logger().info(f"task {task_id}: {len(views)} hindsight pseudo labels from the final map "
+                               f"(version {self.map.version})")
+
+    def _publish(self, view: View, mode: int) -> None:
+        res = self.map.raycast(view.K, view.T, view.width, view.height)
+        keep = res.confidence >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
+        keep &= res.labels > 0
+        labels = np.where(keep, res.labels, 0).astype(np.uint8)
+        conf = np.where(keep, res.confidence, 0).astype(np.float32)
+        ids = np.where(keep[None], res.top_k_ids, 0).astype(np.uint8)
+        probs = np.where(keep[None], res.top_k_probs, 0).astype(np.float32)
+        msg = PseudoLabel(header=view.header, frame_index=view.frame_index, task_id=view.task_id,
+                          map_version=self.map.version, mode=mode, labelled_ratio=float(keep.mean()),
+                          th_repro=float(self.th_repro))
+        msg.label = array_to_image(labels, "mono8", view.header)
+        msg.confidence = array_to_image(conf, "32FC1", view.header)
+        msg.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, view.header)
+        self.pub.publish(msg)
+        self.count += 1
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(PseudoLabelNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
