@@ -1,0 +1,99 @@
+"""Mapper and pseudo-label nodes over DDS (player -> pose_intake -> mapper -> pseudo_labels ->
+recorder, lockstep). Ground-truth labels fused into the map and ray-cast back reach high accuracy
+(the thesis' pipeline check); the pseudo-label node's replica, fed only by block updates, gives the
+same labels as the mapper's own map saved through ~/save_map."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from clseg_core import converters as cv
+from clseg_core.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
+from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_core.semantic_map import SemanticMap
+from clseg_msgs.srv import SaveMap
+from ros_helpers import ROOT, SpinningNode, launched, wait_for
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("mapgraph")
+    bag = cv.write_scenes(tmp / "src", synth_scenes([SceneSpec("source_a", 21, 40, 1)], 160, 120), log=lambda m: None)
+    out = tmp / "out"
+    cam = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
+           "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
+           "ground_truth/labels": "/ground_truth/labels"}
+    mp = str(ROOT / "params" / "mapper.yaml")
+    nodes = [
+        {"name": "recorder", "executable": "recorder", "required": False,
+         "parameters": {"output": str(out), "topics": ["/pseudo_labels"], "discovery_period": 0.2}},
+        {"name": "pose_intake", "executable": "pose_intake", "remappings": cam,
+         "parameters": {"with_prediction": False, "with_ground_truth": True, "with_frame_meta": True}},
+        {"name": "mapper", "executable": "mapper", "params": [mp], "parameters": {"use_ground_truth": True}},
+        {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp], "parameters": {"mode": "both"}},
+        {"name": "player", "executable": "player", "required": False,
+         "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["pseudo_labels"],
+                        "wait_for_nodes": ["recorder", "pose_intake", "mapper", "pseudo_labels"], "start_delay": 2.0}},
+    ]
+    path = tmp / "map_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": "map", "use_sim_time": True, "nodes": nodes}}))
+    node = SpinningNode("map_test")
+    try:
+        with launched(path) as g:
+            g.wait_for_line("hindsight pseudo labels", 240)
+            client = node.node.create_client(SaveMap, "/mapper/save_map")
+            assert client.wait_for_service(timeout_sec=30)
+            fut = client.call_async(SaveMap.Request(path=str(tmp / "saved")))
+            wait_for(fut.done, 60, "the save_map response")
+            res = fut.result()
+            code = g.stop()
+        assert code == 0, g.output
+    finally:
+        node.close()
+    assert res.success, res.message
+    return bag, out, res, g.output
+
+
+def pseudo_labels(out):
+    ts = typestore()
+    r = open_reader(out)
+    labels = {0: {}, 1: {}}
+    try:
+        for c, _t, raw in r.messages():
+            m = ts.deserialize_cdr(raw, c.msgtype)
+            labels[int(m.mode)][stamp_of(m.header)] = image_array(m.label)
+    finally:
+        r.close()
+    return labels
+
+
+def test_ground_truth_pipeline_check(run):
+    bag, out, _res, log = run
+    labels = pseudo_labels(out)
+    frames = list(read_frames(bag))
+    assert len(labels[0]) == 40 and len(labels[1]) == 40, log
+    correct = labelled = valid = 0
+    for bf in frames:
+        lab, gt = labels[1][bf.frame.stamp_ns], bf.frame.labels
+        m = (lab > 0) & (gt > 0)
+        correct += int((lab[m] == gt[m]).sum())
+        labelled += int(m.sum())
+        valid += int((gt > 0).sum())
+    acc, ratio = correct / labelled, labelled / valid
+    print(f"GT pipeline check through the graph, 5 cm: sparse accuracy {acc:.3f}, labelled {ratio:.3f}")
+    assert acc > 0.85 and ratio > 0.8
+
+
+def test_replica_matches_the_mappers_own_map(run):
+    bag, out, res, _log = run
+    npz = next(f for f in res.files if f.endswith(".npz"))
+    assert any(f.endswith(".ply") for f in res.files)
+    saved = SemanticMap.load(npz)
+    hindsight = pseudo_labels(out)[1]
+    same = []
+    for bf in read_frames(bag):
+        f = bf.frame
+        mine = saved.raycast(f.K, f.T_map_camera, f.width, f.height).labels
+        same.append((mine == hindsight[f.stamp_ns]).mean())
+    assert min(same) == 1.0, f"replica and mapper disagree on {1 - min(same):.4%} of a frame's pixels"
