@@ -1,31 +1,39 @@
 """`./clseg demo`: the main job on the embedded default.
 
-It runs what the graph can do today and says plainly what it cannot do yet: the segmentation,
-mapping and training stages are tracked as open issues and are not implemented in this version.
+Generates the bundled sample on first use (bags/sample, synthetic rooms with exact labels), then
+runs the bag-in / bag-out evaluation of the real node graph on the sample's target scenes with the
+shipped pre-trained checkpoint: network predictions vs the pseudo labels ray-cast from the
+semantic map (online and hindsight), per target scene. The replay trainer that closes the loop
+(retraining on the pseudo labels) is not implemented in this version, and the demo says so.
 """
 from __future__ import annotations
 
+import os
 import sys
+import time
+from pathlib import Path
 
-from clseg_tools import bench_transport
+from clseg_core.sample import ensure_sample
+from clseg_tools import evaluate
 
-STAGES = [
-    ("interfaces (clseg_msgs)", True),
-    ("graph launcher (./clseg launch)", True),
-    ("bag player / recorder, converters, synthetic scenes", False),
-    ("segmentation node (Fast-SCNN)", False),
-    ("pose intake, semantic mapper, pseudo labels", False),
-    ("replay trainer (closing the loop)", False),
-]
+ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
 
 
 def demo(argv: list[str]) -> int:
-    print("clseg demo")
-    for name, done in STAGES:
-        print(f"  [{'x' if done else ' '}] {name}")
-    print("The adaptation loop is not implemented yet, so this demo cannot show adaptation. It runs the\n"
-          "part that exists: two processes exchanging 640x480 class-probability messages over DDS.\n")
-    return bench_transport.main(argv or ["--messages", "200"])
+    if not CHECKPOINT.is_file():
+        print(f"[demo] error: the shipped checkpoint {CHECKPOINT} is missing; reproduce it with the command in the "
+              "README (section 'The shipped checkpoint')", file=sys.stderr)
+        return 1
+    bags = ensure_sample(ROOT / "bags" / "sample", log=lambda m: print(f"[demo] {m}"))
+    out = ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
+    print(f"[demo] evaluating {bags['target']} (target scenes: a domain shift from the pre-training styles) "
+          f"through player -> segmentation -> pose_intake -> mapper -> pseudo_labels -> recorder; output in {out}")
+    code = evaluate.main(["--bag", str(bags["target"]), "--out", str(out), *argv])
+    if code == 0:
+        print("[demo] not in this version: the replay trainer that retrains the network on these pseudo labels "
+              "(so the adapted network's accuracy is not measured here).")
+    return code
 
 
 if __name__ == "__main__":
