@@ -159,7 +159,8 @@ class Segmenter(_Backend):
         self.input_size = tuple(input_size) if input_size is not None else None
         self.k = k
         self._lock = threading.Lock()
-        self._graph = SegmentationGraph(copy.deepcopy(model).to(self.device).eval(), k)
+        self.output_scale = output_scale
+        self._graph = SegmentationGraph(copy.deepcopy(model).to(self.device).eval(), k, output_scale)
 
     @property
     def model(self) -> nn.Module:
