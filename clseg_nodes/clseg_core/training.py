@@ -28,7 +28,7 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from clseg_core.augment import Augmenter
+from clseg_core.augment import AugmentConfig, Augmenter
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.checkpoint import (CheckpointError, CheckpointMeta, load_checkpoint, load_optimizer_state,
                                    model_shapes, optimizer_state_path, save_checkpoint, save_optimizer_state)
@@ -160,14 +160,15 @@ def _checkpoint_name(epoch: int) -> str:
 
 # Settings that must not change when resuming (they shape the schedule or the random streams).
 _RESUME_KEYS = ("epochs", "batch_size", "lr_max", "lr_start", "pct_start", "momentum", "weight_decay",
-                "input_size", "seed", "augment", "train_frames", "steps_per_epoch", "num_classes")
+                "input_size", "seed", "augment", "jitter", "train_frames", "steps_per_epoch", "num_classes")
 
 
 def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int = 16, lr_max: float = 0.05,
           input_size: tuple[int, int] = (240, 320), seed: int = 0, resume: Path | None = None, threads: int = 2,
           *, lr_start: float = 1e-5, momentum: float = 0.9, weight_decay: float = 4e-5, pct_start: float = 0.3,
           augment: bool = True, progress: bool = True, keep_checkpoints: int | None = 3,
-          init_checkpoint: Path | None = None, num_classes: int = DEFAULT_NUM_CLASSES) -> dict[str, Any]:
+          init_checkpoint: Path | None = None, num_classes: int = DEFAULT_NUM_CLASSES,
+          jitter: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.05)) -> dict[str, Any]:
     """Train Fast-SCNN on the training frames (split 0) of `bags`, validating on their test frames.
 
     Writes `out_dir/epoch_NNN.safetensors` (+ `.optim.safetensors`) after every epoch, keeping the
@@ -193,19 +194,21 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
     torch.set_num_threads(threads)
     try:
         return _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum,
-                      weight_decay, pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes)
+                      weight_decay, pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes,
+                      tuple(jitter))
     finally:
         torch.set_num_threads(previous_threads)
 
 
 def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum, weight_decay,
-           pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes) -> dict[str, Any]:
+           pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes, jitter) -> dict[str, Any]:
     frames = load_splits(bags, input_size, (SPLIT_TRAIN, SPLIT_TEST), num_classes)
     train_frames, test_frames = frames[SPLIT_TRAIN], frames[SPLIT_TEST]
     if len(train_frames) < 2:
         raise ValueError(f"the bags {[str(b) for b in bags]} hold {len(train_frames)} labelled training frames "
                          "(split 0); training needs at least 2")
-    augmenter = Augmenter(seed=seed) if augment else None
+    b, c, sat, hue = jitter
+    augmenter = Augmenter(AugmentConfig(brightness=b, contrast=c, saturation=sat, hue=hue), seed=seed) if augment else None
     dataset = SegmentationDataset(train_frames, augmenter)
     shuffle_gen = torch.Generator()
     # A trailing batch of one sample would break BatchNorm on the 1x1 pyramid-pooling bin.
@@ -214,7 +217,7 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
     steps_per_epoch = len(loader)
     config = {"epochs": epochs, "batch_size": batch_size, "lr_max": lr_max, "lr_start": lr_start,
               "pct_start": pct_start, "momentum": momentum, "weight_decay": weight_decay,
-              "input_size": list(input_size), "seed": seed, "augment": augment,
+              "input_size": list(input_size), "seed": seed, "augment": augment, "jitter": list(jitter),
               "train_frames": len(train_frames), "steps_per_epoch": steps_per_epoch, "num_classes": num_classes,
               "bags": [str(b) for b in bags]}
 

@@ -31,6 +31,14 @@ def _size(text: str) -> tuple[int, int]:
     return h, w
 
 
+def _jitter(text: str) -> tuple[float, float, float, float]:
+    try:
+        b, c, s, h = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--jitter needs four numbers B,C,S,H, not {text!r}") from None
+    return b, c, s, h
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="train", description="Train Fast-SCNN on the labelled frames of clseg bags "
                                 "(split 0 trains, split 1 validates).")
@@ -46,6 +54,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--init", type=Path, default=None, help="start from these weights (fine-tuning)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
+    p.add_argument("--jitter", type=_jitter, default=(0.3, 0.3, 0.3, 0.05),
+                   help="colour jitter brightness,contrast,saturation,hue (thesis: 0.3,0.3,0.3,0.05)")
     p.add_argument("--keep", type=int, default=3, help="epoch checkpoints to keep (0: all)")
     p.add_argument("--fp16-export", type=Path, default=None,
                    help="also write the final weights as an fp16 weights-only checkpoint here")
@@ -65,7 +75,7 @@ def main(argv: list[str] | None = None) -> int:
         result = train(args.bag, args.out, epochs=args.epochs, batch_size=args.batch_size, lr_max=args.lr_max,
                        input_size=args.size, seed=args.seed, resume=args.resume, threads=args.threads,
                        lr_start=args.lr_start, augment=not args.no_augment, progress=not args.quiet,
-                       keep_checkpoints=args.keep or None, init_checkpoint=args.init)
+                       keep_checkpoints=args.keep or None, init_checkpoint=args.init, jitter=args.jitter)
         if args.fp16_export is not None:
             if result["checkpoint"] is None:
                 raise CheckpointError("no checkpoint was written, nothing to export")
