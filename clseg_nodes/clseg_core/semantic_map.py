@@ -61,7 +61,7 @@ from clseg_core.nyu40 import NUM_CLASSES, PALETTE
 # Z_obj of thesis eq. 4.4 (r_sub = d_voxel * f_x / Z_obj): the farthest depth at which
 # neighbouring sampled pixels must still land at most one voxel apart. The thesis quotes 5 m and
 # "5 at 5 cm"; that needs ~5.8 m at f_x = 577 (0.05 * 577 / 5 = 5.77), so we use 6 m:
-# round(0.05 * 585 / 6) = round(4.9) = 5 for the Kinect at 640x480, 2 at 320x240 (f_x = 292.5).
+# round(0.05 * 585 / 6) = round(4.875) = 5 for the Kinect at 640x480, 2 at 320x240 (f_x = 292.5).
 Z_OBJ_M = 6.0
 
 TOP_K = 3
@@ -130,6 +130,25 @@ class MapStats:
     geometry_bytes_per_voxel: int = 0
 
 
+def keep_freed_memory(limit_bytes: int = 256 * 2**20) -> bool:
+    """Ask glibc to keep freed blocks up to `limit_bytes` in the heap instead of unmapping them.
+
+    By default every freed numpy temporary above ~128 KB goes back to the OS and is page-faulted in
+    again on the next frame; a 320x240 ray cast + lookup makes ~40 such arrays (~2 ms here). A
+    process-wide setting, so it is opt-in: call it once in a process that integrates / ray-casts per
+    frame (the benchmark does). Returns False where glibc's mallopt is not available.
+    """
+    import ctypes
+    import ctypes.util
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+        return bool(libc.mallopt(M_MMAP_THRESHOLD, int(limit_bytes))) and \
+            bool(libc.mallopt(M_TRIM_THRESHOLD, 2 * int(limit_bytes)))
+    except (OSError, AttributeError):
+        return False
+
+
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     Ti = np.eye(4)
     R = T[:3, :3]
@@ -146,13 +165,13 @@ def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
 class SemanticMap:
     """TSDF + per-voxel class distribution map with Bayesian label fusion and ray-cast pseudo labels."""
 
-    def __init__(self, voxel_size: float = 0.05, block_resolution: int = 8, block_count: int = 4096,
+    def __init__(self, voxel_size: float = 0.05, block_resolution: int = 8, block_count: int = 1024,
                  truncation: float = 4.0, depth_min: float = 0.1, depth_max: float = 5.0,
                  r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
                  p_meas: float = 0.8, confidence_weight: float = 1.0, label_band: int = 1,
                  weight_threshold: float = 1.0, integrate_color: bool = False,
                  max_translation: float = 0.5, max_rotation_deg: float = 30.0,
-                 range_map_down_factor: int = 8, label_capacity: int = 65536) -> None:
+                 range_map_down_factor: int = 8, label_capacity: int = 16384) -> None:
         """voxel_size: metres.
         block_resolution: voxels per block edge. 8, not Open3D's 16: its ray cast jumps one block
         length through unallocated space, and 16 x 5 cm = 80 cm jumps over the +-truncation surface
@@ -246,7 +265,7 @@ class SemanticMap:
         lab_pv = NUM_CLASSES * 4 + TOP_K * (1 + 4)
         geo = self.voxel_count * geo_pv
         lab = self._n_slots * lab_pv
-        reserved = self._hm.capacity() * (self._R3 * geo_pv + 8) + self._logp.shape[0] * (lab_pv + 1)
+        reserved = self._hm.capacity() * self._R3 * geo_pv + self._logp.shape[0] * lab_pv  # buffers allocated
         total = geo + lab
         return MapStats(blocks=self.block_count, voxels=self.voxel_count, labeled_voxels=self._n_slots,
                         block_capacity=int(self._hm.capacity()), geometry_bytes=geo, label_bytes=lab,
@@ -424,14 +443,13 @@ class SemanticMap:
             return np.rint(a).astype(np.int32)
         rows = self._grid_rows(rint32(x), rint32(y), rint32(z))
         miss = np.flatnonzero(rows < 0)
-        if miss.size:
-            base = [np.floor(a[miss]) for a in (x, y, z)]
-            up = [a[miss] - b for a, b in zip((x, y, z), base)]   # weight of the upper corner per axis
-            w8 = np.empty((miss.size, 8), np.float32)
-            for k, c in enumerate(_CORNERS):
-                w8[:, k] = np.prod([u if ck else 1.0 - u for u, ck in zip(up, c)], axis=0)
-            g8 = [(b.astype(np.int32)[:, None] + _CORNERS[None, :, ax]).reshape(-1) for ax, b in enumerate(base)]
-            r8 = self._grid_rows(*g8).reshape(-1, 8)
+        if miss.size:                                               # few (1-5 %): N x 8 x 3 arrays are fine
+            p = np.stack([x[miss], y[miss], z[miss]], 1)
+            base = np.floor(p)
+            up = p - base                                           # weight of the upper corner per axis
+            w8 = np.where(_CORNERS[None] > 0, up[:, None, :], 1.0 - up[:, None, :]).prod(2)
+            g8 = (base.astype(np.int32)[:, None, :] + _CORNERS[None]).reshape(-1, 3)
+            r8 = self._grid_rows(g8[:, 0], g8[:, 1], g8[:, 2]).reshape(-1, 8)
             w8[r8 < 0] = -1.0
             best = w8.argmax(1)
             rows[miss] = r8[np.arange(miss.size), best]             # -1 when no corner is labelled
@@ -486,7 +504,8 @@ class SemanticMap:
         if (top_k_ids is None) != (top_k_probs is None):
             raise ValueError("top_k_ids and top_k_probs go together")
         if top_k_ids is not None:
-            if np.ndim(top_k_ids) != 3 or np.shape(top_k_ids)[1:] != (h, w) or np.shape(top_k_probs) != np.shape(top_k_ids):
+            shape = np.shape(top_k_ids)
+            if len(shape) != 3 or shape[1:] != (h, w) or np.shape(top_k_probs) != shape:
                 raise FrameRejected(f"top-k shapes {np.shape(top_k_ids)} / {np.shape(top_k_probs)} do not "
                                     f"match depth {h}x{w} (expected k x H x W)", "size")
         if self.measurement_model == "confidence" and labels is not None and top_k_probs is None:
@@ -552,6 +571,11 @@ class SemanticMap:
         depth_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(depth))
         block_coords = self._vbg.compute_unique_block_coordinates(depth_img, Kt, Et, 1.0, self.depth_max,
                                                                   self.truncation)
+        if block_coords.shape[0] == 0:      # valid pixels only off Open3D's 4x subsampling grid
+            stats.total_ms = (time.perf_counter() - t0) * 1e3
+            self._version = stats.version
+            self._last_pose = T.copy()
+            return stats
         buf, stats.new_blocks = self._activate(block_coords)
         cap = self._hm.capacity()
         if self.integrate_color:
@@ -644,15 +668,31 @@ class SemanticMap:
             self._cache_put(key, hit)
         return hit
 
-    def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int) -> RaycastResult:
+    def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
+                stride: int = 1) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
         'index'/'interp_ratio' outputs cost ~35 % more ray-cast time here than our own lookup);
         the hit point is rebuilt as o + depth * ray and looked up with the nearest-labelled-voxel rule.
+        stride > 1 casts one ray per stride x stride pixels (the top-left one) and repeats its result
+        over the cell: ~stride^2 times cheaper, labels blockier by up to stride - 1 pixels.
         """
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
+        if stride > 1:
+            Ks = K.copy()
+            Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
+            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride))
+            t_up = time.perf_counter()
+
+            def up(a: np.ndarray) -> np.ndarray:
+                return np.repeat(np.repeat(a, stride, -2), stride, -1)[..., :height, :width].copy()
+            out = RaycastResult(labels=up(small.labels), confidence=up(small.confidence),
+                                top_k_ids=up(small.top_k_ids), top_k_probs=up(small.top_k_probs),
+                                depth=up(small.depth), hit_mask=up(small.hit_mask), raycast_ms=small.raycast_ms)
+            out.lookup_ms = small.lookup_ms + (time.perf_counter() - t_up) * 1e3
+            return out
         t0 = time.perf_counter()
         hw = (height, width)
         res = RaycastResult(labels=np.zeros(hw, np.uint8), confidence=np.zeros(hw, np.float32),
@@ -804,21 +844,19 @@ class SemanticMap:
         """A map from save(); its version is the saved one, it has no pose reference."""
         with np.load(Path(path), allow_pickle=False) as z:
             data = {k: z[k] for k in z.files}
-        params = json.loads(str(data.pop("params_json")))
-        params["block_count"] = max(params["block_count"], 2 * len(data["block_keys"]) + 16)
-        params["label_capacity"] = max(params["label_capacity"], len(data["label_voxels"]))
-        m = cls(**params)
+        m = cls(**json.loads(str(data.pop("params_json"))))   # apply_blocks grows the capacities once
         m.apply_blocks(data)
         return m
 
     def export_mesh(self, path: str | Path) -> tuple[int, int]:
         """Marching-cubes mesh (PLY) with vertices coloured by argmax class (NYU40 palette; black =
         no label). Returns (vertices, triangles)."""
+        if self.block_count == 0:
+            raise ValueError("the map is empty: nothing to mesh")
         mesh = self._vbg.extract_triangle_mesh(self.weight_threshold)
         v = mesh.vertex.positions.numpy()
-        labels, _ = self.class_probabilities_at(v) if len(v) else (np.zeros(0, np.uint8), None)
+        labels, _ = self.class_probabilities_at(v)
         mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))
-        if "normals" in mesh.vertex:
-            pass  # keep Open3D's normals
-        o3d.t.io.write_triangle_mesh(str(path), mesh)
-        return int(len(v)), int(mesh.triangle.indices.shape[0]) if len(v) else 0
+        if not o3d.t.io.write_triangle_mesh(str(path), mesh):
+            raise OSError(f"could not write {path}")
+        return int(len(v)), int(mesh.triangle.indices.shape[0])

@@ -34,7 +34,7 @@ import numpy as np
 import torch
 
 from clseg_core.frames import SensorFrame
-from clseg_core.semantic_map import SemanticMap, _rigid_inverse
+from clseg_core.semantic_map import SemanticMap, _rigid_inverse, keep_freed_memory
 
 ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
@@ -89,42 +89,45 @@ def stats_line(values: list[float]) -> str:
     return f"median {np.median(a):6.1f}  p95 {np.percentile(a, 95):6.1f}"
 
 
-def run(ds: Dataset, params: dict, repeats: int, quiet: bool = False) -> dict:
-    """Integrate all frames (repeats fresh maps), then ray-cast every frame from its pose."""
-    best_int: list = [None] * len(ds.frames)
+def run(ds: Dataset, params: dict, repeats: int, stride: int = 1) -> dict:
+    """Integrate all frames (repeats fresh maps), then ray-cast every frame from its pose (repeats
+    times). Per frame the fastest wall time is kept (and, separately, the least CPU time)."""
+    int_runs, rc_runs = [], []                 # per repetition, per frame: timings
     m = None
     for _ in range(repeats):
         m = SemanticMap(**params)
-        for i, (f, lab) in enumerate(zip(ds.frames, ds.labels)):
+        rows = []
+        for f, lab in zip(ds.frames, ds.labels):
             c0 = time.process_time()
             st = m.integrate(f, labels=lab)
-            cpu = (time.process_time() - c0) * 1e3
-            if best_int[i] is None or st.total_ms < best_int[i][0].total_ms:
-                best_int[i] = (st, cpu)
-    best_rc: list = [None] * len(ds.frames)
-    for _ in range(repeats):
-        for i, f in enumerate(ds.frames):
-            c0 = time.process_time()
-            w0 = time.perf_counter()
-            r = m.raycast(f.K, f.T_map_camera, f.width, f.height)
-            wall = (time.perf_counter() - w0) * 1e3
-            cpu = (time.process_time() - c0) * 1e3
-            if best_rc[i] is None or wall < best_rc[i][1]:
-                best_rc[i] = (r, wall, cpu)
+            rows.append((st, st.total_ms, (time.process_time() - c0) * 1e3))
+        int_runs.append(rows)
     diffs, correct, hits, gt_px = [], 0, 0, 0
-    for f, lab, (r, _, _) in zip(ds.frames, ds.labels, best_rc):
-        d = f.depth_m()
-        both = r.hit_mask & (d > 0)
-        diffs.append(np.abs(r.depth[both] - d[both]))
-        if ds.has_gt:
-            ok = r.hit_mask & (lab > 0)
-            correct += int((r.labels[ok] == lab[ok]).sum())
-            hits += int(ok.sum())
-            gt_px += int((lab > 0).sum())
-    out = dict(map=m, int_total=[b[0].total_ms for b in best_int], int_geo=[b[0].geometry_ms for b in best_int],
-               int_class=[b[0].class_ms for b in best_int], int_cpu=[b[1] for b in best_int],
-               rc_total=[b[1] for b in best_rc], rc_o3d=[b[0].raycast_ms for b in best_rc],
-               rc_lookup=[b[0].lookup_ms for b in best_rc], rc_cpu=[b[2] for b in best_rc],
+    for rep in range(repeats):
+        rows = []
+        for f, lab in zip(ds.frames, ds.labels):
+            c0, w0 = time.process_time(), time.perf_counter()
+            r = m.raycast(f.K, f.T_map_camera, f.width, f.height, stride=stride)
+            rows.append((r.raycast_ms, r.lookup_ms, (time.perf_counter() - w0) * 1e3,
+                         (time.process_time() - c0) * 1e3))
+            if rep == 0:                       # quality figures: the result is the same every repetition
+                d = f.depth_m()
+                both = r.hit_mask & (d > 0)
+                diffs.append(np.abs(r.depth[both] - d[both]))
+                if ds.has_gt:
+                    ok = r.hit_mask & (lab > 0)
+                    correct += int((r.labels[ok] == lab[ok]).sum())
+                    hits += int(ok.sum())
+                    gt_px += int((lab > 0).sum())
+        rc_runs.append(rows)
+    best_int = [min(per_frame, key=lambda x: x[1]) for per_frame in zip(*int_runs)]
+    best_rc = [min(per_frame, key=lambda x: x[2]) for per_frame in zip(*rc_runs)]
+    int_cpu = [min(x[2] for x in per_frame) for per_frame in zip(*int_runs)]
+    rc_cpu = [min(x[3] for x in per_frame) for per_frame in zip(*rc_runs)]
+    out = dict(map=m, int_total=[b[1] for b in best_int], int_geo=[b[0].geometry_ms for b in best_int],
+               int_class=[b[0].class_ms for b in best_int], int_cpu=int_cpu,
+               rc_total=[b[2] for b in best_rc], rc_o3d=[b[0] for b in best_rc],
+               rc_lookup=[b[1] for b in best_rc], rc_cpu=rc_cpu,
                depth_diff=float(np.median(np.concatenate(diffs))) if diffs else float("nan"),
                r_sub=best_int[-1][0].r_sub,
                accuracy=correct / hits if hits else None, hit_fraction=hits / gt_px if gt_px else None)
@@ -200,25 +203,25 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
 
 
 def sweep(ds: Dataset, base: dict, repeats: int) -> None:
-    variants = [
-        ("default", {}),
-        ("block_resolution 16", {"block_resolution": 16}),
-        ("block_resolution 4", {"block_resolution": 4}),
-        ("truncation 6 voxels", {"truncation": 6.0}),
-        ("truncation 8 voxels", {"truncation": 8.0}),
-        ("weight_threshold 3", {"weight_threshold": 3.0}),
-        ("range_map_down_factor 2", {"range_map_down_factor": 2}),
-        ("range_map_down_factor 16", {"range_map_down_factor": 16}),
-        ("depth_max 3.5 m", {"depth_max": 3.5}),
-        ("label_band 0 (surface voxel only)", {"label_band": 0}),
-        ("label_band 2", {"label_band": 2}),
+    variants = [                               # (name, SemanticMap parameters, ray-cast stride)
+        ("default", {}, 1),
+        ("block_resolution 16", {"block_resolution": 16}, 1),
+        ("block_resolution 4", {"block_resolution": 4}, 1),
+        ("truncation 6 voxels", {"truncation": 6.0}, 1),
+        ("truncation 8 voxels", {"truncation": 8.0}, 1),
+        ("weight_threshold 3", {"weight_threshold": 3.0}, 1),
+        ("range_map_down_factor 2", {"range_map_down_factor": 2}, 1),
+        ("range_map_down_factor 16", {"range_map_down_factor": 16}, 1),
+        ("depth_max 3.5 m", {"depth_max": 3.5}, 1),
+        ("label_band 0 (surface voxel only)", {"label_band": 0}, 1),
+        ("label_band 2", {"label_band": 2}, 1),
+        ("ray-cast stride 2 (1 ray per 2x2 px)", {}, 2),
     ]
     print(f"\n== option sweep on {ds.name} (median ms/frame, best of {repeats}):")
     print(f"   {'option':36s} {'integ':>6s} {'geo':>5s} {'class':>5s} {'raycast':>7s} {'o3d':>5s} {'lookup':>6s}"
           f" {'depth diff':>10s} {'blocks':>6s}" + ("  accuracy  hit%" if ds.has_gt else "  labelled%"))
-    for name, over in variants:
-        p = dict(base, **over)
-        r = run(ds, p, repeats)
+    for name, over, stride in variants:
+        r = run(ds, dict(base, **over), repeats, stride)
         m: SemanticMap = r["map"]
         lab = ""
         if ds.has_gt:
@@ -226,7 +229,7 @@ def sweep(ds: Dataset, base: dict, repeats: int) -> None:
         else:
             hit = labelled = 0
             for f in ds.frames[::5]:
-                rr = m.raycast(f.K, f.T_map_camera, f.width, f.height)
+                rr = m.raycast(f.K, f.T_map_camera, f.width, f.height, stride=stride)
                 hit += int(rr.hit_mask.sum())
                 labelled += int((rr.labels > 0).sum())
             lab = f"  {labelled / max(hit, 1) * 100:9.1f}"
@@ -246,12 +249,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-7scenes", action="store_true")
     ap.add_argument("--no-synth", action="store_true")
     ap.add_argument("--cpu", type=int, default=0, help="core to pin to (done before imports)")
+    ap.add_argument("--no-malloc-tuning", action="store_true",
+                    help="leave glibc's default of unmapping freed >128 KB blocks (costs ~2 ms per ray cast)")
     args = ap.parse_args(argv)
 
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
-    print(f"bench_mapper: pinned to CPU {sorted(os.sched_getaffinity(0))}, torch threads {torch.get_num_threads()}; "
-          f"wall ms, best of {args.repeats} per frame; targets at 320x240: integrate < 15 ms, ray cast + lookup < 25 ms")
+    if not args.no_malloc_tuning:
+        keep_freed_memory()
+    print(f"bench_mapper: pinned to CPU {sorted(os.sched_getaffinity(0))}, torch threads {torch.get_num_threads()}, "
+          f"freed memory kept (keep_freed_memory) {not args.no_malloc_tuning}; wall ms, best of {args.repeats} per frame;"
+          f"\n  targets at 320x240: integrate < 15 ms, "
+          f"ray cast + lookup < 25 ms")
     base = {"voxel_size": args.voxel}
     if args.block_resolution:
         base["block_resolution"] = args.block_resolution

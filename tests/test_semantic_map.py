@@ -1,0 +1,324 @@
+"""SemanticMap: GT labels through map + ray cast (thesis 4.4.2 pipeline check), persistence,
+block replication, frame rejection, hash-map growth, many-block ray casts and the two measurement
+models. Scenes come from clseg_core.synth (exact labels) or, when it is not importable, from a box
+room rendered here with Open3D's RaycastingScene."""
+from __future__ import annotations
+
+import io
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from clseg_core.frames import SensorFrame
+from clseg_core.semantic_map import FrameRejected, SemanticMap
+
+W, H = 320, 240
+
+
+# --- scenes ---------------------------------------------------------------------------------
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera optical frame (z forward, y down) at eye looking at target, map z up."""
+    z = target - eye
+    z = z / np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, :3] = np.stack([x, y, z], 1)
+    T[:3, 3] = eye
+    return T
+
+
+def box_room_frames(n: int, width: int = W, height: int = H) -> list[SensorFrame]:
+    """A 4 x 4 x 2.5 m room (wall 1, floor 2, ceiling 22) with three labelled boxes, seen from a
+    camera circling its centre; exact z-depth and labels from Open3D's RaycastingScene."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    tri_labels: list[np.ndarray] = []
+
+    def add_box(lo, hi, label, inward=False):
+        m = o3d.t.geometry.TriangleMesh.from_legacy(o3d.geometry.TriangleMesh.create_box(*(np.subtract(hi, lo))))
+        m = m.translate(np.asarray(lo, float))
+        scene.add_triangles(m)
+        labels = np.full(len(m.triangle.indices), label, np.uint8)
+        if inward:  # room shell: floor / ceiling / walls from the face normals
+            nz = m.compute_triangle_normals().triangle.normals.numpy()[:, 2]
+            labels[nz < -0.5], labels[nz > 0.5] = 2, 22
+        tri_labels.append(labels)
+
+    add_box([0, 0, 0], [4, 4, 2.5], 1, inward=True)
+    add_box([0.3, 0.3, 0], [1.1, 1.3, 0.8], 3)         # cabinet
+    add_box([2.6, 0.4, 0], [3.6, 1.0, 0.75], 7)        # table
+    add_box([1.5, 2.9, 0], [2.3, 3.7, 1.0], 5)         # chair-ish block
+    lut = np.concatenate(tri_labels)
+    offsets = np.cumsum([0] + [len(t) for t in tri_labels])
+    f = 0.9 * width
+    K = np.array([[f, 0, width / 2 - 0.5], [0, f, height / 2 - 0.5], [0, 0, 1.0]])
+    frames = []
+    for i in range(n):
+        a = 2 * np.pi * i / max(n, 1) * 0.5
+        eye = np.array([2 + 1.2 * np.cos(a), 2 + 1.2 * np.sin(a), 1.4])
+        T = _look_at(eye, np.array([2 - 1.5 * np.cos(a), 2 - 1.5 * np.sin(a), 0.6]))
+        v, u = np.mgrid[0:height, 0:width]
+        d_cam = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u, float)], -1)
+        d_map = d_cam @ T[:3, :3].T
+        rays = np.concatenate([np.broadcast_to(eye, d_map.shape), d_map], -1).astype(np.float32)
+        hit = scene.cast_rays(o3d.core.Tensor(rays))
+        t = hit["t_hit"].numpy()
+        depth = np.where(np.isfinite(t), t, 0).astype(np.float32)     # t is z-depth: d_cam has z = 1
+        gid, prim = hit["geometry_ids"].numpy(), hit["primitive_ids"].numpy()
+        ok = np.isfinite(t)
+        labels = np.zeros((height, width), np.uint8)
+        labels[ok] = lut[offsets[gid[ok]] + prim[ok]]
+        frames.append(SensorFrame(stamp_ns=i, color=np.zeros((height, width, 3), np.uint8), depth=depth,
+                                  K=K, T_map_camera=T, labels=labels))
+    return frames
+
+
+def scene_frames(n: int, width: int = W, height: int = H) -> list[SensorFrame]:
+    try:
+        from clseg_core.synth import generate_scene
+    except ImportError:
+        return box_room_frames(n, width, height)
+    return list(generate_scene("source_a", 0, n, width, height))
+
+
+@pytest.fixture(scope="module")
+def frames() -> list[SensorFrame]:
+    return scene_frames(30)
+
+
+def accuracy(m: SemanticMap, frames: list[SensorFrame]) -> tuple[float, float]:
+    """(label accuracy over ray-cast hits with a GT label, fraction of GT pixels hit)."""
+    correct = total = gt_px = 0
+    for f in frames:
+        r = m.raycast(f.K, f.T_map_camera, f.width, f.height)
+        ok = r.hit_mask & (f.labels > 0)
+        correct += int((r.labels[ok] == f.labels[ok]).sum())
+        total += int(ok.sum())
+        gt_px += int((f.labels > 0).sum())
+    return correct / max(total, 1), total / max(gt_px, 1)
+
+
+def same_raycast(a: SemanticMap, b: SemanticMap, frames: list[SensorFrame]) -> None:
+    for f in frames:
+        ra = a.raycast(f.K, f.T_map_camera, f.width, f.height)
+        rb = b.raycast(f.K, f.T_map_camera, f.width, f.height)
+        np.testing.assert_array_equal(ra.labels, rb.labels)
+        np.testing.assert_array_equal(ra.top_k_ids, rb.top_k_ids)
+        np.testing.assert_allclose(ra.top_k_probs, rb.top_k_probs, atol=1e-5)
+        np.testing.assert_array_equal(ra.depth, rb.depth)
+
+
+# --- (a) ground truth through the map ---------------------------------------------------------
+
+@pytest.mark.parametrize("voxel", [0.05, 0.03])
+def test_gt_labels_survive_map_and_raycast(frames, voxel):
+    m = SemanticMap(voxel_size=voxel)
+    for f in frames:
+        m.integrate(f, labels=f.labels)
+    acc, hit = accuracy(m, frames)
+    print(f"GT pipeline check at {voxel * 100:.0f} cm: accuracy {acc:.3f} over hits, {hit:.3f} of GT pixels hit, "
+          f"{m.block_count} blocks, {m.labeled_voxel_count} labelled voxels")
+    assert m.version == len(frames)
+    assert acc >= 0.85, f"accuracy {acc:.3f} at {voxel} m"   # thesis: 94 % at 5 cm
+    assert hit >= 0.85
+
+
+# --- (b) save / load, (c) replica -------------------------------------------------------------
+
+def test_save_load_raycasts_identically(frames, tmp_path):
+    m = SemanticMap(integrate_color=True)
+    for f in frames[:12]:
+        m.integrate(f, labels=f.labels)
+    path = m.save(tmp_path / "map.npz")
+    m2 = SemanticMap.load(path)
+    assert m2.params == m.params and m2.version == m.version
+    assert (m2.block_count, m2.labeled_voxel_count) == (m.block_count, m.labeled_voxel_count)
+    same_raycast(m, m2, frames[:12:3])
+
+    import open3d as o3d
+    from clseg_core.nyu40 import PALETTE
+    n_vertices, n_triangles = m2.export_mesh(tmp_path / "map.ply")
+    mesh = o3d.t.io.read_triangle_mesh(str(tmp_path / "map.ply"))
+    colors = np.unique(np.round(mesh.vertex.colors.numpy() * 255).astype(np.uint8), axis=0)
+    assert n_vertices > 1000 and n_triangles > 1000 and len(mesh.vertex.positions) == n_vertices
+    assert {tuple(c) for c in colors} <= {tuple(c) for c in PALETTE} and len(colors) > 3
+
+    m2.reset()
+    assert (m2.version, m2.block_count, m2.labeled_voxel_count) == (0, 0, 0)
+    assert not m2.raycast(frames[0].K, frames[0].T_map_camera, W, H).hit_mask.any()
+
+
+def test_replica_fed_by_block_updates(frames):
+    src, replica = SemanticMap(), SemanticMap()
+    seen = 0
+    for chunk in (frames[0:5], frames[5:6], frames[6:14]):
+        for f in chunk:
+            src.integrate(f, labels=f.labels)
+        keys = src.blocks_touched_since(seen)
+        assert 0 < len(keys) <= src.block_count
+        update = src.export_blocks(keys)
+        buf = io.BytesIO()                       # plain arrays: what would cross a process boundary
+        np.savez(buf, **update)
+        buf.seek(0)
+        with np.load(buf) as z:
+            replica.apply_blocks({k: z[k] for k in z.files})
+        seen = src.version
+    assert replica.version == src.version == 14
+    assert len(src.blocks_touched_since(src.version)) == 0
+    same_raycast(src, replica, frames[0:14:4])
+
+
+# --- (d) bad frames ---------------------------------------------------------------------------
+
+def test_bad_frames_are_rejected_and_leave_the_map_unchanged(frames):
+    m = SemanticMap()
+    for f in frames[:4]:
+        m.integrate(f, labels=f.labels)
+    good = frames[4]
+    before = m.raycast(good.K, good.T_map_camera, W, H)
+    state = (m.version, m.block_count, m.labeled_voxel_count)
+
+    def variant(**kw) -> SensorFrame:
+        d = dict(stamp_ns=good.stamp_ns, color=good.color, depth=good.depth, K=good.K,
+                 T_map_camera=good.T_map_camera, labels=good.labels)
+        d.update(kw)
+        return SensorFrame(**d)
+
+    sheared = good.T_map_camera.copy()
+    sheared[:3, :3] *= 1.1
+    jumped = good.T_map_camera.copy()
+    jumped[:3, 3] += [2.0, 0, 0]
+    turned = good.T_map_camera.copy()
+    c, s = np.cos(np.radians(45)), np.sin(np.radians(45))
+    turned[:3, :3] = turned[:3, :3] @ np.array([[c, 0, s], [0, 1, 0], [-s, 0, c]])
+    cases = {
+        "depth": [variant(depth=np.full((H, W), np.nan, np.float32)),
+                  variant(depth=np.full((H, W), np.inf, np.float32)),
+                  variant(depth=np.zeros((H, W), np.uint16))],
+        "size": [variant(color=good.color[:-2]), variant(depth=good.depth[:, :-4])],
+        "pose": [variant(T_map_camera=sheared)],
+        "pose_jump": [variant(T_map_camera=jumped), variant(T_map_camera=turned)],
+    }
+    for kind, bad_frames in cases.items():
+        for bad in bad_frames:
+            with pytest.raises(FrameRejected) as exc:
+                m.integrate(bad, labels=bad.labels)
+            assert exc.value.kind == kind, exc.value.reason
+    with pytest.raises(FrameRejected):
+        m.integrate(good, labels=good.labels[:-1])           # label size mismatch
+    assert (m.version, m.block_count, m.labeled_voxel_count) == state
+    after = m.raycast(good.K, good.T_map_camera, W, H)
+    np.testing.assert_array_equal(before.labels, after.labels)
+    np.testing.assert_array_equal(before.depth, after.depth)
+
+    holes = good.depth.astype(np.float32).copy()
+    holes[::3] = np.nan                                    # partial NaN: invalid pixels, not a rejection
+    m.integrate(variant(depth=holes), labels=good.labels)
+    assert m.version == state[0] + 1
+
+
+# --- (e) growth / rehash ----------------------------------------------------------------------
+
+def test_hash_map_growth_keeps_class_probabilities(frames):
+    small = SemanticMap(block_count=16)
+    big = SemanticMap(block_count=20000)
+    cap0 = small.stats().block_capacity
+    for f in frames:
+        small.integrate(f, labels=f.labels)
+        big.integrate(f, labels=f.labels)
+    assert small.stats().block_capacity > cap0 and small.block_count > cap0, "capacity never exceeded"
+    assert big.stats().block_capacity == 20000
+    same_raycast(small, big, frames[::5])
+
+
+# --- (f) many visible blocks: no hang / crash (BRIEF trap 2) ----------------------------------
+
+def many_blocks_child() -> None:
+    """Run in a subprocess: fine voxels, small blocks -> thousands of blocks in view."""
+    m = SemanticMap(voxel_size=0.02, block_resolution=4, block_count=1024)
+    fr = scene_frames(16)
+    for f in fr:
+        m.integrate(f, labels=f.labels)
+    for f in fr:
+        for w, h in ((W, H), (640, 480)):
+            K = f.K.copy()
+            K[:2] *= w / W
+            r = m.raycast(K, f.T_map_camera, w, h)
+            assert r.hit_mask.mean() > 0.5
+    print("BLOCKS", m.block_count)
+
+
+def test_raycast_with_thousands_of_blocks_does_not_hang():
+    here = Path(__file__).resolve().parent
+    code = "import test_semantic_map as t; t.many_blocks_child()"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=here, env=env, capture_output=True, text=True,
+                          timeout=150)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert "Could not generate full range map" not in out, out[-3000:]   # the fragment overflow
+    blocks = int(proc.stdout.split("BLOCKS")[-1])
+    assert blocks >= 2000, blocks
+
+
+# --- (g) measurement models -------------------------------------------------------------------
+
+def top1(labels: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:
+    return labels[None], np.full((1,) + labels.shape, p, np.float32)
+
+
+def test_measurement_models_agree_when_confident(frames):
+    kim = SemanticMap(measurement_model="kimera")
+    conf = SemanticMap(measurement_model="confidence")
+    for f in frames[:15]:
+        kim.integrate(f, labels=f.labels)
+        ids, probs = top1(f.labels, 0.95)
+        conf.integrate(f, top_k_ids=ids, top_k_probs=probs)
+    agree = total = 0
+    for f in frames[:15:3]:
+        a = kim.raycast(f.K, f.T_map_camera, W, H)
+        b = conf.raycast(f.K, f.T_map_camera, W, H)
+        agree += int((a.labels == b.labels).sum())
+        total += a.labels.size
+    assert agree / total > 0.99
+
+
+def test_low_confidence_wrong_labels_corrupt_the_confidence_model_less(frames):
+    """One pass of correct labels at confidence 0.9, then two passes of wrong ones at 0.2: kimera
+    counts votes (1 : 2, flips), the confidence model weighs them (log 351 vs 2 x log 9.75, holds)."""
+    clip = frames[:8]
+    passes = [(clip, False), (clip[::-1], True), (clip, True)]    # back and forth: no pose jumps
+    results = {}
+    for model in ("kimera", "confidence"):
+        m = SemanticMap(measurement_model=model)
+        for seq, wrong in passes:
+            for f in seq:
+                lab = np.where(f.labels > 0, f.labels % 40 + 1, 0).astype(np.uint8) if wrong else f.labels
+                if model == "kimera":
+                    m.integrate(f, labels=lab)
+                else:
+                    ids, probs = top1(lab, 0.2 if wrong else 0.9)
+                    m.integrate(f, top_k_ids=ids, top_k_probs=probs)
+        results[model] = accuracy(m, clip)[0]
+    print(f"accuracy after low-confidence corruption: {results}")
+    assert results["kimera"] < 0.3
+    assert results["confidence"] > 0.85
+
+
+def test_th_net_keeps_unconfident_pixels_out_of_the_class_update(frames):
+    f = frames[0]
+    m = SemanticMap(th_net=0.5)
+    ids, probs = top1(f.labels, 0.4)
+    st = m.integrate(f, top_k_ids=ids, top_k_probs=probs)
+    assert st.label_points == 0 and m.labeled_voxel_count == 0 and m.block_count > 0
+    ids, probs = top1(f.labels, 0.6)
+    st = m.integrate(f, top_k_ids=ids, top_k_probs=probs)
+    assert st.label_points > 0 and m.labeled_voxel_count > 0
