@@ -3,7 +3,7 @@
 /**:
   ros__parameters:
     voxel_size: 0.05
-    block_resolution: 16
+    block_resolution: 8     # 16 x 5 cm blocks make Open3D's ray cast skip thin surfaces
     block_count: 4000
     truncation: 4.0
     depth_min: 0.1

@@ -24,7 +24,7 @@ Services
   ~/load_map (clseg_msgs/LoadMap)    replace the map by a saved one (published as a snapshot).
   ~/reset_map (clseg_msgs/ResetMap)  clear the map.
 Parameters (read-only unless noted)
-  voxel_size (double, 0.05 m), block_resolution (int, 16), block_count (int, 4000, initial capacity),
+  voxel_size (double, 0.05 m), block_resolution (int, 8: with 16 the ray cast skips over thin surfaces), block_count (int, 4000, initial capacity),
   truncation (double, 4.0 voxels), depth_min (double, 0.1 m), depth_max (double, 5.0 m),
   r_sub (int, 0 = eq. 4.4: d_voxel * f_x / Z_obj), th_net (double, 0.0), measurement_model (string,
   "kimera" or "confidence"), p_meas (double, 0.8), confidence_weight (double, 1.0),
@@ -49,7 +49,7 @@ from std_msgs.msg import Header
 
 from clseg_core.frames import SensorFrame
 from clseg_core.nyu40 import PALETTE
-from clseg_core.semantic_map import FrameRejected, SemanticMap
+from clseg_core.semantic_map import FrameRejected, SemanticMap, keep_freed_memory
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
@@ -111,11 +111,12 @@ def export_from_msg(msg: MapBlockUpdate) -> dict:
 
 def map_from_params(node: Node) -> SemanticMap:
     """Declare the map parameters on `node` and build the map (shared by mapper and pseudo_labels)."""
+    keep_freed_memory()  # ~2 ms less per ray cast: glibc keeps the large per-frame arrays
     ro = {"read_only": True}
     r_sub = declare(node, "r_sub", 0, "Pixel subsampling (0 = eq. 4.4)", int_range=(0, 64), **ro)
     return SemanticMap(
         voxel_size=declare(node, "voxel_size", 0.05, "Voxel edge [m]", float_range=(0.005, 1.0), **ro),
-        block_resolution=declare(node, "block_resolution", 16, "Voxels per block edge", int_range=(4, 32), **ro),
+        block_resolution=declare(node, "block_resolution", 8, "Voxels per block edge", int_range=(4, 32), **ro),
         block_count=declare(node, "block_count", 4000, "Initial block capacity", int_range=(16, 10**7), **ro),
         truncation=declare(node, "truncation", 4.0, "TSDF truncation [voxels]", float_range=(1.0, 20.0), **ro),
         depth_min=declare(node, "depth_min", 0.1, "Minimum depth [m]", float_range=(0.0, 10.0), **ro),
