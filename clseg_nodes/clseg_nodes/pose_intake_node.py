@@ -10,7 +10,7 @@ lockstep player goes on).
 Subscribed topics
   color/image_raw (sensor_msgs/Image)            rgb8 / bgr8 / bgra8 colour.
   depth/image_raw (sensor_msgs/Image)            REP 118 depth registered to colour (16UC1 mm, 32FC1 m).
-  color/camera_info (sensor_msgs/CameraInfo)     intrinsics (the latest is used).
+  color/camera_info (sensor_msgs/CameraInfo)     intrinsics, matched by stamp like the images.
   /tf, /tf_static (tf2_msgs/TFMessage)           when pose_source = tf.
   pose (geometry_msgs/PoseStamped)               when pose_source = pose_topic (camera-to-map).
   segmentation/probabilities (clseg_msgs/ClassProbabilities)  when with_prediction.
@@ -82,13 +82,12 @@ class PoseIntakeNode(Node):
         if self.pose_source not in ("tf", "pose_topic"):
             raise ValueError(f"pose_source must be 'tf' or 'pose_topic', not '{self.pose_source}'")
 
-        others = (["depth"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
+        others = (["depth", "info"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
                   + (["meta"] if self.with_meta else []))
         if self.pose_source == "pose_topic":
             others.append("pose")
         self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
         self.tf = TfBuffer()
-        self.info: CameraInfo | None = None
         self.task_id = 0
         self.frame_index = 0
         self.published = 0
@@ -98,7 +97,7 @@ class PoseIntakeNode(Node):
         sensor = QoSProfile(depth=10)
         self.create_subscription(Image, "color/image_raw", lambda m: self._add("color", m), sensor)
         self.create_subscription(Image, "depth/image_raw", lambda m: self._add("depth", m), sensor)
-        self.create_subscription(CameraInfo, "color/camera_info", self._on_info, sensor)
+        self.create_subscription(CameraInfo, "color/camera_info", lambda m: self._add("info", m), sensor)
         if self.with_prediction:
             self.create_subscription(ClassProbabilities, "segmentation/probabilities",
                                      lambda m: self._add("prediction", m), sensor)
@@ -119,9 +118,6 @@ class PoseIntakeNode(Node):
                                f"{'tf ' + self.map_frame + ' -> camera' if self.pose_source == 'tf' else 'the pose topic'}")
 
     # --- inputs -------------------------------------------------------------------------
-    def _on_info(self, msg: CameraInfo) -> None:
-        self.info = msg
-
     def _on_task(self, msg: TaskEvent) -> None:
         if msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
             self.task_id = msg.task_id
@@ -171,7 +167,8 @@ class PoseIntakeNode(Node):
 
     def _emit(self, stamp: int, parts: dict, T: np.ndarray) -> None:
         color, depth = parts["color"], parts["depth"]
-        problem = self._check(color, depth, parts.get("prediction"), T)
+        info = parts["info"]
+        problem = self._check(color, depth, info, parts.get("prediction"), T)
         if problem:
             self._drop(color, problem)
             return
@@ -181,7 +178,7 @@ class PoseIntakeNode(Node):
             return
         task_id = parts["meta"].task_id if "meta" in parts else self.task_id
         msg = RGBDFrame(header=color.header, frame_index=self.frame_index, task_id=task_id, is_keyframe=key,
-                        color=color, depth=depth, camera_info=self.info, camera_to_map=T_to_pose(T))
+                        color=color, depth=depth, camera_info=info, camera_to_map=T_to_pose(T))
         msg.header.frame_id = self.map_frame
         if "prediction" in parts:
             msg.prediction = parts["prediction"]
@@ -191,11 +188,10 @@ class PoseIntakeNode(Node):
         self.published += 1
         self.pub.publish(msg)
 
-    def _check(self, color: Image, depth: Image, pred: ClassProbabilities | None, T: np.ndarray) -> str | None:
-        if self.info is None:
-            return "no camera info received yet"
+    def _check(self, color: Image, depth: Image, info: CameraInfo, pred: ClassProbabilities | None,
+               T: np.ndarray) -> str | None:
         try:
-            camera_info_K(self.info)
+            camera_info_K(info)
         except ValueError as exc:
             return str(exc)
         if color.encoding not in ("rgb8", "bgr8", "bgra8", "rgba8"):
