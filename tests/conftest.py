@@ -12,6 +12,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = ROOT.parent / "shared" / "data"
 
@@ -28,6 +30,16 @@ try:
 except ImportError as exc:  # pragma: no cover - a usage error, not a test result
     sys.exit(f"clseg_msgs is not importable ({exc}); run the tests with `./clseg test`, which builds "
              "the workspace and sets the environment")
+
+
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a test module: fast and steady on a shared machine (and the inference setting)."""
+    import torch
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(previous)
 
 
 def pytest_report_header(config):

@@ -16,13 +16,7 @@ from clseg_core.fast_scnn import ARCHITECTURE, build_model
 META = CheckpointMeta(ARCHITECTURE, 41, version=7, task_id=2, training_step=1234, metrics={"val_acc": 0.61})
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread: fast and steady on a shared machine (and the inference setting)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

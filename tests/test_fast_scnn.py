@@ -10,13 +10,7 @@ from clseg_core.fast_scnn import ARCHITECTURE, adaptive_avg_pool, build_model, p
 from clseg_core.segmenter import Segmenter
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread: fast and steady on a shared machine (and the inference setting)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

@@ -9,13 +9,7 @@ from clseg_core.fast_scnn import build_model
 from clseg_core.segmenter import OnnxSegmenter, Segmenter, export_onnx
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread: fast and steady on a shared machine (and the inference setting)."""
-    previous = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(previous)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def _model(seed: int):

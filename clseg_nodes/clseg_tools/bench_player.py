@@ -13,14 +13,12 @@ import argparse
 import os
 import re
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import numpy as np
 import rclpy
 import yaml
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from geometry_msgs.msg import PoseStamped
@@ -31,6 +29,7 @@ from clseg_core import converters as cv
 from clseg_core.bag_io import FrameBagWriter
 from clseg_core.frames import SensorFrame
 from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.spinning import BackgroundSpinner
 
 ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
@@ -93,15 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     bag, what = (args.bag, str(args.bag)) if args.bag else make_bag(scratch / "bench_bag", args.frames)
     rclpy.init()
     counter = Counter()
-    ex = SingleThreadedExecutor()
-    ex.add_node(counter)
-    spinning = True
-
-    def spin() -> None:
-        while spinning:
-            ex.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin)
-    spinner.start()
+    spinner = BackgroundSpinner(counter)
     try:
         print(f"player benchmark: {what}, 640x480 rgb8 + 16UC1 depth + camera info + tf + pose per frame")
         for rate in (1.0, 0.0):
@@ -117,9 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                   f"{counts['depth']}/{frames} depth")
         return 0
     finally:
-        spinning = False
-        spinner.join()
-        ex.shutdown()
+        spinner.stop()
         counter.destroy_node()
         rclpy.shutdown()
 

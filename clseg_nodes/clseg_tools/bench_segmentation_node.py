@@ -20,7 +20,6 @@ import numpy as np
 import rclpy
 import torch
 import yaml
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
@@ -33,6 +32,7 @@ from clseg_core.segmenter import OnnxSegmenter, Segmenter, normalize
 from clseg_msgs.msg import ClassProbabilities
 from clseg_nodes.conversions import array_to_image, stamp_ns, to_stamp
 from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.spinning import BackgroundSpinner
 
 ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = ROOT / "models" / "fast_scnn_synth_source.safetensors"
@@ -148,15 +148,7 @@ def main(argv: list[str] | None = None) -> int:
     rng = np.random.default_rng(0)
     rclpy.init()
     client = Client()
-    ex = SingleThreadedExecutor()
-    ex.add_node(client)
-    spinning = True
-
-    def spin() -> None:
-        while spinning:
-            ex.spin_once(timeout_sec=0.05)
-    spinner = threading.Thread(target=spin)
-    spinner.start()
+    spinner = BackgroundSpinner(client)
     try:
         print(f"segmentation node benchmark: {what}, backend {args.backend}, one thread, top-k at "
               f"{args.output_scale} of the input, {args.frames} frames per size, one in flight")
@@ -172,9 +164,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"    node overhead over bare predict: {np.median(node) / np.median(pred) - 1:+.0%}")
         return 0
     finally:
-        spinning = False
-        spinner.join()
-        ex.shutdown()
+        spinner.stop()
         client.destroy_node()
         rclpy.shutdown()
 
