@@ -1,0 +1,31 @@
+# The whole graph on a recording, in real time: ./clseg launch params/replay_graph.yaml
+# (run ./clseg synth --sample first, or point the player's bag at your own standard-layout bag).
+# Subscribe to /pseudo_labels, /segmentation/overlay or /semantic_map/cloud to watch it; for a
+# deterministic run that drops nothing use ./clseg eval instead (lockstep).
+graph:
+  name: replay
+  use_sim_time: true
+  nodes:
+    - name: segmentation
+      executable: segmentation
+      params: [segmentation.yaml]
+      remappings: {color/image_raw: /camera/color/image_raw}
+    - name: pose_intake
+      executable: pose_intake
+      params: [pose_intake.yaml]
+      parameters: {with_frame_meta: true}
+      remappings: {color/image_raw: /camera/color/image_raw, depth/image_raw: /camera/depth/image_raw,
+                   color/camera_info: /camera/color/camera_info, frame_meta: /frame_meta}
+    - name: mapper
+      executable: mapper
+      params: [mapper.yaml]
+    - name: pseudo_labels
+      executable: pseudo_labels
+      params: [mapper.yaml]
+      parameters: {mode: both}
+    - name: player
+      executable: player
+      params: [player.yaml]
+      # 0.25x real time: the mapper and the ray cast keep up with about 8 frames/s here
+      parameters: {bag: bags/sample/target, rate: 0.25,
+                   wait_for_nodes: [segmentation, pose_intake, mapper, pseudo_labels]}
