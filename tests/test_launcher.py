@@ -44,8 +44,12 @@ def test_two_node_graph_passes_messages_and_stops_cleanly(tmp_path, sig):
                                                 QoSProfile(depth=10))
             pub = test.node.create_publisher(TaskEvent, "/l/in", QoSProfile(depth=10))
             wait_for(lambda: pub.get_subscription_count() and sub.get_publisher_count(), 30, "discovery")
-            pub.publish(TaskEvent(task_id=7, task_name="kitchen", event=TaskEvent.EVENT_START))
-            assert done.wait(20), "the message did not pass through both relays"
+            # relay_a -> relay_b may still be matching: publish until one message made it through
+            for _ in range(40):
+                pub.publish(TaskEvent(task_id=7, task_name="kitchen", event=TaskEvent.EVENT_START))
+                if done.wait(0.5):
+                    break
+            assert done.is_set(), "no message passed through both relays within 20 s"
             pids = g.pids()
             assert len(pids) == 2
             code = g.stop(sig)

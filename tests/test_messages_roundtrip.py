@@ -3,6 +3,7 @@ a relay node in another process (started by the launcher) and back, over DDS, by
 from __future__ import annotations
 
 import threading
+import time
 from pathlib import Path
 
 import numpy as np
@@ -100,6 +101,16 @@ def test_roundtrip(name, relays, test_node):
         # Serialise once and publish the bytes: CDR padding is not defined, so a second
         # serialisation of the same message may differ in its padding bytes.
         wire = [serialize_message(m) for m in sent]
+        # Discovery is complete only once a message has made it there and back: warm up first.
+        for _ in range(60):
+            pub.publish(wire[0])
+            time.sleep(0.5)
+            if received:
+                break
+        assert received, f"no {name} message came back within 30 s"
+        time.sleep(0.5)  # let any duplicate warm-up messages arrive before counting
+        received.clear()
+        done.clear()
         for raw in wire:
             pub.publish(raw)
         assert done.wait(30), f"{len(received)} of {len(sent)} {name} messages came back"
