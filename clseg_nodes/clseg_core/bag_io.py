@@ -22,6 +22,7 @@ from rosbags.typesys.store import Typestore
 
 from clseg_core.frames import SensorFrame
 from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix, rigid_error
+from clseg_core.images import ImageError, decode_image
 
 def _msg_dir() -> Path:
     """clseg_msgs' .msg files: from the source tree, else from an installed prefix."""
@@ -107,30 +108,12 @@ def image_msg(array: np.ndarray, encoding: str, stamp_ns: int, frame_id: str = C
         is_bigendian=0, step=array.strides[0], data=array.view(np.uint8).reshape(-1))
 
 
-ENCODINGS = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4),
-             "mono8": (np.uint8, 1), "8UC1": (np.uint8, 1), "16UC1": (np.uint16, 1), "mono16": (np.uint16, 1),
-             "32FC1": (np.float32, 1)}
-
-
 def image_array(msg) -> np.ndarray:
     """The pixels of a sensor_msgs/Image, with a clear error for encodings clseg does not handle."""
-    if msg.encoding not in ENCODINGS:
-        raise BagError(f"image encoding '{msg.encoding}' is not supported; expected one of {sorted(ENCODINGS)}")
-    if msg.is_bigendian:
-        raise BagError("big-endian images are not supported")
-    dtype, channels = ENCODINGS[msg.encoding]
-    itemsize = np.dtype(dtype).itemsize
-    if msg.step < msg.width * channels * itemsize or len(msg.data) < msg.step * msg.height:
-        raise BagError(f"image {msg.width}x{msg.height} {msg.encoding}: {len(msg.data)} data bytes, "
-                       f"step {msg.step}: truncated or inconsistent")
-    rows = np.frombuffer(bytes(msg.data[: msg.step * msg.height]), np.uint8).reshape(msg.height, msg.step)
-    arr = rows[:, : msg.width * channels * itemsize].copy().view(dtype)
-    arr = arr.reshape(msg.height, msg.width, channels) if channels > 1 else arr.reshape(msg.height, msg.width)
-    if msg.encoding == "bgr8":
-        arr = arr[..., ::-1].copy()
-    elif msg.encoding in ("bgra8", "rgba8"):
-        arr = arr[..., [2, 1, 0]].copy() if msg.encoding == "bgra8" else arr[..., :3].copy()
-    return arr
+    try:
+        return decode_image(msg)
+    except ImageError as exc:
+        raise BagError(str(exc)) from exc
 
 
 def camera_info_msg(K: np.ndarray, width: int, height: int, stamp_ns: int):

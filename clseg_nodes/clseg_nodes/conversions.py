@@ -14,12 +14,8 @@ from geometry_msgs.msg import Pose
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
 from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix
+from clseg_core.images import ImageError, decode_image
 from clseg_msgs.msg import ClassProbabilities
-
-ENCODINGS = {"rgb8": (np.uint8, 3), "bgr8": (np.uint8, 3), "rgba8": (np.uint8, 4), "bgra8": (np.uint8, 4),
-             "mono8": (np.uint8, 1), "8UC1": (np.uint8, 1), "16UC1": (np.uint16, 1), "mono16": (np.uint16, 1),
-             "32FC1": (np.float32, 1)}
-
 
 class ConversionError(ValueError):
     """A message cannot be converted; the text says what is wrong with it."""
@@ -34,25 +30,11 @@ def to_stamp(ns: int) -> Time:
 
 
 def image_to_array(msg: Image) -> np.ndarray:
-    """Pixels of an Image: colour as H x W x 3 RGB, mono / depth as H x W (no copy where possible)."""
-    if msg.encoding not in ENCODINGS:
-        raise ConversionError(f"encoding '{msg.encoding}' not supported (expected one of {sorted(ENCODINGS)})")
-    if msg.is_bigendian:
-        raise ConversionError("big-endian images are not supported")
-    dtype, ch = ENCODINGS[msg.encoding]
-    row = msg.width * ch * np.dtype(dtype).itemsize
-    if msg.step < row or len(msg.data) < msg.step * msg.height:
-        raise ConversionError(f"{msg.width}x{msg.height} {msg.encoding} image with step {msg.step} and "
-                              f"{len(msg.data)} bytes of data: truncated or inconsistent")
-    buf = np.frombuffer(msg.data, np.uint8, count=msg.step * msg.height).reshape(msg.height, msg.step)[:, :row]
-    arr = np.ascontiguousarray(buf).view(dtype).reshape((msg.height, msg.width, ch) if ch > 1 else (msg.height, msg.width))
-    if msg.encoding == "bgr8":
-        return arr[..., ::-1]
-    if msg.encoding == "bgra8":
-        return arr[..., 2::-1]
-    if msg.encoding == "rgba8":
-        return arr[..., :3]
-    return arr
+    """Pixels of an Image: colour as H x W x 3 RGB, mono / depth as H x W."""
+    try:
+        return decode_image(msg)
+    except ImageError as exc:
+        raise ConversionError(str(exc)) from exc
 
 
 def compressed_to_rgb(msg: CompressedImage) -> np.ndarray:
