@@ -36,39 +36,22 @@ def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
     return subprocess.call([sys.executable, "-m", module, *extra], cwd=ROOT)
 
 
-def cmd_convert(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.convert import main as convert_main
-    return convert_main(extra)
+# Subcommands that hand all their arguments to a module's main(argv) (each has its own -h).
+DELEGATES = {
+    "demo": ("clseg_tools.demo", "demo", "run the main job on the bundled sample"),
+    "convert": ("clseg_tools.convert", "main", "dataset layouts -> standard bag"),
+    "bag": ("clseg_tools.bag_cli", "main", "bag info / compare / repair"),
+    "sheet": ("clseg_tools.sheet", "main", "contact sheet PNG of bags"),
+    "synth": ("clseg_tools.synth_cli", "main", "synthetic rooms with exact labels"),
+    "train": ("clseg_tools.train_cli", "main", "supervised Fast-SCNN training from bags"),
+    "eval": ("clseg_tools.evaluate", "main", "bag-in / bag-out evaluation"),
+}
 
 
-def cmd_bag(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.bag_cli import main as bag_main
-    return bag_main(extra)
-
-
-def cmd_sheet(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.sheet import main as sheet_main
-    return sheet_main(extra)
-
-
-def cmd_synth(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.synth_cli import main as synth_main
-    return synth_main(extra)
-
-
-def cmd_train(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.train_cli import main as train_main
-    return train_main(extra)
-
-
-def cmd_eval(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.evaluate import main as eval_main
-    return eval_main(extra)
-
-
-def cmd_demo(args: argparse.Namespace, extra: list[str]) -> int:
-    from clseg_tools.demo import demo
-    return demo(extra)
+def cmd_delegate(args: argparse.Namespace, extra: list[str]) -> int:
+    import importlib
+    module, func, _ = DELEGATES[args.command]
+    return getattr(importlib.import_module(module), func)(extra)
 
 
 def cmd_env(args: argparse.Namespace, extra: list[str]) -> int:
@@ -104,25 +87,19 @@ def cmd_lock(args: argparse.Namespace, extra: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clseg", description="On-robot continual adaptation of semantic segmentation.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    sub.add_parser("demo", help="run the main job on the bundled sample").set_defaults(fn=cmd_demo)
     sub.add_parser("test", help="run the whole test suite (extra args go to pytest)").set_defaults(fn=cmd_test)
     p = sub.add_parser("launch", help="start a node graph: ./clseg launch params/<graph>.yaml")
     p.add_argument("graph")
     p.set_defaults(fn=cmd_launch)
-    sub.add_parser("convert", help="dataset layouts -> standard bag (./clseg convert -h)", add_help=False
-                   ).set_defaults(fn=cmd_convert)
-    sub.add_parser("bag", help="bag info / compare / repair (./clseg bag -h)", add_help=False).set_defaults(fn=cmd_bag)
-    sub.add_parser("sheet", help="contact sheet PNG of bags (./clseg sheet -h)", add_help=False).set_defaults(fn=cmd_sheet)
-    sub.add_parser("synth", help="synthetic rooms with exact labels (./clseg synth -h)", add_help=False).set_defaults(fn=cmd_synth)
-    sub.add_parser("train", help="supervised Fast-SCNN training from bags (./clseg train -h)", add_help=False).set_defaults(fn=cmd_train)
-    sub.add_parser("eval", help="bag-in / bag-out evaluation (./clseg eval -h)", add_help=False).set_defaults(fn=cmd_eval)
+    for name, (_, _, text) in DELEGATES.items():
+        sub.add_parser(name, help=f"{text} (./clseg {name} -h)", add_help=False).set_defaults(fn=cmd_delegate)
     p = sub.add_parser("bench", help="run a benchmark script (extra args go to it)")
     p.add_argument("name", choices=sorted(BENCHMARKS))
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
     args, extra = parser.parse_known_args(argv)
-    if extra and args.command not in ("test", "bench", "demo", "convert", "bag", "sheet", "synth", "train", "eval"):
+    if extra and args.command not in ("test", "bench", *DELEGATES):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
     return args.fn(args, extra)
 
