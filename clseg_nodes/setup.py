@@ -12,6 +12,7 @@ NODES = {
     "segmentation": "clseg_nodes.segmentation_node:main",
     "mapper": "clseg_nodes.mapper_node:main",
     "pseudo_labels": "clseg_nodes.pseudo_label_node:main",
+    "trainer": "clseg_nodes.trainer_node:main",
 }
 
 setup(

@@ -11,3 +11,4 @@ uint64 buffer_size        # samples held in the replay buffer, all tasks
 uint64 buffer_bytes       # memory the replay buffer uses [bytes]
 float32 images_per_second # training throughput over the last status period
 uint64 checkpoint_version # version of the last checkpoint published
+int64 last_task_done       # last task whose training finished (its checkpoint is out); -1 = none

@@ -1,0 +1,341 @@
+"""Continual training with replay (thesis chapter 3, used on pseudo labels in chapter 5), without ROS.
+
+`ContinualTrainer` trains one Fast-SCNN task after task:
+
+  begin_task(t)      new task; with a teacher label type, the network is frozen as the teacher
+  add(sample)        a training sample of the current task (replay_buffer.Sample)
+  train(budget)      SGD on batches that mix current-task samples with replayed ones (the buffer's
+                     sampling strategy decides per batch slot), one OneCycle learning-rate cycle
+                     per task (1e-5 -> lr_max -> back, linear), the optimizer state (momentum)
+                     kept across tasks (thesis 3.4 "Training Procedure")
+  end_task()         fills the buffer with the task's samples (its filling strategy)
+
+Budgets (one per task): epochs (passes over the current task's samples, the thesis's fixed 25),
+optimizer steps, or wall-clock seconds. With seconds the learning-rate cycle follows elapsed time.
+Pixels labelled 0 (unlabeled, or a pseudo label below min_confidence) are ignored. Replayed
+samples with label_type soft_teacher contribute lambda * MSE(softmax(student), softmax(teacher)),
+the others cross-entropy, normalised over all contributing pixels (eq. 3.5).
+"""
+from __future__ import annotations
+
+import copy
+import logging
+import math
+import time
+from collections.abc import Callable, Sequence
+from contextlib import AbstractContextManager, nullcontext
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from clseg_core.augment import AugmentConfig, Augmenter
+from clseg_core.checkpoint import (CheckpointMeta, load_checkpoint, load_optimizer_state, model_shapes,
+                                   optimizer_state_path, save_checkpoint, save_optimizer_state)
+from clseg_core.fast_scnn import ARCHITECTURE
+from clseg_core.replay_buffer import ReplayBuffer, Sample
+from clseg_core.segmenter import normalize, resize_image, resize_labels
+
+log = logging.getLogger(__name__)
+IGNORE_INDEX = 0
+
+
+@dataclass(frozen=True)
+class TrainerConfig:
+    batch_size: int = 8
+    lr_max: float = 0.05
+    lr_start: float = 1e-5
+    pct_start: float = 0.3
+    momentum: float = 0.9
+    weight_decay: float = 4e-5
+    input_size: tuple[int, int] = (240, 320)          # samples are resized to this (h, w)
+    crop_size: tuple[int, int] | None = None          # random crop of this (h, w) after augmentation
+    min_confidence: float = 0.0                       # pseudo-label pixels below are ignored
+    jitter: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.05)
+    augment_current: bool = True
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.batch_size < 2:
+            raise ValueError("batch_size must be at least 2 (BatchNorm of the 1x1 pyramid-pooling bin)")
+        if self.crop_size is not None and (self.crop_size[0] > self.input_size[0] or self.crop_size[1] > self.input_size[1]):
+            raise ValueError(f"crop_size {self.crop_size} is larger than input_size {self.input_size}")
+
+
+@dataclass(frozen=True)
+class Budget:
+    """Training budget of one task: exactly one of epochs, steps, seconds is positive."""
+
+    epochs: float = 0.0
+    steps: int = 0
+    seconds: float = 0.0
+
+    def __post_init__(self) -> None:
+        if sum(v > 0 for v in (self.epochs, self.steps, self.seconds)) != 1:
+            raise ValueError(f"a budget needs exactly one of epochs, steps, seconds > 0, got {self}")
+
+    def __str__(self) -> str:
+        if self.epochs > 0:
+            return f"{self.epochs:g} epochs"
+        return f"{self.steps} steps" if self.steps > 0 else f"{self.seconds:g} s"
+
+
+def one_cycle_lr(progress: float, lr_start: float, lr_max: float, pct_start: float) -> float:
+    """OneCycle with linear ramps: lr_start -> lr_max over pct_start of the cycle, then down to
+    lr_start / 1e4 (torch's OneCycleLR with anneal_strategy='linear')."""
+    p = min(max(progress, 0.0), 1.0)
+    if p < pct_start:
+        return lr_start + (lr_max - lr_start) * p / pct_start
+    lr_end = lr_start / 1e4
+    return lr_max + (lr_end - lr_max) * (p - pct_start) / max(1.0 - pct_start, 1e-9)
+
+
+@dataclass
+class TaskResult:
+    task_id: int
+    steps: int
+    images: int
+    replayed: int
+    seconds: float
+    loss: float
+    stopped: bool = False
+    curve: list[dict] = field(default_factory=list)
+
+    @property
+    def images_per_s(self) -> float:
+        return self.images / self.seconds if self.seconds > 0 else math.nan
+
+
+class ContinualTrainer:
+    """See the module documentation. `model` is trained in place."""
+
+    def __init__(self, model: nn.Module, buffer: ReplayBuffer, config: TrainerConfig = TrainerConfig(),
+                 device: str = "cpu") -> None:
+        self.model = model.to(device)
+        self.buffer = buffer
+        self.config = config
+        self.device = device
+        self.optimizer = torch.optim.SGD(model.parameters(), lr=config.lr_start, momentum=config.momentum,
+                                         weight_decay=config.weight_decay)
+        b, c, s, h = config.jitter
+        self.augmenter = Augmenter(AugmentConfig(brightness=b, contrast=c, saturation=s, hue=h), seed=config.seed)
+        self.rng = np.random.default_rng(config.seed)
+        torch.manual_seed(config.seed)
+        self.teacher: nn.Module | None = None
+        self.task_id: int | None = None
+        self.current: list[Sample] = []
+        self.step = 0
+        self.version = 0
+        self.tasks_done: list[int] = []
+        self._order: list[int] = []
+
+    # --- tasks ---------------------------------------------------------------------------------
+    def begin_task(self, task_id: int) -> None:
+        if self.task_id is not None and self.current:
+            raise RuntimeError(f"task {self.task_id} has {len(self.current)} samples; end it before task {task_id}")
+        self.task_id = int(task_id)
+        self.current = []
+        self._order = []
+        if self.buffer.config.label_type != "stored" and len(self.buffer):
+            self.teacher = copy.deepcopy(self.model).eval()
+            for p in self.teacher.parameters():
+                p.requires_grad_(False)
+
+    def add(self, sample: Sample) -> None:
+        if self.task_id is None:
+            raise RuntimeError("begin_task before adding samples")
+        self.current.append(sample)
+
+    def end_task(self) -> list[Sample]:
+        """Fill the buffer with the current task's samples; returns those kept."""
+        if self.task_id is None:
+            raise RuntimeError("no task to end")
+        kept: list[Sample] = []
+        if self.current:
+            scores = self.score(self.current) if self.buffer.config.fill.endswith(("loss", "uncertainty")) else None
+            kept = self.buffer.add_task(self.task_id, self.current, scores)
+        self.tasks_done.append(self.task_id)
+        self.current, self.task_id = [], None
+        return kept
+
+    # --- data ----------------------------------------------------------------------------------
+    def _decode(self, sample: Sample, augment: bool) -> tuple[np.ndarray, np.ndarray]:
+        img, lab = sample.decode(self.config.min_confidence if sample.label_source == "pseudo_label" else 0.0)
+        size = self.config.input_size
+        img, lab = resize_image(img, size), resize_labels(lab, size)
+        if augment:
+            img, lab = self.augmenter(img, lab)
+        crop = self.config.crop_size
+        if crop is not None and crop != tuple(size):
+            y = int(self.rng.integers(0, size[0] - crop[0] + 1))
+            x = int(self.rng.integers(0, size[1] - crop[1] + 1))
+            img, lab = img[y:y + crop[0], x:x + crop[1]], lab[y:y + crop[0], x:x + crop[1]]
+        return np.ascontiguousarray(img), np.ascontiguousarray(lab)
+
+    def _next_current(self) -> Sample:
+        if not self._order:
+            self._order = list(self.rng.permutation(len(self.current)))
+        return self.current[self._order.pop()]
+
+    def _batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
+        """Images, labels, per-slot 'replayed' flags and the number of replayed slots."""
+        sources = self.buffer.draw_sources(self.task_id, self.config.batch_size)
+        images, labels, replayed = [], [], []
+        for src in sources:
+            if src == self.task_id:
+                img, lab = self._decode(self._next_current(), self.config.augment_current)
+                replayed.append(False)
+            else:
+                img, lab = self._decode(self.buffer.draw(src), self.buffer.config.augment)
+                replayed.append(True)
+            images.append(img)
+            labels.append(lab)
+        x = torch.from_numpy(np.stack(images)).to(self.device)
+        y = torch.from_numpy(np.stack(labels)).to(self.device)
+        flags = torch.tensor(replayed, device=self.device)
+        return x, y, flags, int(flags.sum())
+
+    def _loss(self, logits: torch.Tensor, x: torch.Tensor, y: torch.Tensor, replayed: torch.Tensor) -> torch.Tensor:
+        label_type = self.buffer.config.label_type
+        y = y.long()
+        soft = torch.zeros_like(replayed)
+        if self.teacher is not None and replayed.any():
+            with torch.no_grad():
+                t_logits = self.teacher(x[replayed])
+            if label_type == "hard_teacher":
+                y = y.clone()
+                y[replayed] = t_logits[:, 1:].argmax(1) + 1
+            else:
+                soft = replayed
+        hard = ~soft
+        terms, pixels = [], 0
+        if hard.any():
+            yh = y[hard]
+            terms.append(F.cross_entropy(logits[hard], yh, ignore_index=IGNORE_INDEX, reduction="sum"))
+            pixels += int((yh != IGNORE_INDEX).sum())
+        if soft.any():
+            target = torch.softmax(t_logits, 1)
+            mse = ((torch.softmax(logits[soft], 1) - target) ** 2).sum(1)
+            terms.append(self.buffer.config.teacher_lambda * mse.sum())
+            pixels += mse.numel()
+        return sum(terms) / max(pixels, 1)
+
+    # --- training ------------------------------------------------------------------------------
+    def planned_steps(self, budget: Budget) -> int | None:
+        """Steps the budget allows (None for a wall-time budget)."""
+        if budget.steps > 0:
+            return budget.steps
+        if budget.epochs > 0:
+            p_current = self.buffer.task_probabilities(self.task_id)[self.task_id]
+            per_batch = max(self.config.batch_size * p_current, 1e-6)
+            return max(1, math.ceil(budget.epochs * len(self.current) / per_batch))
+        return None
+
+    def train(self, budget: Budget, should_stop: Callable[[], bool] = lambda: False,
+              on_step: Callable[[dict], None] | None = None, curve_every: int = 0,
+              lock: AbstractContextManager | None = None) -> TaskResult:
+        """Train the current task for `budget`. `on_step(record)` is called after every step with
+        {"task", "step", "task_step", "loss", "lr", "replayed", "images_per_s"}; `should_stop()`
+        ends training early (the schedule is cut, the weights stay usable). `lock` is held during
+        each weight update, so that another thread can save consistent weights in between."""
+        if self.task_id is None or not self.current:
+            raise RuntimeError("the current task has no samples to train on")
+        c = self.config
+        total = self.planned_steps(budget)
+        self.model.train()
+        t0 = time.perf_counter()
+        task_step, images, replayed_total, loss_sum, stopped = 0, 0, 0, 0.0, False
+        curve: list[dict] = []
+        while True:
+            elapsed = time.perf_counter() - t0
+            progress = task_step / total if total else elapsed / budget.seconds
+            if progress >= 1.0:
+                break
+            if should_stop():
+                stopped = True
+                break
+            lr = one_cycle_lr(progress, c.lr_start, c.lr_max, c.pct_start)
+            for g in self.optimizer.param_groups:
+                g["lr"] = lr
+            x, y, flags, n_rep = self._batch()
+            with lock if lock is not None else nullcontext():
+                xn = normalize(x)
+                logits = self.model(xn)
+                loss = self._loss(logits, xn, y, flags)
+                self.optimizer.zero_grad(set_to_none=True)
+                loss.backward()
+                self.optimizer.step()
+                self.step += 1
+            task_step += 1
+            images += len(x)
+            replayed_total += n_rep
+            value = float(loss.item())
+            loss_sum += value
+            record = {"task": self.task_id, "step": self.step, "task_step": task_step, "loss": value, "lr": lr,
+                      "replayed": n_rep, "images_per_s": images / max(time.perf_counter() - t0, 1e-9)}
+            if curve_every and task_step % curve_every == 0:
+                curve.append(record)
+            if on_step is not None:
+                on_step(record)
+        seconds = time.perf_counter() - t0
+        result = TaskResult(self.task_id, task_step, images, replayed_total, seconds,
+                            loss_sum / task_step if task_step else math.nan, stopped, curve)
+        log.info("task %d: %d steps (%s), %d images (%d replayed), loss %.4f, %.2f images/s", self.task_id, task_step,
+                 budget, images, replayed_total, result.loss, result.images_per_s)
+        return result
+
+    @torch.inference_mode()
+    def score(self, samples: Sequence[Sample], batch_size: int = 8) -> dict[str, np.ndarray]:
+        """Per sample: mean cross-entropy over its labelled pixels ("loss") and mean softmax
+        entropy ("entropy") of the current network, without augmentation."""
+        was = self.model.training
+        self.model.eval()
+        losses, entropies = [], []
+        for start in range(0, len(samples), batch_size):
+            pairs = [s.decode(self.config.min_confidence if s.label_source == "pseudo_label" else 0.0)
+                     for s in samples[start:start + batch_size]]
+            size = self.config.input_size
+            x = torch.from_numpy(np.stack([resize_image(i, size) for i, _ in pairs])).to(self.device)
+            y = torch.from_numpy(np.stack([resize_labels(lab, size) for _, lab in pairs])).to(self.device).long()
+            logits = self.model(normalize(x))
+            ce = F.cross_entropy(logits, y, ignore_index=IGNORE_INDEX, reduction="none")
+            valid = (y != IGNORE_INDEX).float()
+            losses += ((ce * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)).tolist()
+            p = torch.softmax(logits, 1)
+            entropies += (-(p * torch.log(p.clamp(min=1e-12))).sum(1).mean((1, 2))).tolist()
+        self.model.train(was)
+        return {"loss": np.asarray(losses), "entropy": np.asarray(entropies)}
+
+    # --- checkpoints ---------------------------------------------------------------------------
+    def meta(self, metrics: dict[str, Any] | None = None) -> CheckpointMeta:
+        num_classes = int(getattr(self.model, "num_classes", 41))
+        task = self.task_id if self.task_id is not None else (self.tasks_done[-1] if self.tasks_done else 0)
+        return CheckpointMeta(ARCHITECTURE, num_classes, version=self.version, task_id=task,
+                              training_step=self.step, metrics=metrics or {})
+
+    def save(self, path: Path, metrics: dict[str, Any] | None = None, new_version: bool = True) -> Path:
+        """Weights (safetensors) + optimizer state next to it; new_version bumps the version (False:
+        the same weights again under another name)."""
+        if new_version:
+            self.version += 1
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_optimizer_state(optimizer_state_path(path), self.optimizer.state_dict(),
+                             {"training_step": self.step, "version": self.version, "tasks_done": self.tasks_done})
+        return save_checkpoint(path, self.model.state_dict(), self.meta(metrics))
+
+    def load(self, path: Path, with_optimizer: bool = True) -> None:
+        """Continue from a checkpoint written by save (weights, optimizer, step, version)."""
+        num_classes = int(getattr(self.model, "num_classes", 41))
+        state, meta = load_checkpoint(Path(path), ARCHITECTURE, num_classes, expected_shapes=model_shapes(self.model))
+        self.model.load_state_dict(state)
+        self.step, self.version = meta.training_step, meta.version
+        opt_path = optimizer_state_path(Path(path))
+        if with_optimizer and opt_path.exists():
+            opt_state, extra = load_optimizer_state(opt_path)
+            self.optimizer.load_state_dict(opt_state)
+            self.tasks_done = [int(t) for t in extra.get("tasks_done", [])]

@@ -1,0 +1,484 @@
+"""trainer: the background replay trainer (thesis chapters 3 and 5) that closes the loop.
+
+It collects (colour image, label) pairs of the current task — pseudo labels from `/pseudo_labels`
+on the self-supervised track, or the frames' ground truth on the supervised track — and, when a
+task has ended (TaskEvent end, or the StartTask service) and its labels have stopped arriving for
+`settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.continual) in a
+background thread, so the executor never blocks. Test-split frames (FrameMeta.split) are never
+trained on. After the task it fills the buffer, writes the weights, the optimizer state and the
+buffer to `output_dir` (a restart continues from there) and publishes the checkpoint, which the
+segmentation node swaps in: its next predictions feed the map.
+
+Subscribed topics
+  frames (clseg_msgs/RGBDFrame)                 colour images (and ground truth) of every frame.
+  frame_meta (clseg_msgs/FrameMeta)             train/test split of each frame (test frames are skipped).
+  pseudo_labels (clseg_msgs/PseudoLabel)        labels of the self-supervised track.
+  task_events (clseg_msgs/TaskEvent, latched)   task boundaries.
+Published topics
+  checkpoints (clseg_msgs/Checkpoint, reliable, transient local)  weights, every
+                                                `checkpoint_interval` steps and at each task end.
+  trainer/status (clseg_msgs/TrainerStatus)     task, step, loss, samples, buffer, images/s, every
+                                                status_period (latched: the last one reaches late joiners).
+  /diagnostics (diagnostic_msgs/DiagnosticArray) the same, for rqt_robot_monitor.
+  frame_acks (clseg_msgs/FrameAck)              with ack_frames: every frame once it is stored or skipped.
+Services
+  ~/start_task (clseg_msgs/StartTask)           end the current task (it is trained) and begin a new one.
+  ~/save_checkpoint (clseg_msgs/SaveCheckpoint) write the current weights and publish them.
+Parameters (read-only)
+  checkpoint (string, shipped checkpoint)        initial weights.
+  output_dir (string, "runs/trainer")            task_NN.safetensors, steps/, buffer/, latest.safetensors.
+  resume (bool, true)                            continue from output_dir/latest.safetensors and its buffer.
+  label_source (string, "pseudo_label")          "pseudo_label" or "ground_truth" (supervised track).
+  pseudo_label_mode (string, "hindsight")        which PseudoLabel.mode to use: "hindsight", "online", "any".
+  min_confidence (double, 0.0)                   pseudo-label pixels below this probability are ignored.
+  budget_epochs (double, 25.0), budget_steps (int, 0), budget_seconds (double, 0.0)
+                                                 training budget per task; the first positive one of
+                                                 steps, seconds, epochs is used (thesis: 25 epochs).
+  batch_size (int, 8), lr_max (double, 0.05), lr_start (double, 1e-5), pct_start (double, 0.3),
+  momentum (double, 0.9), weight_decay (double, 4e-5)   SGD with one OneCycle cycle per task.
+  input_height / input_width (int, 240 / 320)    training resolution; crop_height / crop_width (int, 0 =
+                                                 no crop) train on random crops of that size (faster).
+  buffer_task_dependent (bool, true), buffer_size (string, "P-10"), buffer_fill (string, "random"),
+  buffer_sampling (string, "adaptive"), replay_ratio (double, 0.2), replay_augment (bool, true),
+  replay_label_type (string, "stored"), teacher_lambda (double, 1.0)   the replay buffer, see
+                                                 clseg_core/replay_buffer.py ("F-0" = no replay).
+  pretrain_bag (string, "")                      bag with ground truth of the pre-training task: its
+                                                 training frames fill the buffer as task 0.
+  checkpoint_interval (int, 0)                   steps between intermediate checkpoints (0 = task end only).
+  settle_time (double, 2.0)                      seconds without new labels after a task end before training.
+  min_samples (int, 4)                           a task with fewer samples is not trained (logged).
+  threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
+  hmac_key (string, "")                          key file or environment variable: sign checkpoints.
+"""
+from __future__ import annotations
+
+import array
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Header
+
+from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
+from clseg_core.checkpoint import load_checkpoint, load_hmac_key, model_shapes, sha256_hex, sign
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample, summary
+from clseg_core.segmenter import resize_image, resize_labels
+from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
+from clseg_msgs.srv import SaveCheckpoint, StartTask
+from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
+from clseg_nodes.node_runtime import declare, run
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
+
+
+@dataclass
+class TaskState:
+    samples: dict[int, object] = field(default_factory=dict)  # frame_index -> Sample
+    ended_at: float | None = None      # monotonic time of the end event
+    last_label_at: float = 0.0
+    first_label_wall: float | None = None
+    last_label_wall: float | None = None
+
+
+class TrainerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("trainer")
+        ro = {"read_only": True}
+        from clseg_nodes.segmentation_node import DEFAULT_CHECKPOINT
+        ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights", **ro)
+        self.out = Path(declare(self, "output_dir", "runs/trainer", "Checkpoints, buffer and logs", **ro))
+        resume = declare(self, "resume", True, "Continue from output_dir/latest.safetensors", **ro)
+        self.label_source = declare(self, "label_source", "pseudo_label", "'pseudo_label' or 'ground_truth'", **ro)
+        self.pl_mode = declare(self, "pseudo_label_mode", "hindsight", "'hindsight', 'online' or 'any'", **ro)
+        min_conf = declare(self, "min_confidence", 0.0, "Ignore pseudo-label pixels below", float_range=(0.0, 1.0), **ro)
+        epochs = declare(self, "budget_epochs", 25.0, "Epochs per task", float_range=(0.0, 1e4), **ro)
+        steps = declare(self, "budget_steps", 0, "Optimizer steps per task", int_range=(0, 10**9), **ro)
+        seconds = declare(self, "budget_seconds", 0.0, "Seconds per task", float_range=(0.0, 1e7), **ro)
+        h = declare(self, "input_height", 240, "Training height", int_range=(16, 4096), **ro)
+        w = declare(self, "input_width", 320, "Training width", int_range=(16, 4096), **ro)
+        ch = declare(self, "crop_height", 0, "Random crop height (0 = none)", int_range=(0, 4096), **ro)
+        cw = declare(self, "crop_width", 0, "Random crop width (0 = none)", int_range=(0, 4096), **ro)
+        self.threads = declare(self, "threads", 2, "Torch threads of the training thread", int_range=(1, 64), **ro)
+        seed = declare(self, "seed", 0, "Random seed", int_range=(0, 2**31 - 1), **ro)
+        config = TrainerConfig(
+            batch_size=declare(self, "batch_size", 8, "Batch size", int_range=(2, 1024), **ro),
+            lr_max=declare(self, "lr_max", 0.05, "Peak learning rate", float_range=(0.0, 10.0), **ro),
+            lr_start=declare(self, "lr_start", 1e-5, "Initial learning rate", float_range=(0.0, 10.0), **ro),
+            pct_start=declare(self, "pct_start", 0.3, "Warm-up fraction", float_range=(0.01, 0.99), **ro),
+            momentum=declare(self, "momentum", 0.9, "SGD momentum", float_range=(0.0, 1.0), **ro),
+            weight_decay=declare(self, "weight_decay", 4e-5, "SGD weight decay", float_range=(0.0, 1.0), **ro),
+            input_size=(h, w), crop_size=(ch, cw) if ch and cw else None, min_confidence=min_conf, seed=seed)
+        buffer_config = BufferConfig(
+            task_dependent=declare(self, "buffer_task_dependent", True, "One memory per task", **ro),
+            size=declare(self, "buffer_size", "P-10", "'P-<percent>' or 'F-<count>'", **ro),
+            fill=declare(self, "buffer_fill", "random", "Filling strategy", **ro),
+            sampling=declare(self, "buffer_sampling", "adaptive", "Sampling strategy", **ro),
+            replay_ratio=declare(self, "replay_ratio", 0.2, "fixed_task / fixed_total ratio", float_range=(0.0, 1.0), **ro),
+            augment=declare(self, "replay_augment", True, "Augment replayed samples", **ro),
+            label_type=declare(self, "replay_label_type", "stored", "'stored', 'hard_teacher', 'soft_teacher'", **ro),
+            teacher_lambda=declare(self, "teacher_lambda", 1.0, "Soft-teacher loss weight", float_range=(0.0, 1e3), **ro))
+        self.pretrain_bag = declare(self, "pretrain_bag", "", "Bag of the pre-training task (ground truth)", **ro)
+        self.interval = declare(self, "checkpoint_interval", 0, "Steps between checkpoints (0 = task end)",
+                                int_range=(0, 10**9), **ro)
+        self.settle = declare(self, "settle_time", 2.0, "Quiet seconds after a task end", float_range=(0.0, 3600.0), **ro)
+        self.min_samples = declare(self, "min_samples", 4, "Fewest samples to train a task", int_range=(2, 10**6), **ro)
+        status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
+        self.ack_frames = declare(self, "ack_frames", False, "Acknowledge frames on frame_acks")
+        key_spec = declare(self, "hmac_key", "", "Key file or environment variable: sign checkpoints", **ro)
+        if self.label_source not in ("pseudo_label", "ground_truth"):
+            raise ValueError(f"label_source must be 'pseudo_label' or 'ground_truth', not '{self.label_source}'")
+        if self.pl_mode not in ("hindsight", "online", "any"):
+            raise ValueError(f"pseudo_label_mode must be 'hindsight', 'online' or 'any', not '{self.pl_mode}'")
+        self.budget = Budget(steps=steps) if steps else Budget(seconds=seconds) if seconds else Budget(epochs=epochs)
+        self.hmac_key = load_hmac_key(key_spec) if key_spec else None
+        self.input_size = (h, w)
+
+        torch.set_num_threads(self.threads)
+        model = build_model(NUM_CLASSES)
+        self.out.mkdir(parents=True, exist_ok=True)
+        latest = self.out / "latest.safetensors"
+        buffer_dir = self.out / "buffer"
+        if resume and latest.exists():
+            buffer = ReplayBuffer.load(buffer_dir, buffer_config, seed) if (buffer_dir / "index.json").exists() \
+                else ReplayBuffer(buffer_config, seed)
+            self.trainer = ContinualTrainer(model, buffer, config)
+            self.trainer.load(latest)
+            self.get_logger().info(f"resumed from {latest}: step {self.trainer.step}, version {self.trainer.version}, "
+                                   f"tasks done {self.trainer.tasks_done}, buffer {summary(buffer)}")
+        else:
+            state, _ = load_checkpoint(Path(ckpt), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
+            model.load_state_dict({k: v.float() for k, v in state.items()})
+            self.trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, seed), config)
+            self.get_logger().info(f"starting from {ckpt}")
+
+        self.lock = threading.Lock()       # held during a weight update and while saving
+        self.state_lock = threading.Lock()  # tasks, pending images
+        self.tasks: dict[int, TaskState] = {}
+        self.current_task: int | None = None
+        self.images: dict[int, tuple[int, int, np.ndarray]] = {}  # stamp -> (task, frame index, resized image)
+        self.splits: dict[int, int] = {}
+        self.skipped_test = 0
+        self.phase = "idle"
+        self.last_task_done = max(self.trainer.tasks_done) if self.trainer.tasks_done else -1
+        self.recent: list[dict] = []
+        self.published_version = 0
+        self._stop = threading.Event()
+
+        self.pub_ckpt = self.create_publisher(Checkpoint, "checkpoints", LATCHED)
+        self.pub_status = self.create_publisher(TrainerStatus, "trainer/status", LATCHED)
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
+        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
+        self.create_subscription(FrameMeta, "frame_meta", self._on_meta, QoSProfile(depth=200))
+        self.create_subscription(PseudoLabel, "pseudo_labels", self._on_pseudo, QoSProfile(depth=500))
+        self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
+        self.create_service(StartTask, "~/start_task", self._srv_start_task)
+        self.create_service(SaveCheckpoint, "~/save_checkpoint", self._srv_save)
+        self.create_timer(status_period, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        if resume and latest.exists():
+            self._publish_checkpoint(latest)
+        self._worker = threading.Thread(target=self._work, daemon=True)
+        self._worker.start()
+        self.get_logger().info(
+            f"replay trainer: {self.label_source} labels, budget {self.budget} per task, batch {config.batch_size}, "
+            f"{h}x{w}{f' crops {ch}x{cw}' if config.crop_size else ''}, buffer {buffer_config.size} "
+            f"{'task dependent' if buffer_config.task_dependent else 'task independent'}, fill {buffer_config.fill}, "
+            f"sampling {buffer_config.sampling}, labels {buffer_config.label_type}, {self.threads} thread(s), "
+            f"output {self.out}")
+
+    # --- inputs ----------------------------------------------------------------------------
+    def _task(self, task_id: int) -> TaskState:
+        if task_id not in self.tasks:
+            self.tasks[task_id] = TaskState()
+            if self.current_task is None or task_id > self.current_task:
+                self.current_task = task_id
+        return self.tasks[task_id]
+
+    def _on_meta(self, msg: FrameMeta) -> None:
+        with self.state_lock:
+            self.splits[stamp_ns(msg.header.stamp)] = int(msg.split)
+            if len(self.splits) > 20000:
+                self.splits.pop(next(iter(self.splits)))
+
+    def _is_test(self, stamp: int) -> bool:
+        return self.splits.get(stamp, SPLIT_TRAIN) == SPLIT_TEST
+
+    def _on_frame(self, msg: RGBDFrame) -> None:
+        stamp = stamp_ns(msg.header.stamp)
+        task = int(msg.task_id)
+        stored = False
+        try:
+            if task in self.trainer.tasks_done:
+                return
+            with self.state_lock:
+                state = self._task(task)
+                if self._is_test(stamp):
+                    self.skipped_test += 1
+                    return
+            color = resize_image(np.ascontiguousarray(image_to_array(msg.color)[..., :3]), self.input_size)
+            if self.label_source == "ground_truth":
+                if not msg.ground_truth.height:
+                    self.get_logger().warning(f"frame {msg.frame_index} has no ground truth; label_source "
+                                              "'ground_truth' needs it", throttle_duration_sec=10.0)
+                    return
+                gt = resize_labels(image_to_array(msg.ground_truth), self.input_size)
+                sample = make_sample(task, msg.frame_index, color, label=gt, label_source="ground_truth")
+                with self.state_lock:
+                    self._store(state, sample)
+                stored = True
+            else:
+                with self.state_lock:
+                    self.images[stamp] = (task, int(msg.frame_index), color)
+                    while len(self.images) > MAX_PENDING_IMAGES:
+                        self.images.pop(next(iter(self.images)))
+        except (ConversionError, ValueError) as exc:
+            self.get_logger().warning(f"frame {msg.frame_index} not used: {exc}")
+        finally:
+            if self.ack_frames:
+                self.pub_ack.publish(FrameAck(header=msg.color.header, frame_index=msg.frame_index,
+                                              node_name=self.get_fully_qualified_name(), dropped=False,
+                                              reason="" if stored else "not stored"))
+
+    def _on_pseudo(self, msg: PseudoLabel) -> None:
+        if self.label_source != "pseudo_label":
+            return
+        if self.pl_mode != "any" and int(msg.mode) != (PseudoLabel.MODE_HINDSIGHT if self.pl_mode == "hindsight"
+                                                       else PseudoLabel.MODE_ONLINE):
+            return
+        stamp = stamp_ns(msg.header.stamp)
+        with self.state_lock:
+            entry = self.images.get(stamp)
+            if int(msg.task_id) in self.trainer.tasks_done or self._is_test(stamp):
+                return
+        if entry is None:
+            self.get_logger().warning(f"pseudo label of frame {msg.frame_index}: its colour image never arrived on "
+                                      "'frames'; skipped", throttle_duration_sec=10.0)
+            return
+        task, index, color = entry
+        try:
+            ids, probs = msg_to_probabilities(msg.top_k)
+            if ids.shape[-2:] != color.shape[:2]:
+                ids = resize_labels(np.moveaxis(ids, 0, -1), self.input_size)
+                probs = resize_labels(np.moveaxis(probs, 0, -1), self.input_size)
+                ids, probs = (np.moveaxis(a.reshape(a.shape[:2] + (-1,)), -1, 0) for a in (ids, probs))
+            sample = make_sample(task, index, color, top_ids=ids[:3], top_probs=probs[:3], label_source="pseudo_label")
+        except (ConversionError, ValueError) as exc:
+            self.get_logger().warning(f"pseudo label of frame {msg.frame_index} not used: {exc}")
+            return
+        with self.state_lock:
+            self._store(self._task(task), sample)
+
+    def _store(self, state: TaskState, sample) -> None:
+        state.samples[sample.frame_index] = sample
+        state.last_label_at = time.monotonic()
+        now = time.time()
+        state.last_label_wall = now
+        if state.first_label_wall is None:
+            state.first_label_wall = now
+
+    def _on_task(self, msg: TaskEvent) -> None:
+        with self.state_lock:
+            state = self._task(int(msg.task_id))
+            if msg.event == TaskEvent.EVENT_END and state.ended_at is None:
+                state.ended_at = time.monotonic()
+                self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') ended: {len(state.samples)} samples so "
+                                       f"far; training after {self.settle:.1f} s without new labels")
+            elif msg.event == TaskEvent.EVENT_START:
+                self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
+
+    # --- training thread -------------------------------------------------------------------
+    def _ready_task(self) -> int | None:
+        with self.state_lock:
+            now = time.monotonic()
+            for t in sorted(self.tasks):
+                s = self.tasks[t]
+                if t in self.trainer.tasks_done or s.ended_at is None:
+                    continue
+                if now - max(s.ended_at, s.last_label_at) >= self.settle:
+                    return t
+                return None  # tasks are trained in order
+        return None
+
+    def _work(self) -> None:
+        torch.set_num_threads(self.threads)
+        try:
+            if self.pretrain_bag and 0 not in self.trainer.buffer.tasks:
+                self._fill_pretrain(Path(self.pretrain_bag))
+            while not self._stop.is_set():
+                task = self._ready_task()
+                if task is None:
+                    self._stop.wait(0.2)
+                    continue
+                self._train_task(task)
+        except Exception as exc:  # noqa: BLE001 - the node keeps serving; the log says what failed
+            self.phase = "failed"
+            self.get_logger().error(f"training stopped: {type(exc).__name__}: {exc}")
+
+    def _fill_pretrain(self, bag: Path) -> None:
+        self.phase = "loading"
+        t0 = time.monotonic()
+        samples = [make_sample(0, bf.frame_index, resize_image(bf.frame.color, self.input_size),
+                               label=resize_labels(bf.frame.labels, self.input_size), label_source="ground_truth")
+                   for bf in read_frames(bag) if bf.split == SPLIT_TRAIN and bf.frame.labels is not None]
+        if not samples:
+            self.get_logger().warning(f"pretrain_bag {bag} has no labelled training frames; task 0 is not replayed")
+            return
+        self.trainer.begin_task(0)
+        for s in samples:
+            self.trainer.add(s)
+        kept = self.trainer.end_task()
+        self._save_buffer()
+        self.phase = "idle"
+        self.get_logger().info(f"pre-training task 0: {len(kept)} of {len(samples)} ground-truth frames of {bag} in the "
+                               f"buffer ({time.monotonic() - t0:.1f} s); buffer {summary(self.trainer.buffer)}")
+
+    def _train_task(self, task: int) -> None:
+        with self.state_lock:
+            state = self.tasks[task]
+            samples = sorted(state.samples.values(), key=lambda s: s.frame_index)
+            state.samples = {}
+        if len(samples) < self.min_samples:
+            self.get_logger().warning(f"task {task}: only {len(samples)} samples (min_samples {self.min_samples}); "
+                                      "not trained")
+            self.trainer.tasks_done.append(task)
+            self.last_task_done = task
+            return
+        self.phase = "training"
+        self.trainer.begin_task(task)
+        for s in samples:
+            self.trainer.add(s)
+        self.get_logger().info(f"task {task}: training on {len(samples)} samples + replay ({summary(self.trainer.buffer)}),"
+                               f" budget {self.budget}")
+
+        def on_step(rec: dict) -> None:
+            self.recent.append(rec)
+            if self.interval and rec["step"] % self.interval == 0:
+                self._checkpoint(self.out / "steps" / f"step_{rec['step']:07d}.safetensors", {"train_loss": rec["loss"]})
+
+        result = self.trainer.train(self.budget, should_stop=self._stop.is_set, on_step=on_step, lock=self.lock)
+        if result.stopped:
+            self.get_logger().warning(f"task {task}: training interrupted after {result.steps} steps")
+            return
+        self.phase = "publishing"
+        metrics = {"train_loss": result.loss, "images_per_s": result.images_per_s}
+        path = self._checkpoint(self.out / f"task_{task:02d}.safetensors", metrics)
+        self.trainer.end_task()
+        self._save_buffer()
+        self._checkpoint(self.out / "latest.safetensors", metrics, publish=False, bump=False)
+        self.last_task_done = task
+        self.phase = "idle"
+        latency = time.time() - state.last_label_wall if state.last_label_wall else float("nan")
+        self.get_logger().info(
+            f"task {task} trained: {result.steps} steps, {result.images} images ({result.replayed} replayed), loss "
+            f"{result.loss:.4f}, {result.images_per_s:.2f} images/s; checkpoint version {self.trainer.version} "
+            f"published ({path.name}) {latency:.1f} s after the task's last label; buffer {summary(self.trainer.buffer)}")
+        self._publish_status()
+
+    def _save_buffer(self) -> None:
+        try:
+            self.trainer.buffer.save(self.out / "buffer")
+        except OSError as exc:
+            self.get_logger().error(f"could not write the replay buffer to {self.out / 'buffer'} ({exc}); it stays "
+                                    "in memory, the previous copy on disk is intact. Free disk space to persist it")
+
+    def _checkpoint(self, path: Path, metrics: dict, publish: bool = True, bump: bool = True) -> Path | None:
+        with self.lock:
+            try:
+                self.trainer.save(path, metrics, new_version=bump)
+            except OSError as exc:
+                self.get_logger().error(f"could not write checkpoint {path} ({exc}); weights kept in memory. "
+                                        "Free disk space or change output_dir")
+                return None
+        if publish:
+            self._publish_checkpoint(path)
+        return path
+
+    def _publish_checkpoint(self, path: Path) -> None:
+        data = path.read_bytes()
+        meta = self.trainer.meta()
+        msg = Checkpoint(architecture=meta.architecture, num_classes=meta.num_classes, version=self.trainer.version,
+                         task_id=meta.task_id, training_step=self.trainer.step, format="safetensors",
+                         sha256=sha256_hex(data), signature=sign(data, self.hmac_key) if self.hmac_key else "")
+        msg.header.stamp = self.get_clock().now().to_msg()
+        msg.weights = array.array("B", data)
+        self.pub_ckpt.publish(msg)
+        self.published_version = self.trainer.version
+        self.get_logger().info(f"published checkpoint version {self.trainer.version} (task {meta.task_id}, step "
+                               f"{self.trainer.step}, {len(data) / 1e6:.1f} MB)")
+
+    # --- services --------------------------------------------------------------------------
+    def _srv_start_task(self, req: StartTask.Request, res: StartTask.Response) -> StartTask.Response:
+        with self.state_lock:
+            if self.current_task is not None and req.task_id <= self.current_task:
+                res.success, res.message = False, (f"task {req.task_id} is not after the current task "
+                                                   f"{self.current_task}; task ids must increase")
+                return res
+            ended = self.current_task
+            if ended is not None and self.tasks[ended].ended_at is None:
+                self.tasks[ended].ended_at = time.monotonic()
+            self._task(int(req.task_id))
+        res.success = True
+        res.message = (f"task {req.task_id} ('{req.task_name}') started" +
+                       (f"; task {ended} ended and will be trained" if ended is not None else ""))
+        self.get_logger().info(res.message)
+        return res
+
+    def _srv_save(self, req: SaveCheckpoint.Request, res: SaveCheckpoint.Response) -> SaveCheckpoint.Response:
+        path = Path(req.path) if req.path else self.out / f"manual_step_{self.trainer.step:07d}.safetensors"
+        written = self._checkpoint(path, {})
+        res.success = written is not None
+        res.path, res.version = (str(path), self.trainer.version) if written else ("", 0)
+        res.message = f"saved version {self.trainer.version} to {path}" if written else f"could not write {path}"
+        return res
+
+    # --- status ----------------------------------------------------------------------------
+    def _publish_status(self) -> None:
+        recent, self.recent = self.recent, []
+        with self.state_lock:
+            task = self.current_task if self.current_task is not None else 0
+            seen = len(self.tasks[task].samples) if task in self.tasks else 0
+        buf = self.trainer.buffer
+        ips = float(np.mean([r["images_per_s"] for r in recent[-5:]])) if recent else 0.0
+        loss = float(np.mean([r["loss"] for r in recent])) if recent else float("nan")
+        phase = self.phase if self.phase != "idle" or not seen else "collecting"
+        status = TrainerStatus(header=Header(stamp=self.get_clock().now().to_msg()), task_id=task, state=phase,
+                               step=self.trainer.step, loss=loss, samples_seen=seen, buffer_size=len(buf),
+                               buffer_bytes=buf.memory_bytes, images_per_second=ips,
+                               checkpoint_version=self.published_version, last_task_done=self.last_task_done)
+        self.pub_status.publish(status)
+        values = {"state": phase, "task": task, "step": self.trainer.step, "loss": round(loss, 4),
+                  "samples": seen, "buffer samples": len(buf), "buffer MB": round(buf.memory_bytes / 1e6, 2),
+                  "images/s": round(ips, 2), "checkpoint version": self.published_version,
+                  "last task done": self.last_task_done, "test frames skipped": self.skipped_test}
+        self.pub_diag.publish(DiagnosticArray(header=status.header, status=[DiagnosticStatus(
+            level=DiagnosticStatus.ERROR if phase == "failed" else DiagnosticStatus.OK,
+            name=self.get_fully_qualified_name(), message=phase,
+            values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]))
+        if phase == "training" and recent:
+            self.get_logger().info(f"task {task}: step {self.trainer.step}, loss {loss:.4f}, {ips:.2f} images/s",
+                                   throttle_duration_sec=10.0)
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        if self._worker.is_alive():
+            self._worker.join(timeout=30)
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run(TrainerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
