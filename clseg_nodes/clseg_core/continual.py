@@ -248,10 +248,10 @@ class ContinualTrainer:
         total = self.planned_steps(budget)
         self.model.train()
         t0 = time.perf_counter()
-        task_step, images, replayed_total, loss_sum, stopped = 0, 0, 0, 0.0, False
+        task_step, images, replayed_total, loss_sum, stopped, outside = 0, 0, 0, 0.0, False, 0.0
         curve: list[dict] = []
         while True:
-            elapsed = time.perf_counter() - t0
+            elapsed = time.perf_counter() - t0 - outside
             progress = task_step / total if total else elapsed / budget.seconds
             if progress >= 1.0:
                 break
@@ -276,12 +276,14 @@ class ContinualTrainer:
             value = float(loss.item())
             loss_sum += value
             record = {"task": self.task_id, "step": self.step, "task_step": task_step, "loss": value, "lr": lr,
-                      "replayed": n_rep, "images_per_s": images / max(time.perf_counter() - t0, 1e-9)}
+                      "replayed": n_rep, "images_per_s": images / max(time.perf_counter() - t0 - outside, 1e-9)}
             if curve_every and task_step % curve_every == 0:
                 curve.append(record)
             if on_step is not None:
+                t_cb = time.perf_counter()
                 on_step(record)
-        seconds = time.perf_counter() - t0
+                outside += time.perf_counter() - t_cb  # evaluation / checkpointing is not training time
+        seconds = time.perf_counter() - t0 - outside
         result = TaskResult(self.task_id, task_step, images, replayed_total, seconds,
                             loss_sum / task_step if task_step else math.nan, stopped, curve)
         log.info("task %d: %d steps (%s), %d images (%d replayed), loss %.4f, %.2f images/s", self.task_id, task_step,
@@ -317,15 +319,17 @@ class ContinualTrainer:
         return CheckpointMeta(ARCHITECTURE, num_classes, version=self.version, task_id=task,
                               training_step=self.step, metrics=metrics or {})
 
-    def save(self, path: Path, metrics: dict[str, Any] | None = None, new_version: bool = True) -> Path:
-        """Weights (safetensors) + optimizer state next to it; new_version bumps the version (False:
-        the same weights again under another name)."""
+    def save(self, path: Path, metrics: dict[str, Any] | None = None, new_version: bool = True,
+             with_optimizer: bool = True) -> Path:
+        """Weights (safetensors) + optimizer state next to it (with_optimizer); new_version bumps the
+        version (False: the same weights again under another name)."""
         if new_version:
             self.version += 1
         path = Path(path)
         path.parent.mkdir(parents=True, exist_ok=True)
-        save_optimizer_state(optimizer_state_path(path), self.optimizer.state_dict(),
-                             {"training_step": self.step, "version": self.version, "tasks_done": self.tasks_done})
+        if with_optimizer:
+            save_optimizer_state(optimizer_state_path(path), self.optimizer.state_dict(),
+                                 {"training_step": self.step, "version": self.version, "tasks_done": self.tasks_done})
         return save_checkpoint(path, self.model.state_dict(), self.meta(metrics))
 
     def load(self, path: Path, with_optimizer: bool = True) -> None:

@@ -3,7 +3,9 @@
 shift (other palettes, textures, lighting, furniture styles) for adaptation.
 
     bags/sample/source   task 0 (pre-training): styles source_a and source_b, 4 rooms
-    bags/sample/target   tasks 1 and 2: target_warm and target_dark, one room each
+    bags/sample/target   tasks 1 and 2: target_refurnished and target_night, one new room each
+                         (partial shifts: the pre-trained network is 60-70 % accurate there; the full
+                         shifts target_warm / target_dark leave it below 20 %, see synth.py)
 """
 from __future__ import annotations
 
@@ -14,7 +16,7 @@ from typing import Callable
 
 from clseg_core.converters import Scene, write_scenes
 
-SAMPLE_VERSION = 2  # bump when the recipe changes, so that an old generated sample is rebuilt
+SAMPLE_VERSION = 3  # bump when the recipe changes, so that an old generated sample is rebuilt
 FPS = 30.0
 
 
@@ -32,7 +34,7 @@ class SceneSpec:
 
 SOURCE = [SceneSpec("source_a", 1, 150, 0), SceneSpec("source_a", 2, 150, 0),
           SceneSpec("source_b", 3, 150, 0), SceneSpec("source_b", 4, 150, 0)]
-TARGET = [SceneSpec("target_warm", 11, 200, 1), SceneSpec("target_dark", 12, 200, 2)]
+TARGET = [SceneSpec("target_refurnished", 19, 200, 1), SceneSpec("target_night", 15, 200, 2)]
 SIZE = (320, 240)
 
 

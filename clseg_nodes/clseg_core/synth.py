@@ -24,6 +24,8 @@ Styles (:data:`STYLES`; each :class:`SynthStyle` has a ``description``)
     target_dark  dark low light: navy / charcoal / green walls, dark carpet, black and white-gloss
                  furniture, saturated accents, night windows, one short-range light with hard
                  shadows, high gain and strong noise, noisier depth with more dropouts.
+    target_refurnished  source_a rooms with target_dark's furniture finishes (a partial shift).
+    target_night        source_b rooms under target_dark's light and camera (a partial shift).
     source_* are meant for pre-training, target_* for adaptation; room geometry statistics are
     the same kind in all styles (the furniture mix differs a little).
 
@@ -38,7 +40,7 @@ from __future__ import annotations
 
 import math
 import zlib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Iterator, Sequence
 
 import cv2
@@ -309,6 +311,30 @@ STYLES: dict[str, SynthStyle] = {
         curtain_prob=0.5, blinds_prob=0.4,
     ),
 }
+
+
+_LIGHT_AND_CAMERA = ("ambient", "light_direction", "light_intensity", "point_light_intensity", "point_light_falloff_m",
+                     "shadows", "light_tint", "exposure", "gamma", "vignetting", "blur_sigma", "color_noise_sigma",
+                     "window_view", "window_brightness", "lamp_emission")
+
+
+def _derive(base: str, other: str, name: str, fields: tuple[str, ...], description: str) -> SynthStyle:
+    """`base` with some fields taken from `other`: a partial domain shift."""
+    b, o = STYLES[base], STYLES[other]
+    return replace(b, name=name, description=description, **{f: getattr(o, f) for f in fields})
+
+
+# Partial shifts (the bundled sample's targets): the shipped network is about 60-70 % accurate on
+# them, the regime where fusing its predictions in a map and retraining can help. On the full
+# shifts above it is below 20 %, too wrong for self-supervision to start from.
+STYLES["target_refurnished"] = _derive(
+    "source_a", "target_dark", "target_refurnished", ("hard", "soft", "accent", "appliance"),
+    "A source_a flat refurnished: its walls, floors and light, with target_dark's black / white-gloss "
+    "furniture and saturated fabrics and props.")
+STYLES["target_night"] = _derive(
+    "source_b", "target_dark", "target_night", _LIGHT_AND_CAMERA,
+    "source_b rooms at night: their finishes under target_dark's light and camera (weak cool ambient, one "
+    "short-range point light with hard shadows, night windows, high gain and strong noise).")
 
 
 def get_style(style: str | SynthStyle) -> SynthStyle:

@@ -36,6 +36,11 @@ Parameters
   lockstep_nodes (string[], [])                nodes that must acknowledge each frame.
   lockstep_timeout (double, 30.0)              seconds to wait for an acknowledgement, then go on.
   task_id (int, 1), task_name (string, "")     the task event sent when the bag has none ("" = bag name).
+  task_gate_topic (string, "")                 when set (e.g. /trainer/status): after each task's end event,
+                                               wait until a clseg_msgs/TrainerStatus there reports that task
+                                               trained (last_task_done), so the next task is segmented
+                                               with the adapted network (closed-loop evaluation).
+  task_gate_timeout (double, 7200.0)           seconds to wait for the trainer, then go on with a warning.
 """
 from __future__ import annotations
 
@@ -53,7 +58,9 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 
 from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
-from clseg_msgs.msg import FrameAck, TaskEvent
+from rclpy.serialization import deserialize_message
+
+from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
 from clseg_nodes.node_runtime import declare, message_class, run
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -98,6 +105,10 @@ class PlayerNode(Node):
                                         float_range=(0.1, 3600.0))
         self.task_id = declare(self, "task_id", 1, "Task id when the bag has no task events", int_range=(0, 2**31 - 1))
         self.task_name = declare(self, "task_name", "", "Task name when the bag has no task events ('' = bag name)")
+        self.gate_topic = declare(self, "task_gate_topic", "", "TrainerStatus topic to wait on after each task",
+                                  read_only=True)
+        self.gate_timeout = declare(self, "task_gate_timeout", 7200.0, "Seconds to wait for the trainer",
+                                    float_range=(0.0, 1e6))
         self.topics = [t for t in self.topics if t]
         if not str(self.bag) or str(self.bag) == ".":
             raise ValueError("parameter 'bag' is required: the bag directory or .mcap/.db3 file to play")
@@ -130,6 +141,9 @@ class PlayerNode(Node):
         self._ack_cond = threading.Condition()
         if self.lockstep:
             self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
+        self._trained = -1
+        if self.gate_topic:
+            self.create_subscription(TrainerStatus, self.gate_topic, self._on_trainer, LATCHED)
         self.finished = Future()
         self.stats = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
         self._thread = threading.Thread(target=self._play_guarded, daemon=True)
@@ -157,6 +171,23 @@ class PlayerNode(Node):
             self.stats["ack_timeouts"] += 1
             self.get_logger().warning(f"frame at {stamp} ns: no acknowledgement from {sorted(want - got)} "
                                       f"within {self.lockstep_timeout:.0f} s; going on")
+
+    def _on_trainer(self, msg: TrainerStatus) -> None:
+        with self._ack_cond:
+            self._trained = max(self._trained, int(msg.last_task_done))
+            self._ack_cond.notify_all()
+
+    def _wait_for_trainer(self, task_id: int) -> None:
+        """Block until the trainer reports task_id trained (task_gate_topic)."""
+        self.get_logger().info(f"task {task_id} ended: waiting for the trainer on {self.gate_topic}")
+        t0 = time.monotonic()
+        with self._ack_cond:
+            ok = self._ack_cond.wait_for(lambda: self._trained >= task_id or not rclpy.ok(), self.gate_timeout)
+        if ok:
+            self.get_logger().info(f"task {task_id} trained after {time.monotonic() - t0:.1f} s; going on")
+        else:
+            self.get_logger().warning(f"the trainer did not report task {task_id} within {self.gate_timeout:.0f} s; "
+                                      "going on")
 
     def _wait_for_nodes(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
@@ -242,10 +273,18 @@ class PlayerNode(Node):
                 self.stats["frames"] += 1
             if is_frame:
                 pending_frame = header_stamp_ns(data)
+            if self.gate_topic and conn.msgtype == "clseg_msgs/msg/TaskEvent":
+                event = deserialize_message(data, TaskEvent)
+                if event.event == TaskEvent.EVENT_END:
+                    waited = time.monotonic()
+                    self._wait_for_trainer(int(event.task_id))
+                    wall0 += time.monotonic() - waited
         if pending_frame is not None:
             self._wait_for_acks(pending_frame)
         if self.task_pub is not None:
             self._task_event(TaskEvent.EVENT_END, self.reader.end_time)
+            if self.gate_topic:
+                self._wait_for_trainer(self.task_id)
         wall = time.monotonic() - t_first
         span = (self.reader.end_time - start) / 1e9
         self.stats["wall_s"] = wall

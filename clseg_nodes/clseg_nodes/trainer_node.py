@@ -361,10 +361,13 @@ class TrainerNode(Node):
         self.get_logger().info(f"task {task}: training on {len(samples)} samples + replay ({summary(self.trainer.buffer)}),"
                                f" budget {self.budget}")
 
+        planned = self.trainer.planned_steps(self.budget)
+
         def on_step(rec: dict) -> None:
             self.recent.append(rec)
-            if self.interval and rec["step"] % self.interval == 0:
-                self._checkpoint(self.out / "steps" / f"step_{rec['step']:07d}.safetensors", {"train_loss": rec["loss"]})
+            if self.interval and rec["step"] % self.interval == 0 and rec["task_step"] != planned:
+                self._checkpoint(self.out / "steps" / f"step_{rec['step']:07d}.safetensors", {"train_loss": rec["loss"]},
+                                 with_optimizer=False)
 
         result = self.trainer.train(self.budget, should_stop=self._stop.is_set, on_step=on_step, lock=self.lock)
         if result.stopped:
@@ -378,11 +381,14 @@ class TrainerNode(Node):
         self._checkpoint(self.out / "latest.safetensors", metrics, publish=False, bump=False)
         self.last_task_done = task
         self.phase = "idle"
-        latency = time.time() - state.last_label_wall if state.last_label_wall else float("nan")
+        now = time.time()
+        latency = now - state.last_label_wall if state.last_label_wall else float("nan")
+        latency_first = now - state.first_label_wall if state.first_label_wall else float("nan")
         self.get_logger().info(
             f"task {task} trained: {result.steps} steps, {result.images} images ({result.replayed} replayed), loss "
             f"{result.loss:.4f}, {result.images_per_s:.2f} images/s; checkpoint version {self.trainer.version} "
-            f"published ({path.name}) {latency:.1f} s after the task's last label; buffer {summary(self.trainer.buffer)}")
+            f"published ({path.name}) {latency:.1f} s after the task's last label ({latency_first:.1f} s after its first); "
+            f"buffer {summary(self.trainer.buffer)}")
         self._publish_status()
 
     def _save_buffer(self) -> None:
@@ -392,10 +398,11 @@ class TrainerNode(Node):
             self.get_logger().error(f"could not write the replay buffer to {self.out / 'buffer'} ({exc}); it stays "
                                     "in memory, the previous copy on disk is intact. Free disk space to persist it")
 
-    def _checkpoint(self, path: Path, metrics: dict, publish: bool = True, bump: bool = True) -> Path | None:
+    def _checkpoint(self, path: Path, metrics: dict, publish: bool = True, bump: bool = True,
+                    with_optimizer: bool = True) -> Path | None:
         with self.lock:
             try:
-                self.trainer.save(path, metrics, new_version=bump)
+                self.trainer.save(path, metrics, new_version=bump, with_optimizer=with_optimizer)
             except OSError as exc:
                 self.get_logger().error(f"could not write checkpoint {path} ({exc}); weights kept in memory. "
                                         "Free disk space or change output_dir")

@@ -1,10 +1,13 @@
 """`./clseg demo`: the main job on the embedded default.
 
 Generates the bundled sample on first use (bags/sample, synthetic rooms with exact labels), then
-runs the bag-in / bag-out evaluation of the real node graph on the sample's target scenes with the
-shipped pre-trained checkpoint: network predictions vs the pseudo labels ray-cast from the
-semantic map (online and hindsight), per target scene. The replay trainer that closes the loop
-(retraining on the pseudo labels) is not implemented in this version, and the demo says so.
+runs the whole self-supervised loop through the real node graph on the sample's two target scenes,
+starting from the shipped pre-trained checkpoint: segmentation -> map -> hindsight pseudo labels ->
+replay trainer (P-10 buffer with the pre-training task's ground truth) -> new weights swapped into
+the segmentation node before the next scene. It prints the before/after table (pre-trained vs
+pseudo label vs adapted network per scene, and the forgetting on the pre-training scenes) and the
+accuracy matrix; everything is in runs/demo-<time>/. Extra arguments go to `./clseg eval`
+(e.g. `--tracks self_supervised,supervised --replay both --joint` for the full comparison).
 """
 from __future__ import annotations
 
@@ -27,12 +30,16 @@ def demo(argv: list[str]) -> int:
         return 1
     bags = ensure_sample(ROOT / "bags" / "sample", log=lambda m: print(f"[demo] {m}"))
     out = ROOT / "runs" / time.strftime("demo-%Y%m%d-%H%M%S")
-    print(f"[demo] evaluating {bags['target']} (target scenes: a domain shift from the pre-training styles) "
-          f"through player -> segmentation -> pose_intake -> mapper -> pseudo_labels -> recorder; output in {out}")
-    code = evaluate.main(["--bag", str(bags["target"]), "--out", str(out), *argv])
+    print(f"[demo] adapting to {bags['target']} (two target scenes with a domain shift from the pre-training "
+          f"styles) through player -> segmentation -> pose_intake -> mapper -> pseudo_labels -> trainer -> "
+          f"segmentation; output in {out}")
+    t0 = time.monotonic()
+    args = ["--bag", str(bags["target"]), "--pretrain-bag", str(bags["source"]), "--out", str(out)]
+    if "--tracks" not in argv:
+        args += ["--tracks", "self_supervised"]
+    code = evaluate.main(args + argv)
     if code == 0:
-        print("[demo] not in this version: the replay trainer that retrains the network on these pseudo labels "
-              "(so the adapted network's accuracy is not measured here).")
+        print(f"[demo] done in {(time.monotonic() - t0) / 60:.1f} min; report {out / 'report.md'}")
     return code
 
 

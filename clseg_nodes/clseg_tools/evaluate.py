@@ -40,8 +40,9 @@ CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw"
 
 
 def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Path, map_params: Path,
-               with_map: bool) -> dict:
-    """The graph of an evaluation run, as a graph file would write it."""
+               with_map: bool, trainer: dict | None = None) -> dict:
+    """The graph of an evaluation run, as a graph file would write it. `trainer`: parameters of a
+    replay trainer node that closes the loop (the player then waits for it after every task)."""
     seg = {"checkpoint": str(checkpoint)} if checkpoint else {}
     topics = [LABELS, "/segmentation/probabilities"] + ([PSEUDO] if with_map else [])
     acker = "pseudo_labels" if with_map else "recorder"
@@ -58,9 +59,13 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
             {"name": "mapper", "executable": "mapper", "params": [str(map_params)]},
             {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [str(map_params)],
              "parameters": {"mode": "both"}}]
+        if trainer is not None:
+            nodes.append({"name": "trainer", "executable": "trainer", "params": [str(trainer.pop("params_file"))],
+                          "parameters": trainer})
     nodes.append({"name": "player", "executable": "player", "required": False, "params": [str(PARAMS / "player.yaml")],
                   "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": [acker],
                                  "wait_for_nodes": [n["name"] for n in nodes], "start_delay": 2.0,
+                                 **({"task_gate_topic": "/trainer/status"} if with_map and trainer is not None else {}),
                                  "topics": [COLOR, "/camera/depth/image_raw", "/camera/color/camera_info", "/tf",
                                             "/camera/pose", "/task_events", "/frame_meta"]}})
     return {"graph": {"name": "eval", "use_sim_time": True, "nodes": nodes}}
@@ -229,6 +234,23 @@ def report_md(result: dict, bag: Path) -> str:
     return "\n".join(lines) + "\n"
 
 
+def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, map_params: Path, with_map: bool,
+              tasks: list[int], trainer: dict | None = None) -> tuple[dict, list]:
+    """One run of the graph on the bag: scores of the network and pseudo labels, and examples."""
+    t0 = time.monotonic()
+    out.mkdir(parents=True, exist_ok=True)
+    graph = eval_graph(bag.resolve(), out / "outputs", checkpoint, seg_params, map_params, with_map, trainer)
+    run_graph(graph, out, tasks, with_map)
+    net, pseudo = recorded(out / "outputs")
+    result, examples = score(bag, net, pseudo)
+    result.update(bag=str(bag), checkpoint=str(checkpoint or "shipped"), wall_s=time.monotonic() - t0,
+                  frames_predicted=len(net))
+    (out / "report.json").write_text(json.dumps(result, indent=2))
+    examples_png(examples, out / "examples.png")
+    (out / "report.md").write_text(report_md(result, bag))
+    return result, examples
+
+
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="clseg eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bag", type=Path, required=True, help="input bag (standard layout, with ground truth)")
@@ -237,28 +259,53 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--params", type=Path, default=PARAMS / "segmentation.yaml", help="segmentation parameter file")
     ap.add_argument("--map-params", type=Path, default=PARAMS / "mapper.yaml", help="mapper / pseudo-label parameters")
     ap.add_argument("--no-map", action="store_true", help="network predictions only (no mapper, no pseudo labels)")
+    ap.add_argument("--tracks", default="none",
+                    help="continual-learning tracks, comma-separated: self_supervised (the closed loop through the "
+                         "graph: trainer on pseudo labels), supervised (trainer core on ground truth); 'none' = "
+                         "one pass of the graph without training (default)")
+    ap.add_argument("--pretrain-bag", type=Path, default=None,
+                    help="bag of the pre-training task 0 (ground truth): column 0 of the accuracy matrix and the "
+                         "buffer's task-0 samples; required with --tracks")
+    ap.add_argument("--replay", choices=("replay", "none", "both"), default="replay",
+                    help="with the replay buffer (trainer parameters), without (F-0), or both in one run")
+    ap.add_argument("--joint", action="store_true",
+                    help="also train the joint reference (all tasks' ground truth at once) for Omega_F")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="self-supervised: map -> pseudo labels -> retrain rounds (thesis 5.1.2); round r starts "
+                         "from round r-1's final network")
+    ap.add_argument("--trainer-params", type=Path, default=PARAMS / "trainer.yaml", help="trainer parameter file")
     args = ap.parse_args(argv)
+    tracks = [t for t in args.tracks.split(",") if t and t != "none"]
+    bad = sorted(set(tracks) - {"self_supervised", "supervised"})
+    errors = []
+    if bad:
+        errors.append(f"unknown tracks {bad}; use self_supervised and/or supervised")
+    if tracks and args.pretrain_bag is None:
+        errors.append("--tracks needs --pretrain-bag (the pre-training task's bag, e.g. bags/sample/source)")
+    if "self_supervised" in tracks and args.no_map:
+        errors.append("the self_supervised track needs the map (drop --no-map)")
+    if args.rounds < 1:
+        errors.append("--rounds must be at least 1")
     if args.out.exists():
-        print(f"[eval] error: {args.out} exists already; choose a new output folder", file=sys.stderr)
+        errors.append(f"{args.out} exists already; choose a new output folder")
+    if errors:
+        for e in errors:
+            print(f"[eval] error: {e}", file=sys.stderr)
         return 1
     args.out.mkdir(parents=True)
-    t0 = time.monotonic()
     try:
-        tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
-        print(f"[eval] running the graph on {args.bag} (tasks {tasks}, lockstep; log in {args.out / 'graph.log'})")
-        graph = eval_graph(args.bag.resolve(), args.out / "outputs", args.checkpoint, args.params, args.map_params,
-                           not args.no_map)
-        run_graph(graph, args.out, tasks, not args.no_map)
-        net, pseudo = recorded(args.out / "outputs")
-        result, examples = score(args.bag, net, pseudo)
-    except (BagError, RuntimeError) as exc:
+        if not tracks:
+            return _single_pass(args)
+        from clseg_tools import continual_run
+        return continual_run.run(args, tracks)
+    except (BagError, RuntimeError, ValueError) as exc:
         print(f"[eval] error: {exc}", file=sys.stderr)
         return 1
-    result.update(bag=str(args.bag), checkpoint=str(args.checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(net))
-    (args.out / "report.json").write_text(json.dumps(result, indent=2))
-    examples_png(examples, args.out / "examples.png")
-    md = report_md(result, args.bag)
-    (args.out / "report.md").write_text(md)
-    print(md)
+
+
+def _single_pass(args: argparse.Namespace) -> int:
+    tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
+    print(f"[eval] running the graph on {args.bag} (tasks {tasks}, lockstep; log in {args.out / 'graph.log'})")
+    result, _ = graph_run(args.bag, args.out, args.checkpoint, args.params, args.map_params, not args.no_map, tasks)
+    print((args.out / "report.md").read_text())
     return 0

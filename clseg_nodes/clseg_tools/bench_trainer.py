@@ -1,0 +1,79 @@
+"""`./clseg bench trainer`: training throughput of the continual trainer (images/s).
+
+Decodes the labelled training frames of a bag into replay-buffer samples (JPEG + packed labels, as
+the trainer node stores them), puts a P-10 share into the buffer as an earlier task, and trains the
+rest as the current task for a fixed number of steps with the thesis's adaptive replay. Prints
+images/s for each configuration given, all measured in the same run (the first step is a warm-up
+and not counted).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import time
+from pathlib import Path
+
+import torch
+
+from clseg_core.bag_io import SPLIT_TRAIN, read_frames
+from clseg_core.checkpoint import load_checkpoint, model_shapes
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample
+from clseg_core.segmenter import resize_image, resize_labels
+
+ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+
+
+def size(text: str) -> tuple[int, int]:
+    h, w = text.lower().split("x")
+    return int(h), int(w)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="clseg bench trainer", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", type=Path, default=ROOT / "bags/sample/target", help="bag with ground truth")
+    ap.add_argument("--frames", type=int, default=80, help="training frames to use")
+    ap.add_argument("--steps", type=int, default=12, help="steps per configuration (after one warm-up step)")
+    ap.add_argument("--batch-size", type=int, default=8)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--input-size", type=size, default=(240, 320), help="HxW")
+    ap.add_argument("--crops", default="none,160x224", help="comma-separated crop sizes HxW ('none' = full)")
+    args = ap.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    samples = []
+    for bf in read_frames(args.bag):
+        if bf.split == SPLIT_TRAIN and bf.frame.labels is not None:
+            samples.append(make_sample(bf.task_id, bf.frame_index, resize_image(bf.frame.color, args.input_size),
+                                       label=resize_labels(bf.frame.labels, args.input_size), label_source="ground_truth"))
+        if len(samples) >= args.frames:
+            break
+    print(f"{len(samples)} samples from {args.bag}, {samples[0].nbytes / 1e3:.1f} kB each encoded; batch "
+          f"{args.batch_size}, {args.threads} threads, input {args.input_size[0]}x{args.input_size[1]}")
+    model = build_model(NUM_CLASSES)
+    state, _ = load_checkpoint(ROOT / "models/fast_scnn_synth_source.safetensors", ARCHITECTURE, NUM_CLASSES,
+                               expected_shapes=model_shapes(model))
+    print("| crop | steps | images | replayed | images/s | s/step |")
+    print("|---|---|---|---|---|---|")
+    for crop_text in args.crops.split(","):
+        crop = None if crop_text == "none" else size(crop_text)
+        model.load_state_dict({k: v.float() for k, v in state.items()})
+        buffer = ReplayBuffer(BufferConfig(), seed=0)
+        buffer.add_task(0, samples[: len(samples) // 2])
+        trainer = ContinualTrainer(model, buffer, TrainerConfig(batch_size=args.batch_size, input_size=args.input_size,
+                                                                crop_size=crop))
+        trainer.begin_task(1)
+        for s in samples[len(samples) // 2:]:
+            trainer.add(s)
+        trainer.train(Budget(steps=1))  # warm-up
+        t0 = time.perf_counter()
+        r = trainer.train(Budget(steps=args.steps))
+        dt = time.perf_counter() - t0
+        print(f"| {crop_text} | {r.steps} | {r.images} | {r.replayed} | {r.images / dt:.2f} | {dt / r.steps:.2f} |")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

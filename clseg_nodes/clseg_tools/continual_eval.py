@@ -1,0 +1,238 @@
+"""The continual-learning half of `./clseg eval`: accuracy matrices, the supervised track, the joint
+reference, plots. ROS-free; the self-supervised track runs the node graph (evaluate.py) and hands
+its checkpoints to `matrix_from_checkpoints`.
+
+Accuracy matrix R (thesis 2.1.4, 3.2.3): row i = the network after training task i (row 0: the
+pre-trained network, i.e. after the pre-training task 0), column j = pixel accuracy on task j's test
+frames (the last 20 % of each task). ACC / BWT / FWT / Omega_F are computed over the whole matrix,
+task 0 included (metrics.continual_metrics).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+import cv2
+import numpy as np
+import torch
+import yaml
+
+from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
+from clseg_core.checkpoint import load_checkpoint, model_shapes
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.metrics import continual_metrics
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, Sample, make_sample
+from clseg_core.training import FrameSet, evaluate_frames, load_splits
+
+
+@dataclass
+class TaskData:
+    """Ground-truth training samples (encoded as the trainer stores them) and decoded test frames."""
+
+    task_id: int
+    train: list[Sample]
+    test: FrameSet
+
+
+def load_tasks(bags: list[Path], input_size: tuple[int, int]) -> dict[int, TaskData]:
+    """Every task of the bags (a task id seen in two bags is merged)."""
+    tasks: dict[int, TaskData] = {}
+    for bag in bags:
+        splits = load_splits([bag], input_size, (SPLIT_TRAIN, SPLIT_TEST))
+        for t in sorted(set(splits[SPLIT_TRAIN].task_ids.tolist()) | set(splits[SPLIT_TEST].task_ids.tolist())):
+            tr, te = splits[SPLIT_TRAIN], splits[SPLIT_TEST]
+            sel = np.flatnonzero(tr.task_ids == t)
+            train = [make_sample(t, int(i), tr.images[i], label=tr.labels[i], label_source="ground_truth") for i in sel]
+            m = te.task_ids == t
+            test = FrameSet(te.images[m], te.labels[m], te.task_ids[m])
+            if t in tasks:
+                old = tasks[t]
+                test = FrameSet(*(np.concatenate([a, b]) for a, b in ((old.test.images, test.images),
+                                (old.test.labels, test.labels), (old.test.task_ids, test.task_ids))))
+                train = old.train + train
+            tasks[t] = TaskData(t, train, test)
+    return dict(sorted(tasks.items()))
+
+
+def trainer_settings(path: Path) -> dict[str, Any]:
+    """The ros__parameters of a trainer parameter file (params/trainer.yaml)."""
+    data = yaml.safe_load(Path(path).read_text()) or {}
+    for key in ("/**", "trainer", "/trainer"):
+        if key in data:
+            return dict(data[key].get("ros__parameters", {}))
+    raise ValueError(f"{path} has no '/**: ros__parameters:' section")
+
+
+def configs_from_settings(p: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
+    """TrainerConfig, BufferConfig and Budget from trainer node parameters (the node's defaults where absent)."""
+    crop = (int(p["crop_height"]), int(p["crop_width"])) if p.get("crop_height") and p.get("crop_width") else None
+    trainer = TrainerConfig(batch_size=int(p.get("batch_size", 8)), lr_max=float(p.get("lr_max", 0.05)),
+                            lr_start=float(p.get("lr_start", 1e-5)), pct_start=float(p.get("pct_start", 0.3)),
+                            momentum=float(p.get("momentum", 0.9)), weight_decay=float(p.get("weight_decay", 4e-5)),
+                            input_size=(int(p.get("input_height", 240)), int(p.get("input_width", 320))), crop_size=crop,
+                            min_confidence=float(p.get("min_confidence", 0.0)), seed=int(p.get("seed", 0)))
+    buffer = BufferConfig(task_dependent=bool(p.get("buffer_task_dependent", True)),
+                          size="F-0" if no_replay else str(p.get("buffer_size", "P-10")),
+                          fill=str(p.get("buffer_fill", "random")), sampling=str(p.get("buffer_sampling", "adaptive")),
+                          replay_ratio=float(p.get("replay_ratio", 0.2)), augment=bool(p.get("replay_augment", True)),
+                          label_type=str(p.get("replay_label_type", "stored")),
+                          teacher_lambda=float(p.get("teacher_lambda", 1.0)))
+    steps, seconds = int(p.get("budget_steps", 0)), float(p.get("budget_seconds", 0.0))
+    budget = Budget(steps=steps) if steps else Budget(seconds=seconds) if seconds else \
+        Budget(epochs=float(p.get("budget_epochs", 25.0)))
+    return trainer, buffer, budget
+
+
+def load_model(checkpoint: Path) -> torch.nn.Module:
+    model = build_model(NUM_CLASSES)
+    state, _ = load_checkpoint(Path(checkpoint), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
+    model.load_state_dict({k: v.float() for k, v in state.items()})
+    return model
+
+
+def accuracy_row(model: torch.nn.Module, tasks: dict[int, TaskData]) -> list[dict[str, float]]:
+    """{"acc", "miou"} of the model on each task's test frames (task order)."""
+    out = []
+    for t in tasks.values():
+        r = evaluate_frames(model, t.test) if len(t.test) else {"acc": math.nan, "miou": math.nan}
+        out.append({"acc": r["acc"], "miou": r["miou"]})
+    return out
+
+
+def matrix_result(rows: list[list[dict]], task_ids: list[int], joint: list[dict] | None = None, **extra: Any) -> dict:
+    """R (accuracy) and mIoU matrices, the CL metrics (in %) and whatever else the run reports."""
+    R = np.asarray([[c["acc"] for c in row] for row in rows]) * 100
+    M = np.asarray([[c["miou"] for c in row] for row in rows]) * 100
+    out: dict[str, Any] = {"tasks": task_ids, "R": R.tolist(), "R_miou": M.tolist()}
+    if len(R) == len(task_ids):
+        out["metrics"] = continual_metrics(R, [c["acc"] * 100 for c in joint] if joint else None)
+        out["metrics"]["Omega_F"] = out["metrics"].get("Omega_F", math.nan)
+        if joint:
+            out["joint"] = [c["acc"] * 100 for c in joint]
+    out.update(extra)
+    return out
+
+
+def run_supervised(checkpoint: Path, tasks: dict[int, TaskData], trainer_config: TrainerConfig,
+                   buffer_config: BufferConfig, budget: Budget, curve_every: int = 0,
+                   log: Callable[[str], None] = print) -> dict:
+    """The supervised track: from the pre-trained weights, train each task after task 0 on its
+    ground truth (task 0's training frames only fill the buffer), evaluating every task after each."""
+    model = load_model(checkpoint)
+    trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, trainer_config.seed), trainer_config)
+    ids = list(tasks)
+    rows = [accuracy_row(model, tasks)]
+    curves: list[dict] = []
+    images, seconds = 0, 0.0
+    trainer.begin_task(ids[0])
+    for s in tasks[ids[0]].train:
+        trainer.add(s)
+    trainer.end_task()
+    for t in ids[1:]:
+        trainer.begin_task(t)
+        for s in tasks[t].train:
+            trainer.add(s)
+
+        def on_step(rec: dict) -> None:
+            if curve_every and rec["task_step"] % curve_every == 0:
+                curves.append({"step": rec["step"], "task": t, "acc": [c["acc"] * 100 for c in accuracy_row(model, tasks)]})
+
+        r = trainer.train(budget, on_step=on_step)
+        images += r.images
+        seconds += r.seconds
+        rows.append(accuracy_row(model, tasks))
+        log(f"  task {t}: {r.steps} steps, {r.images} images ({r.replayed} replayed), {r.images_per_s:.1f} images/s; "
+            f"accuracy now {', '.join(f'{c['acc'] * 100:.1f}' for c in rows[-1])}")
+        trainer.end_task()
+    return {"rows": rows, "curves": curves, "steps": trainer.step, "images_per_s": images / seconds if seconds else math.nan,
+            "buffer": trainer.buffer.task_sizes(), "buffer_bytes": trainer.buffer.memory_bytes}
+
+
+def run_joint(checkpoint: Path, tasks: dict[int, TaskData], trainer_config: TrainerConfig, steps: int,
+              log: Callable[[str], None] = print) -> list[dict]:
+    """The Omega_F reference: from the pre-trained weights, train on every task's ground truth at
+    once, for as many steps as the continual run took; returns its accuracy row."""
+    model = load_model(checkpoint)
+    trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")), trainer_config)
+    trainer.begin_task(max(tasks) + 1)
+    for t in tasks.values():
+        for s in t.train:
+            trainer.add(s)
+    r = trainer.train(Budget(steps=max(1, steps)))
+    row = accuracy_row(model, tasks)
+    log(f"  joint: {r.steps} steps on {len(trainer.current)} samples; accuracy {', '.join(f'{c['acc'] * 100:.1f}' for c in row)}")
+    return row
+
+
+def matrix_from_checkpoints(initial: Path, per_task: dict[int, Path], tasks: dict[int, TaskData]) -> list[list[dict]]:
+    """Rows of R from the pre-trained weights and the checkpoints written after each task."""
+    rows = [accuracy_row(load_model(initial), tasks)]
+    for t in list(tasks)[1:]:
+        if t in per_task and per_task[t].exists():
+            rows.append(accuracy_row(load_model(per_task[t]), tasks))
+    return rows
+
+
+def curve_from_checkpoints(paths: list[Path], tasks: dict[int, TaskData], initial: Path | None = None) -> list[dict]:
+    """Learning-curve points (test accuracy of every task) from checkpoints, ordered by their
+    training_step (the initial weights count as step 0)."""
+    points = []
+    for p in ([initial] if initial else []) + list(paths):
+        model = build_model(NUM_CLASSES)
+        state, meta = load_checkpoint(Path(p), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
+        model.load_state_dict({k: v.float() for k, v in state.items()})
+        step = 0 if p == initial else meta.training_step
+        points.append({"step": step, "acc": [c["acc"] * 100 for c in accuracy_row(model, tasks)]})
+    return sorted(points, key=lambda c: c["step"])
+
+
+# --- plots (OpenCV: already a dependency, and enough for a heatmap and a few lines) -------------------
+def heatmap_png(R: list[list[float]], task_ids: list[int], title: str, path: Path) -> None:
+    """Accuracy matrix as a heatmap with the values written in, rows 'after task i', columns 'task j'."""
+    R = np.asarray(R, np.float64)
+    cell, left, top = 80, 110, 60
+    n_rows, n_cols = R.shape
+    img = np.full((top + cell * n_rows + 20, left + cell * n_cols + 20, 3), 255, np.uint8)
+    colors = cv2.applyColorMap(np.clip(R * 2.55, 0, 255).astype(np.uint8), cv2.COLORMAP_VIRIDIS)
+    for i in range(n_rows):
+        for j in range(n_cols):
+            y, x = top + i * cell, left + j * cell
+            img[y:y + cell - 2, x:x + cell - 2] = colors[i, j]
+            text_color = (0, 0, 0) if R[i, j] > 60 else (255, 255, 255)
+            cv2.putText(img, f"{R[i, j]:.1f}", (x + 12, y + cell // 2 + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.6, text_color, 1,
+                        cv2.LINE_AA)
+        cv2.putText(img, f"after {task_ids[i]}", (8, top + i * cell + cell // 2 + 6), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    for j in range(n_cols):
+        cv2.putText(img, f"task {task_ids[j]}", (left + j * cell + 10, top - 10), cv2.FONT_HERSHEY_SIMPLEX, 0.5,
+                    (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.putText(img, title, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.55, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)
+
+
+def curves_png(curves: list[dict], task_ids: list[int], title: str, path: Path) -> None:
+    """Test accuracy of every task over the optimizer steps (one line per task)."""
+    if not curves:
+        return
+    w, h, m = 720, 360, 50
+    img = np.full((h, w, 3), 255, np.uint8)
+    steps = [c["step"] for c in curves]
+    s0, s1 = min(steps + [0]), max(steps)
+    def xy(step: float, acc: float) -> tuple[int, int]:
+        return (int(m + (step - s0) / max(s1 - s0, 1) * (w - 2 * m)), int(h - m - acc / 100 * (h - 2 * m)))
+    cv2.rectangle(img, (m, m), (w - m, h - m), (0, 0, 0), 1)
+    for v in (0, 25, 50, 75, 100):
+        cv2.putText(img, str(v), (8, xy(s0, v)[1] + 4), cv2.FONT_HERSHEY_SIMPLEX, 0.4, (0, 0, 0), 1, cv2.LINE_AA)
+    palette = [(31, 119, 180), (255, 127, 14), (44, 160, 44), (214, 39, 40), (148, 103, 189), (140, 86, 75)]
+    for j, t in enumerate(task_ids):
+        color = palette[j % len(palette)][::-1]
+        pts = np.array([xy(c["step"], c["acc"][j]) for c in curves], np.int32)
+        cv2.polylines(img, [pts], False, color, 2, cv2.LINE_AA)
+        cv2.putText(img, f"test {t}", (w - m - 90, m + 18 + 16 * j), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
+    cv2.putText(img, f"{title} (x: optimizer step {s0}..{s1}, y: test accuracy %)", (m, 30),
+                cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
+    cv2.imwrite(str(path), img)

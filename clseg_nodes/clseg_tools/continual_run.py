@@ -1,0 +1,193 @@
+"""`./clseg eval --tracks ...`: the whole continual run on a multi-task bag, and its report.
+
+Tracks:
+  self_supervised  the closed loop through the node graph: player (lockstep, waits for the trainer
+                   after each task) -> segmentation -> pose_intake -> mapper -> pseudo_labels ->
+                   trainer (hindsight pseudo labels + replay) -> checkpoints -> segmentation.
+                   The trainer's per-task checkpoints give the accuracy matrix.
+  supervised       the trainer core on the tasks' ground truth, in this process (no map needed).
+Both start from the same pre-trained weights and use the same trainer parameters (budget, batch,
+crops, buffer); --replay both runs each with and without (F-0) the buffer; --joint trains the
+reference of Omega_F. Outputs: report.md / report.json, R_<run>.png heatmaps, curves_<run>.png.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import time
+from pathlib import Path
+
+import numpy as np
+
+from clseg_core.bag_io import read_frames
+from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
+                                        load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
+                                        trainer_settings)
+from clseg_tools.evaluate import ROOT, graph_run
+
+DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+_STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
+
+
+def _log_times(log: Path) -> dict:
+    """Training figures from the graph log: images/s per task, checkpoint latencies."""
+    lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+    out: dict = {"images_per_s": {}, "latency_last_label_s": {}, "latency_first_label_s": {}, "swap_after_publish_s": {}}
+    published: dict[int, float] = {}
+    for ln in lines:
+        m = _STAMP.search(ln)
+        if "[trainer" in ln and (t := re.search(r"task (\d+) trained: .*?([\d.]+) images/s; checkpoint version (\d+) "
+                                                r"published .*? ([\d.]+) s after the task's last label \(([\d.]+) s", ln)):
+            task = int(t.group(1))
+            out["images_per_s"][task] = float(t.group(2))
+            out["latency_last_label_s"][task] = float(t.group(4))
+            out["latency_first_label_s"][task] = float(t.group(5))
+        if "[trainer" in ln and m and (v := re.search(r"published checkpoint version (\d+)", ln)):
+            published[int(v.group(1))] = float(m.group(1))
+        if "[segmentation" in ln and m and (v := re.search(r"swapped in checkpoint version (\d+)", ln)):
+            ver = int(v.group(1))
+            if ver in published:
+                out["swap_after_publish_s"][ver] = float(m.group(1)) - published[ver]
+    return out
+
+
+def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int], no_replay: bool, log) -> list[dict]:
+    """One closed-loop run per round; returns one result per round."""
+    results = []
+    ckpt = Path(args.checkpoint or DEFAULT_CHECKPOINT).resolve()
+    for r in range(1, args.rounds + 1):
+        name = f"self_supervised_{'no_replay' if no_replay else 'replay'}" + (f"_round{r}" if args.rounds > 1 else "")
+        d = args.out / name
+        trainer = {"params_file": str(args.trainer_params), "output_dir": str((d / "trainer").resolve()), "resume": False,
+                   "pretrain_bag": str(args.pretrain_bag.resolve()), "checkpoint": str(ckpt),
+                   **({"buffer_size": "F-0"} if no_replay else {})}
+        log(f"[eval] {name}: closed loop on {args.bag} from {ckpt.name} (log {d / 'graph.log'})")
+        t0 = time.monotonic()
+        graph, _ = graph_run(args.bag, d, ckpt, args.params, args.map_params, True, bag_tasks, trainer)
+        per_task = {t: d / "trainer" / f"task_{t:02d}.safetensors" for t in bag_tasks}
+        missing = [t for t, p in per_task.items() if not p.exists()]
+        if missing:
+            raise RuntimeError(f"{name}: the trainer wrote no checkpoint for tasks {missing}; see {d / 'graph.log'}")
+        rows = matrix_from_checkpoints(ckpt, per_task, tasks)
+        curves = curve_from_checkpoints([p for p in (d / "trainer" / "steps").glob("step_*.safetensors")
+                                         if ".optim." not in p.name] + list(per_task.values()), tasks, initial=ckpt)
+        results.append(matrix_result(rows, list(tasks), name=name, track="self_supervised", no_replay=no_replay,
+                                     round=r, graph=graph, curves=curves, wall_s=time.monotonic() - t0,
+                                     training=_log_times(d / "graph.log")))
+        log(f"[eval] {name}: done in {time.monotonic() - t0:.0f} s")
+        ckpt = per_task[bag_tasks[-1]]
+    return results
+
+
+def run(args: argparse.Namespace, tracks: list[str]) -> int:
+    log = print
+    t_start = time.monotonic()
+    settings = trainer_settings(args.trainer_params)
+    trainer_config, _, budget = configs_from_settings(settings)
+    bag_tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
+    pre_tasks = sorted({bf.task_id for bf in read_frames(args.pretrain_bag)})
+    if 0 not in pre_tasks or 0 in bag_tasks:
+        raise ValueError(f"the pre-training bag must hold task 0 (it has {pre_tasks}) and the evaluated bag only later "
+                         f"tasks (it has {bag_tasks})")
+    log(f"[eval] loading the tasks' frames at {trainer_config.input_size[0]}x{trainer_config.input_size[1]}: task 0 from "
+        f"{args.pretrain_bag}, tasks {bag_tasks} from {args.bag}")
+    tasks = load_tasks([args.pretrain_bag, args.bag], trainer_config.input_size)
+    modes = {"replay": [False], "none": [True], "both": [True, False]}[args.replay]
+    checkpoint = Path(args.checkpoint or DEFAULT_CHECKPOINT)
+    curve_every = int(settings.get("checkpoint_interval", 0))
+    results: list[dict] = []
+    joint = None
+    if "supervised" in tracks:
+        for no_replay in modes:
+            _, buffer_config, _ = configs_from_settings(settings, no_replay)
+            name = f"supervised_{'no_replay' if no_replay else 'replay'}"
+            log(f"[eval] {name}: ground truth, budget {budget} per task, buffer {buffer_config.size}")
+            t0 = time.monotonic()
+            res = run_supervised(checkpoint, tasks, trainer_config, buffer_config, budget, curve_every, log=log)
+            results.append(matrix_result(res.pop("rows"), list(tasks), name=name, track="supervised",
+                                         no_replay=no_replay, wall_s=time.monotonic() - t0, **res))
+        if args.joint:
+            steps = max(r["steps"] for r in results)
+            log(f"[eval] joint reference: all tasks' ground truth at once, {steps} steps")
+            joint = run_joint(checkpoint, tasks, trainer_config, steps, log=log)
+    if "self_supervised" in tracks:
+        for no_replay in modes:
+            results += _self_supervised(args, tasks, bag_tasks, no_replay, log)
+    if joint is not None:
+        for res in results:
+            res.update(matrix_result([[{"acc": a / 100, "miou": m / 100} for a, m in zip(ra, rm)]
+                                      for ra, rm in zip(res["R"], res["R_miou"])], list(tasks), joint=joint))
+    for res in results:
+        heatmap_png(res["R"], list(tasks), f"{res['name']}: accuracy %", args.out / f"R_{res['name']}.png")
+        curves_png(res.get("curves", []), list(tasks), res["name"], args.out / f"curves_{res['name']}.png")
+    report = {"bag": str(args.bag), "pretrain_bag": str(args.pretrain_bag), "checkpoint": str(checkpoint),
+              "budget": str(budget), "trainer_params": settings, "tasks": list(tasks), "runs": results,
+              "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start}
+    (args.out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    md = report_md(report)
+    (args.out / "report.md").write_text(md)
+    print(md)
+    return 0
+
+
+def _f(v: float) -> str:
+    return "-" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.1f}"
+
+
+def report_md(rep: dict) -> str:
+    tasks = rep["tasks"]
+    L = [f"# clseg continual evaluation of {Path(rep['bag']).name}", "",
+         f"Pre-training task 0: {rep['pretrain_bag']}; start weights {Path(rep['checkpoint']).name}; budget "
+         f"{rep['budget']} per task; {rep['wall_s'] / 60:.1f} min in all.", "",
+         "Accuracy matrices R (pixel accuracy %, row = after training task i, row 0 = pre-trained; column = test "
+         "frames of task j); metrics over the whole matrix, task 0 included (thesis eqs. 2.1-2.3, 3.1).", "",
+         "## Continual-learning metrics", "", "| run | ACC | FWT | BWT | Omega_F |", "|---|---|---|---|---|"]
+    for r in rep["runs"]:
+        m = r.get("metrics", {})
+        omega = m.get("Omega_F")
+        L.append(f"| {r['name']} | {_f(m.get('ACC'))} | {_f(m.get('FWT'))} | {_f(m.get('BWT'))} | "
+                 f"{'-' if omega is None or math.isnan(omega) else f'{omega:.3f}'} |")
+    if rep.get("joint"):
+        L += ["", "Joint reference (all tasks' ground truth at once, same steps): " +
+              ", ".join(f"task {t} {a:.1f}" for t, a in zip(tasks, rep["joint"]))]
+    ss = [r for r in rep["runs"] if r["track"] == "self_supervised"]
+    if ss:
+        L += ["", "## Self-supervised: pre-trained vs pseudo label vs adapted network", "",
+              "Per target task: the pre-trained network and the adapted one (after training on that task: R[t][t]; "
+              "at the end: R[N][t]) on the task's test frames; the hindsight pseudo labels (dense: unlabeled pixels "
+              "count as wrong) on the frames they were made for.", "",
+              "| run | task | pre-trained Acc / mIoU | pseudo label Acc / mIoU | adapted Acc / mIoU | final Acc | gain |",
+              "|---|---|---|---|---|---|---|"]
+        base = ss[0]["R"][0], ss[0]["R_miou"][0]
+        for r in ss:
+            for i, t in enumerate(tasks[1:], start=1):
+                p = r["graph"]["tasks"].get(str(t), {}).get("pseudo_hindsight", {})
+                pa, pm = p.get("dense_acc", math.nan) * 100, p.get("dense_miou", math.nan) * 100
+                R, M = r["R"], r["R_miou"]
+                L.append(f"| {r['name']} | {t} | {_f(base[0][i])} / {_f(base[1][i])} | {_f(pa)} / {_f(pm)} | "
+                         f"{_f(R[i][i])} / {_f(M[i][i])} | {_f(R[-1][i])} | {R[i][i] - base[0][i]:+.1f} |")
+            L.append(f"| {r['name']} | 0 (pre-training) | {_f(base[0][0])} / {_f(base[1][0])} | - | - | "
+                     f"{_f(r['R'][-1][0])} | {r['R'][-1][0] - base[0][0]:+.1f} (forgetting) |")
+        L += ["", "## Trainer figures", "", "| run | task | images/s | checkpoint after last label [s] | after first "
+              "label [s] |", "|---|---|---|---|---|"]
+        notes = []
+        for r in ss:
+            tr = r["training"]
+            for t in tasks[1:]:
+                L.append(f"| {r['name']} | {t} | {_f(tr['images_per_s'].get(t))} | "
+                         f"{_f(tr['latency_last_label_s'].get(t))} | {_f(tr['latency_first_label_s'].get(t))} |")
+            swaps = list(tr["swap_after_publish_s"].values())
+            if swaps:
+                notes.append(f"Checkpoint published -> swapped in by the segmentation node ({r['name']}): median "
+                             f"{np.median(swaps) * 1e3:.0f} ms, max {max(swaps) * 1e3:.0f} ms over {len(swaps)} checkpoints.")
+        L += [""] + notes
+    L += ["", "## Accuracy matrices", ""]
+    for r in rep["runs"]:
+        L += [f"### {r['name']}", "", "| after \\ test | " + " | ".join(f"task {t}" for t in tasks) + " |",
+              "|---|" + "---|" * len(tasks)]
+        for i, row in enumerate(r["R"]):
+            L.append(f"| {'pre-trained' if i == 0 else f'task {tasks[i]}'} | " + " | ".join(_f(v) for v in row) + " |")
+        L += ["", f"R_{r['name']}.png, curves_{r['name']}.png", ""]
+    return "\n".join(L) + "\n"

@@ -1,0 +1,35 @@
+# Parameters of the replay trainer (clseg_nodes/trainer) as `./clseg eval` and `./clseg demo` run it
+# on 2 CPU cores; see README "trainer". The node's own defaults are the thesis's (25 epochs per task
+# at the full training size), which take about an hour per task on such a machine.
+/**:
+  ros__parameters:
+    label_source: pseudo_label
+    pseudo_label_mode: hindsight
+    min_confidence: 0.0
+    budget_epochs: 0.0
+    budget_steps: 150          # optimizer steps per task (batch 8: 1200 images)
+    budget_seconds: 0.0
+    batch_size: 8
+    lr_max: 0.05
+    lr_start: 1.0e-5
+    pct_start: 0.3
+    momentum: 0.9
+    weight_decay: 4.0e-5
+    input_height: 240
+    input_width: 320
+    crop_height: 160           # random 160x224 crops: twice the images/s of full 240x320 frames
+    crop_width: 224
+    buffer_task_dependent: true
+    buffer_size: P-10
+    buffer_fill: random
+    buffer_sampling: adaptive
+    replay_ratio: 0.2
+    replay_augment: true
+    replay_label_type: stored
+    teacher_lambda: 1.0
+    checkpoint_interval: 50
+    settle_time: 2.0
+    min_samples: 4
+    threads: 2
+    seed: 0
+    status_period: 2.0

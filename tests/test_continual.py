@@ -1,0 +1,148 @@
+"""Continual trainer core: learning, replay mixing, teachers, checkpoints with optimizer state, budgets."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, one_cycle_lr
+from clseg_core.fast_scnn import build_model
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample
+from clseg_core.synth import generate_scene
+from clseg_core.training import FrameSet, evaluate_frames
+from clseg_tools.continual_eval import load_model
+from ros_helpers import ROOT
+
+SHIPPED = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+SIZE = (120, 160)
+
+
+@pytest.fixture(scope="module")
+def room():
+    """A room the shipped network has never seen (source_b style, new seed), 120x160."""
+    frames = list(generate_scene("source_b", 41, 24, SIZE[1], SIZE[0]))
+    samples = [make_sample(1, i, f.color, label=f.labels, label_source="ground_truth") for i, f in enumerate(frames)]
+    test = FrameSet(np.stack([f.color for f in frames]), np.stack([f.labels for f in frames]).astype(np.uint8),
+                    np.ones(len(frames), np.int64))
+    return samples, test
+
+
+def _tiny_samples(task: int, n: int) -> list:
+    rng = np.random.default_rng(task)
+    return [make_sample(task, i, rng.integers(0, 255, (24, 32, 3), dtype=np.uint8),
+                        label=np.full((24, 32), 1 + task, np.uint8), label_source="ground_truth") for i in range(n)]
+
+
+def test_training_on_a_new_room_raises_its_accuracy(room, one_torch_thread):
+    samples, test = room
+    model = load_model(SHIPPED)
+    before = evaluate_frames(model, test)["acc"]
+    trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")),
+                               TrainerConfig(batch_size=4, input_size=SIZE, lr_max=0.02))
+    trainer.begin_task(1)
+    for s in samples:
+        trainer.add(s)
+    result = trainer.train(Budget(steps=20))
+    after = evaluate_frames(model, test)["acc"]
+    assert result.steps == 20 and result.images == 80 and result.replayed == 0
+    assert after > before + 0.05, (before, after)
+
+
+def test_replayed_share_follows_the_sampling_strategy():
+    for sampling, expected in (("adaptive", 2 / 3), ("fixed_total", 0.3)):
+        buffer = ReplayBuffer(BufferConfig(size="F-4", sampling=sampling, replay_ratio=0.3), seed=3)
+        buffer.add_task(0, _tiny_samples(0, 10))
+        buffer.add_task(1, _tiny_samples(1, 10))
+        trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer, TrainerConfig(batch_size=8, input_size=(24, 32)))
+        trainer.begin_task(2)
+        for s in _tiny_samples(2, 10):
+            trainer.add(s)
+        replayed = slots = 0
+        for _ in range(300):
+            _, y, flags, n = trainer._batch()
+            replayed += n
+            slots += len(flags)
+            # labels follow their source: replayed slots carry class 1 or 2, current ones class 3
+            cur = y[~flags]
+            assert bool((cur[cur > 0] == 3).all())
+        assert abs(replayed / slots - expected) < 0.03, (sampling, replayed / slots)
+    # the current task is cycled epoch-wise: every current sample is used equally often
+    trainer = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-0")),
+                               TrainerConfig(batch_size=5, input_size=(24, 32)))
+    trainer.begin_task(0)
+    for s in _tiny_samples(0, 10):
+        trainer.add(s)
+    used = [trainer._next_current().frame_index for _ in range(40)]
+    assert np.bincount(used).tolist() == [4] * 10
+
+
+@pytest.mark.parametrize("label_type", ["hard_teacher", "soft_teacher"])
+def test_teacher_labels_come_from_the_frozen_network(label_type, one_torch_thread):
+    buffer = ReplayBuffer(BufferConfig(size="F-4", label_type=label_type, teacher_lambda=10.0), seed=0)
+    buffer.add_task(0, _tiny_samples(0, 6))
+    torch.manual_seed(0)
+    trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer, TrainerConfig(batch_size=4, input_size=(24, 32)))
+    trainer.begin_task(1)
+    assert trainer.teacher is not None
+    teacher_before = {k: v.clone() for k, v in trainer.teacher.state_dict().items()}
+    for s in _tiny_samples(1, 6):
+        trainer.add(s)
+    result = trainer.train(Budget(steps=3))
+    assert np.isfinite(result.loss) and result.replayed > 0
+    for k, v in trainer.teacher.state_dict().items():
+        assert torch.equal(v, teacher_before[k]), k  # frozen
+    assert any(not torch.equal(v, trainer.model.state_dict()[k]) for k, v in teacher_before.items()
+               if v.is_floating_point())  # the student moved
+    # hard teacher: a replayed slot's target is the teacher's argmax, not the stored label
+    x, y, flags, _ = trainer._batch()
+    while not flags.any():
+        x, y, flags, _ = trainer._batch()
+    with torch.no_grad():
+        from clseg_core.segmenter import normalize
+        logits = trainer.model(normalize(x))
+        loss = trainer._loss(logits, normalize(x), y, flags)
+    assert torch.isfinite(loss)
+
+
+def test_checkpoint_keeps_weights_step_version_and_momentum(tmp_path, one_torch_thread):
+    buffer = ReplayBuffer(BufferConfig(size="F-2"))
+    trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer, TrainerConfig(batch_size=2, input_size=(24, 32)))
+    trainer.begin_task(1)
+    for s in _tiny_samples(1, 4):
+        trainer.add(s)
+    trainer.train(Budget(steps=2))
+    path = trainer.save(tmp_path / "latest.safetensors", {"train_loss": 1.0})
+    trainer.end_task()
+    other = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-2")),
+                             TrainerConfig(batch_size=2, input_size=(24, 32)))
+    other.load(path)
+    assert (other.step, other.version) == (2, 1)
+    for k, v in trainer.model.state_dict().items():
+        assert torch.equal(v, other.model.state_dict()[k]), k
+    mom_a = [trainer.optimizer.state[p]["momentum_buffer"] for p in trainer.model.parameters()]
+    mom_b = [other.optimizer.state[p]["momentum_buffer"] for p in other.model.parameters()]
+    assert len(mom_a) == len(mom_b) > 0 and all(torch.equal(a, b) for a, b in zip(mom_a, mom_b))
+
+
+def test_budgets_and_schedule():
+    with pytest.raises(ValueError, match="exactly one"):
+        Budget()
+    with pytest.raises(ValueError, match="exactly one"):
+        Budget(steps=3, seconds=1.0)
+    assert one_cycle_lr(0.0, 1e-5, 0.05, 0.3) == pytest.approx(1e-5)
+    assert one_cycle_lr(0.3, 1e-5, 0.05, 0.3) == pytest.approx(0.05)
+    assert one_cycle_lr(1.0, 1e-5, 0.05, 0.3) == pytest.approx(1e-9)
+    lrs = [one_cycle_lr(p / 100, 1e-5, 0.05, 0.3) for p in range(101)]
+    assert int(np.argmax(lrs)) == 30
+    # epochs: with adaptive replay of one stored task, half of each batch is current-task data
+    buffer = ReplayBuffer(BufferConfig(size="F-2"))
+    buffer.add_task(0, _tiny_samples(0, 4))
+    trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer, TrainerConfig(batch_size=8, input_size=(24, 32)))
+    trainer.begin_task(1)
+    for s in _tiny_samples(1, 40):
+        trainer.add(s)
+    assert trainer.planned_steps(Budget(epochs=2)) == 20
+    assert trainer.planned_steps(Budget(seconds=5)) is None
+    with pytest.raises(ValueError, match="crop_size"):
+        TrainerConfig(input_size=(24, 32), crop_size=(48, 32))

@@ -1,0 +1,100 @@
+"""The trainer node over DDS: frames + a task end in, a checkpoint out that the segmentation node
+swaps in; status, persistence and restart; test-split frames are never trained on."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from clseg_core.checkpoint import load_checkpoint_bytes
+from clseg_core.fast_scnn import ARCHITECTURE
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import ReplayBuffer
+from clseg_core.synth import generate_scene
+from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerStatus
+from clseg_nodes.conversions import array_to_image, to_stamp
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from ros_helpers import ROOT, SpinningNode, launched, wait_for
+
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+SIZE = (60, 80)
+
+
+def _graph(tmp_path, out, extra=None):
+    trainer = {"output_dir": str(out), "label_source": "ground_truth", "budget_steps": 3, "budget_epochs": 0.0,
+               "batch_size": 2, "input_height": SIZE[0], "input_width": SIZE[1], "threads": 1, "settle_time": 0.5,
+               "status_period": 0.3, "min_samples": 2, **(extra or {})}
+    nodes = [{"name": "segmentation", "executable": "segmentation",
+              "parameters": {"input_height": SIZE[0], "input_width": SIZE[1]}},
+             {"name": "trainer", "executable": "trainer", "parameters": trainer}]
+    path = tmp_path / "trainer_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": "trainer_test", "nodes": nodes}}))
+    return path
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return list(generate_scene("source_b", 7, 8, SIZE[1], SIZE[0]))
+
+
+def _frame_msg(f, index: int, task: int) -> RGBDFrame:
+    msg = RGBDFrame(frame_index=index, task_id=task)
+    msg.header.stamp = to_stamp(f.stamp_ns)
+    msg.header.frame_id = "map"
+    msg.color = array_to_image(f.color, "rgb8", msg.header)
+    msg.ground_truth = array_to_image(f.labels.astype(np.uint8), "mono8", msg.header)
+    return msg
+
+
+def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, frames):
+    out = tmp_path / "trainer"
+    node = SpinningNode("trainer_test")
+    n = node.node
+    got: list[Checkpoint] = []
+    status: list[TrainerStatus] = []
+    n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
+    n.create_subscription(TrainerStatus, "/trainer/status", status.append, LATCHED)
+    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_meta = n.create_publisher(FrameMeta, "/frame_meta", QoSProfile(depth=50))
+    pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
+    try:
+        with launched(_graph(tmp_path, out)) as g:
+            g.wait_for_line("replay trainer:", 90)
+            g.wait_for_line("Fast-SCNN", 90)
+            wait_for(lambda: pub_frames.get_subscription_count() > 0 and pub_meta.get_subscription_count() > 0, 30,
+                     "the trainer's subscriptions")
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+            # the last two frames are test frames: announced as such, they must not be trained on
+            for i, f in enumerate(frames):
+                meta = FrameMeta(frame_index=i, task_id=1, split=FrameMeta.SPLIT_TEST if i >= 6 else FrameMeta.SPLIT_TRAIN)
+                meta.header.stamp = to_stamp(f.stamp_ns)
+                pub_meta.publish(meta)
+            wait_for(lambda: True, 0.5, "")
+            for i, f in enumerate(frames):
+                pub_frames.publish(_frame_msg(f, i, 1))
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            g.wait_for_line("task 1 trained", 120)
+            g.wait_for_line("swapped in checkpoint version 1 (task 1", 60)
+            wait_for(lambda: got and status and status[-1].last_task_done == 1, 30, "checkpoint and status")
+            msg = got[-1]
+            state, meta = load_checkpoint_bytes(bytes(msg.weights), ARCHITECTURE, NUM_CLASSES, sha256=msg.sha256)
+            assert (msg.version, msg.task_id, msg.training_step, meta.training_step) == (1, 1, 3, 3)
+            assert "6 samples" in g.output or "training on 6 samples" in g.output, g.output
+            assert status[-1].buffer_size >= 1 and status[-1].buffer_bytes > 0
+        assert (out / "task_01.safetensors").exists() and (out / "latest.safetensors").exists()
+        assert ReplayBuffer.load(out / "buffer").task_sizes() == {1: 1}  # P-10 of 6 samples
+        # a restart continues: same version, the done task is not trained again, latest is republished
+        got.clear()
+        with launched(_graph(tmp_path, out)) as g:
+            g.wait_for_line("resumed from", 90)
+            g.wait_for_line("swapped in checkpoint version 1", 90)
+            assert "tasks done [1]" in g.output
+    finally:
+        node.close()
+
+
+def test_bad_parameters_are_refused(tmp_path):
+    with launched(_graph(tmp_path, tmp_path / "t", {"label_source": "labels"})) as g:
+        g.wait_for_line("label_source must be", 60)
+    with launched(_graph(tmp_path, tmp_path / "t2", {"buffer_size": "10 percent"})) as g:
+        g.wait_for_line("must be 'P-<percent>'", 60)
