@@ -2,6 +2,8 @@
 swaps in; status, persistence and restart; test-split frames are never trained on."""
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 import yaml
@@ -69,7 +71,7 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
                 meta = FrameMeta(frame_index=i, task_id=1, split=FrameMeta.SPLIT_TEST if i >= 6 else FrameMeta.SPLIT_TRAIN)
                 meta.header.stamp = to_stamp(f.stamp_ns)
                 pub_meta.publish(meta)
-            wait_for(lambda: True, 0.5, "")
+            time.sleep(0.5)
             for i, f in enumerate(frames):
                 pub_frames.publish(_frame_msg(f, i, 1))
             pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
@@ -79,7 +81,7 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
             msg = got[-1]
             state, meta = load_checkpoint_bytes(bytes(msg.weights), ARCHITECTURE, NUM_CLASSES, sha256=msg.sha256)
             assert (msg.version, msg.task_id, msg.training_step, meta.training_step) == (1, 1, 3, 3)
-            assert "6 samples" in g.output or "training on 6 samples" in g.output, g.output
+            assert "training on 6 samples" in g.output and "2 test-split frames left out" in g.output, g.output
             assert status[-1].buffer_size >= 1 and status[-1].buffer_bytes > 0
         assert (out / "task_01.safetensors").exists() and (out / "latest.safetensors").exists()
         assert ReplayBuffer.load(out / "buffer").task_sizes() == {1: 1}  # P-10 of 6 samples

@@ -84,7 +84,7 @@ MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldes
 
 @dataclass
 class TaskState:
-    samples: dict[int, object] = field(default_factory=dict)  # frame_index -> Sample
+    samples: dict[int, tuple[int, object]] = field(default_factory=dict)  # frame_index -> (stamp, Sample)
     ended_at: float | None = None      # monotonic time of the end event
     last_label_at: float = 0.0
     first_label_wall: float | None = None
@@ -223,9 +223,6 @@ class TrainerNode(Node):
                 return
             with self.state_lock:
                 state = self._task(task)
-                if self._is_test(stamp):
-                    self.skipped_test += 1
-                    return
             color = resize_image(np.ascontiguousarray(image_to_array(msg.color)[..., :3]), self.input_size)
             if self.label_source == "ground_truth":
                 if not msg.ground_truth.height:
@@ -235,7 +232,7 @@ class TrainerNode(Node):
                 gt = resize_labels(image_to_array(msg.ground_truth), self.input_size)
                 sample = make_sample(task, msg.frame_index, color, label=gt, label_source="ground_truth")
                 with self.state_lock:
-                    self._store(state, sample)
+                    self._store(state, stamp, sample)
                 stored = True
             else:
                 with self.state_lock:
@@ -259,7 +256,7 @@ class TrainerNode(Node):
         stamp = stamp_ns(msg.header.stamp)
         with self.state_lock:
             entry = self.images.get(stamp)
-            if int(msg.task_id) in self.trainer.tasks_done or self._is_test(stamp):
+            if int(msg.task_id) in self.trainer.tasks_done:
                 return
         if entry is None:
             self.get_logger().warning(f"pseudo label of frame {msg.frame_index}: its colour image never arrived on "
@@ -277,10 +274,10 @@ class TrainerNode(Node):
             self.get_logger().warning(f"pseudo label of frame {msg.frame_index} not used: {exc}")
             return
         with self.state_lock:
-            self._store(self._task(task), sample)
+            self._store(self._task(task), stamp, sample)
 
-    def _store(self, state: TaskState, sample) -> None:
-        state.samples[sample.frame_index] = sample
+    def _store(self, state: TaskState, stamp: int, sample) -> None:
+        state.samples[sample.frame_index] = (stamp, sample)
         state.last_label_at = time.monotonic()
         now = time.time()
         state.last_label_wall = now
@@ -346,8 +343,13 @@ class TrainerNode(Node):
     def _train_task(self, task: int) -> None:
         with self.state_lock:
             state = self.tasks[task]
-            samples = sorted(state.samples.values(), key=lambda s: s.frame_index)
+            # the split is looked up only now: frame_meta may arrive after the frame itself
+            entries = sorted(state.samples.values(), key=lambda e: e[1].frame_index)
+            samples = [smp for stamp, smp in entries if not self._is_test(stamp)]
+            self.skipped_test += len(entries) - len(samples)
             state.samples = {}
+        if len(entries) != len(samples):
+            self.get_logger().info(f"task {task}: {len(entries) - len(samples)} test-split frames left out of training")
         if len(samples) < self.min_samples:
             self.get_logger().warning(f"task {task}: only {len(samples)} samples (min_samples {self.min_samples}); "
                                       "not trained")
