@@ -36,10 +36,17 @@ class TaskData:
     task_id: int
     train: list[Sample]
     test: FrameSet
+    trajectory: FrameSet | None = None  # every labelled frame of the task (train + test), decoded
 
 
-def load_tasks(bags: list[Path], input_size: tuple[int, int]) -> dict[int, TaskData]:
-    """Every task of the bags (a task id seen in two bags is merged)."""
+def _concat(a: FrameSet, b: FrameSet) -> FrameSet:
+    return FrameSet(np.concatenate([a.images, b.images]), np.concatenate([a.labels, b.labels]),
+                    np.concatenate([a.task_ids, b.task_ids]))
+
+
+def load_tasks(bags: list[Path], input_size: tuple[int, int], keep_trajectory: bool = False) -> dict[int, TaskData]:
+    """Every task of the bags (a task id seen in two bags is merged); keep_trajectory also keeps
+    all decoded frames of each task (the frames pseudo labels are made for)."""
     tasks: dict[int, TaskData] = {}
     for bag in bags:
         splits = load_splits([bag], input_size, (SPLIT_TRAIN, SPLIT_TEST))
@@ -49,12 +56,13 @@ def load_tasks(bags: list[Path], input_size: tuple[int, int]) -> dict[int, TaskD
             train = [make_sample(t, int(i), tr.images[i], label=tr.labels[i], label_source="ground_truth") for i in sel]
             m = te.task_ids == t
             test = FrameSet(te.images[m], te.labels[m], te.task_ids[m])
+            trajectory = _concat(FrameSet(tr.images[sel], tr.labels[sel], tr.task_ids[sel]), test) if keep_trajectory else None
             if t in tasks:
                 old = tasks[t]
-                test = FrameSet(*(np.concatenate([a, b]) for a, b in ((old.test.images, test.images),
-                                (old.test.labels, test.labels), (old.test.task_ids, test.task_ids))))
+                test = _concat(old.test, test)
+                trajectory = _concat(old.trajectory, trajectory) if keep_trajectory else None
                 train = old.train + train
-            tasks[t] = TaskData(t, train, test)
+            tasks[t] = TaskData(t, train, test, trajectory)
     return dict(sorted(tasks.items()))
 
 
@@ -92,6 +100,12 @@ def load_model(checkpoint: Path) -> torch.nn.Module:
     state, _ = load_checkpoint(Path(checkpoint), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
     model.load_state_dict({k: v.float() for k, v in state.items()})
     return model
+
+
+def trajectory_accuracy(checkpoint: Path, task: TaskData) -> dict[str, float]:
+    """{"acc", "miou"} of a checkpoint on every labelled frame of a task (thesis table 5.3's setting)."""
+    r = evaluate_frames(load_model(checkpoint), task.trajectory)
+    return {"acc": r["acc"], "miou": r["miou"]}
 
 
 def accuracy_row(model: torch.nn.Module, tasks: dict[int, TaskData]) -> list[dict[str, float]]:

@@ -24,7 +24,7 @@ import numpy as np
 from clseg_core.bag_io import read_frames
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
-                                        trainer_settings)
+                                        trainer_settings, trajectory_accuracy)
 from clseg_tools.evaluate import ROOT, graph_run
 
 DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
@@ -71,10 +71,13 @@ def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int]
         if missing:
             raise RuntimeError(f"{name}: the trainer wrote no checkpoint for tasks {missing}; see {d / 'graph.log'}")
         rows = matrix_from_checkpoints(ckpt, per_task, tasks)
+        trajectory = {t: {"pretrained": trajectory_accuracy(ckpt, tasks[t]),
+                          "adapted": trajectory_accuracy(per_task[t], tasks[t]),
+                          "final": trajectory_accuracy(per_task[bag_tasks[-1]], tasks[t])} for t in bag_tasks}
         curves = curve_from_checkpoints([p for p in (d / "trainer" / "steps").glob("step_*.safetensors")
                                          if ".optim." not in p.name] + list(per_task.values()), tasks, initial=ckpt)
         results.append(matrix_result(rows, list(tasks), name=name, track="self_supervised", no_replay=no_replay,
-                                     round=r, graph=graph, curves=curves, wall_s=time.monotonic() - t0,
+                                     round=r, graph=graph, curves=curves, trajectory=trajectory, wall_s=time.monotonic() - t0,
                                      training=_log_times(d / "graph.log")))
         log(f"[eval] {name}: done in {time.monotonic() - t0:.0f} s")
         ckpt = per_task[bag_tasks[-1]]
@@ -93,7 +96,8 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
                          f"tasks (it has {bag_tasks})")
     log(f"[eval] loading the tasks' frames at {trainer_config.input_size[0]}x{trainer_config.input_size[1]}: task 0 from "
         f"{args.pretrain_bag}, tasks {bag_tasks} from {args.bag}")
-    tasks = load_tasks([args.pretrain_bag, args.bag], trainer_config.input_size)
+    tasks = load_tasks([args.pretrain_bag, args.bag], trainer_config.input_size,
+                       keep_trajectory="self_supervised" in tracks)
     modes = {"replay": [False], "none": [True], "both": [True, False]}[args.replay]
     checkpoint = Path(args.checkpoint or DEFAULT_CHECKPOINT)
     curve_every = int(settings.get("checkpoint_interval", 0))
@@ -155,21 +159,34 @@ def report_md(rep: dict) -> str:
     ss = [r for r in rep["runs"] if r["track"] == "self_supervised"]
     if ss:
         L += ["", "## Self-supervised: pre-trained vs pseudo label vs adapted network", "",
-              "Per target task: the pre-trained network and the adapted one (after training on that task: R[t][t]; "
-              "at the end: R[N][t]) on the task's test frames; the hindsight pseudo labels (dense: unlabeled pixels "
-              "count as wrong) on the frames they were made for.", "",
-              "| run | task | pre-trained Acc / mIoU | pseudo label Acc / mIoU | adapted Acc / mIoU | final Acc | gain |",
-              "|---|---|---|---|---|---|---|"]
+              "Per target task, on its whole trajectory (every labelled frame, the frames the pseudo labels are made "
+              "for; thesis table 5.3's setting) and on its test frames (the last 20 %, never trained on; R): the "
+              "network that segmented the task in the loop (pre-trained for the first task, adapted to the earlier "
+              "tasks after that), the shipped pre-trained network, the hindsight pseudo labels (dense: unlabeled "
+              "pixels count as wrong), the network adapted on the task (after its training) and at the end.", "",
+              "| run | task | frames | in the loop | pre-trained | pseudo label | adapted | final | gain over pre-trained |",
+              "|---|---|---|---|---|---|---|---|---|"]
         base = ss[0]["R"][0], ss[0]["R_miou"][0]
+        shipped = ss[0]["trajectory"]
         for r in ss:
             for i, t in enumerate(tasks[1:], start=1):
-                p = r["graph"]["tasks"].get(str(t), {}).get("pseudo_hindsight", {})
-                pa, pm = p.get("dense_acc", math.nan) * 100, p.get("dense_miou", math.nan) * 100
+                g = r["graph"]["tasks"].get(str(t), {})
+                p = g.get("pseudo_hindsight", {})
+                net = g.get("network", {})
+                tr = r["trajectory"].get(t) or r["trajectory"].get(str(t))
+                pre = shipped.get(t) or shipped.get(str(t))
+
+                def am(d: dict) -> str:
+                    return f"{_f(d.get('acc', math.nan) * 100)} / {_f(d.get('miou', math.nan) * 100)}"
+                L.append(f"| {r['name']} | {t} | trajectory | {am(net)} | {am(pre['pretrained'])} | "
+                         f"{_f(p.get('dense_acc', math.nan) * 100)} / {_f(p.get('dense_miou', math.nan) * 100)} | "
+                         f"{am(tr['adapted'])} | {am(tr['final'])} | "
+                         f"{(tr['adapted']['acc'] - pre['pretrained']['acc']) * 100:+.1f} |")
                 R, M = r["R"], r["R_miou"]
-                L.append(f"| {r['name']} | {t} | {_f(base[0][i])} / {_f(base[1][i])} | {_f(pa)} / {_f(pm)} | "
-                         f"{_f(R[i][i])} / {_f(M[i][i])} | {_f(R[-1][i])} | {R[i][i] - base[0][i]:+.1f} |")
-            L.append(f"| {r['name']} | 0 (pre-training) | {_f(base[0][0])} / {_f(base[1][0])} | - | - | "
-                     f"{_f(r['R'][-1][0])} | {r['R'][-1][0] - base[0][0]:+.1f} (forgetting) |")
+                L.append(f"| {r['name']} | {t} | test | - | {_f(base[0][i])} / {_f(base[1][i])} | - | "
+                         f"{_f(R[i][i])} / {_f(M[i][i])} | {_f(R[-1][i])} / {_f(M[-1][i])} | {R[i][i] - base[0][i]:+.1f} |")
+            L.append(f"| {r['name']} | 0 (pre-training) | test | - | {_f(base[0][0])} / {_f(base[1][0])} | - | - | "
+                     f"{_f(r['R'][-1][0])} / {_f(r['R_miou'][-1][0])} | {r['R'][-1][0] - base[0][0]:+.1f} (forgetting) |")
         L += ["", "## Trainer figures", "", "| run | task | images/s | checkpoint after last label [s] | after first "
               "label [s] |", "|---|---|---|---|---|"]
         notes = []

@@ -1,0 +1,60 @@
+"""The closed loop on a tiny synthetic bag through the real graph (`./clseg eval --tracks
+self_supervised`): segmentation -> map -> hindsight pseudo labels -> trainer -> checkpoint ->
+segmentation. The adapted network must beat the shipped one on the new room's test frames."""
+from __future__ import annotations
+
+import json
+
+import pytest
+import yaml
+
+from clseg_core import converters as cv
+from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_tools import evaluate
+from ros_helpers import ROOT
+
+SIZE = (160, 120)
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("loop")
+    quiet = {"log": lambda m: None}
+    pre = cv.write_scenes(tmp / "pre", synth_scenes([SceneSpec("source_b", 3, 10, 0)], *SIZE), **quiet)
+    target = cv.write_scenes(tmp / "target", synth_scenes([SceneSpec("target_night", 15, 40, 1)], *SIZE), **quiet)
+    params = yaml.safe_load((ROOT / "params" / "trainer.yaml").read_text())
+    params["/**"]["ros__parameters"].update(budget_steps=40, batch_size=4, input_height=SIZE[1], input_width=SIZE[0],
+                                            crop_height=0, crop_width=0, checkpoint_interval=20, lr_max=0.02)
+    (tmp / "trainer.yaml").write_text(yaml.safe_dump(params))
+    seg = yaml.safe_load((ROOT / "params" / "segmentation.yaml").read_text())
+    seg["/**"]["ros__parameters"].update(input_height=SIZE[1], input_width=SIZE[0])
+    (tmp / "segmentation.yaml").write_text(yaml.safe_dump(seg))
+    return tmp, pre, target
+
+
+def test_closed_loop_adapts_to_a_new_room(bags):
+    tmp, pre, target = bags
+    out = tmp / "eval"
+    code = evaluate.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out),
+                          "--tracks", "self_supervised", "--trainer-params", str(tmp / "trainer.yaml"),
+                          "--params", str(tmp / "segmentation.yaml")])
+    assert code == 0, (out / "self_supervised_replay" / "graph.log").read_text()[-3000:]
+    report = json.loads((out / "report.json").read_text())
+    run = report["runs"][0]
+    R = run["R"]
+    assert len(R) == 2 and len(R[0]) == 2  # pre-trained row + after task 1; columns task 0, task 1
+    assert R[1][1] > R[0][1] + 1.0, R  # adapted beats pre-trained on the new room's test frames
+    assert run["graph"]["tasks"]["1"]["pseudo_hindsight"]["labelled_ratio"] > 0.5
+    assert run["training"]["images_per_s"]["1"] > 0
+    assert set(run["metrics"]) >= {"ACC", "BWT", "FWT"}
+    assert (out / "R_self_supervised_replay.png").stat().st_size > 0
+    assert len(run["curves"]) >= 3  # initial, the step-20 checkpoint, the task checkpoint
+    log = (out / "self_supervised_replay" / "graph.log").read_text()
+    assert "swapped in checkpoint version" in log and "task 1 trained" in log
+
+
+def test_eval_refuses_bad_arguments(tmp_path, capsys):
+    assert evaluate.main(["--bag", "x", "--out", str(tmp_path / "o"), "--tracks", "self_supervised"]) == 1
+    assert "--pretrain-bag" in capsys.readouterr().err
+    assert evaluate.main(["--bag", "x", "--out", str(tmp_path / "o2"), "--tracks", "bogus"]) == 1
+    assert "unknown tracks" in capsys.readouterr().err
