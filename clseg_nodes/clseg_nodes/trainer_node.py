@@ -173,6 +173,7 @@ class TrainerNode(Node):
         self.last_task_done = max(self.trainer.tasks_done) if self.trainer.tasks_done else -1
         self.recent: list[dict] = []
         self.published_version = 0
+        self.training_state: TaskState | None = None  # the task being trained (label times for latencies)
         self._stop = threading.Event()
 
         self.pub_ckpt = self.create_publisher(Checkpoint, "checkpoints", LATCHED)
@@ -357,6 +358,7 @@ class TrainerNode(Node):
             self.last_task_done = task
             return
         self.phase = "training"
+        self.training_state = state
         self.trainer.begin_task(task)
         for s in samples:
             self.trainer.add(s)
@@ -423,8 +425,11 @@ class TrainerNode(Node):
         msg.weights = array.array("B", data)
         self.pub_ckpt.publish(msg)
         self.published_version = self.trainer.version
+        st = self.training_state
+        age = f"; {time.time() - st.last_label_wall:.1f} s after the task's last label" \
+            if st is not None and st.last_label_wall else ""
         self.get_logger().info(f"published checkpoint version {self.trainer.version} (task {meta.task_id}, step "
-                               f"{self.trainer.step}, {len(data) / 1e6:.1f} MB)")
+                               f"{self.trainer.step}, {len(data) / 1e6:.1f} MB{age})")
 
     # --- services --------------------------------------------------------------------------
     def _srv_start_task(self, req: StartTask.Request, res: StartTask.Response) -> StartTask.Response:

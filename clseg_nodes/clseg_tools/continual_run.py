@@ -34,7 +34,8 @@ _STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
 def _log_times(log: Path) -> dict:
     """Training figures from the graph log: images/s per task, checkpoint latencies."""
     lines = log.read_text(errors="replace").splitlines() if log.exists() else []
-    out: dict = {"images_per_s": {}, "latency_last_label_s": {}, "latency_first_label_s": {}, "swap_after_publish_s": {}}
+    out: dict = {"images_per_s": {}, "latency_last_label_s": {}, "latency_first_label_s": {}, "swap_after_publish_s": {},
+                 "first_checkpoint_after_last_label_s": {}}
     published: dict[int, float] = {}
     for ln in lines:
         m = _STAMP.search(ln)
@@ -46,6 +47,8 @@ def _log_times(log: Path) -> dict:
             out["latency_first_label_s"][task] = float(t.group(5))
         if "[trainer" in ln and m and (v := re.search(r"published checkpoint version (\d+)", ln)):
             published[int(v.group(1))] = float(m.group(1))
+            if a := re.search(r"\(task (\d+), .*; ([\d.]+) s after the task's last label\)", ln):
+                out["first_checkpoint_after_last_label_s"].setdefault(int(a.group(1)), float(a.group(2)))
         if "[segmentation" in ln and m and (v := re.search(r"swapped in checkpoint version (\d+)", ln)):
             ver = int(v.group(1))
             if ver in published:
@@ -187,13 +190,18 @@ def report_md(rep: dict) -> str:
                          f"{_f(R[i][i])} / {_f(M[i][i])} | {_f(R[-1][i])} / {_f(M[-1][i])} | {R[i][i] - base[0][i]:+.1f} |")
             L.append(f"| {r['name']} | 0 (pre-training) | test | - | {_f(base[0][0])} / {_f(base[1][0])} | - | - | "
                      f"{_f(r['R'][-1][0])} / {_f(r['R_miou'][-1][0])} | {r['R'][-1][0] - base[0][0]:+.1f} (forgetting) |")
-        L += ["", "## Trainer figures", "", "| run | task | images/s | checkpoint after last label [s] | after first "
-              "label [s] |", "|---|---|---|---|---|"]
+        L += ["", "## Trainer figures", "", "Latencies from the task's pseudo labels to checkpoints (training starts "
+              "when the task's labels are complete): the first checkpoint containing them (an intermediate one, every "
+              "checkpoint_interval steps) and the task's final checkpoint, counted from the last and from the first "
+              "label of the task.", "",
+              "| run | task | images/s | first checkpoint after last label [s] | final checkpoint after last label [s] "
+              "| after first label [s] |", "|---|---|---|---|---|---|"]
         notes = []
         for r in ss:
             tr = r["training"]
             for t in tasks[1:]:
                 L.append(f"| {r['name']} | {t} | {_f(tr['images_per_s'].get(t))} | "
+                         f"{_f(tr['first_checkpoint_after_last_label_s'].get(t))} | "
                          f"{_f(tr['latency_last_label_s'].get(t))} | {_f(tr['latency_first_label_s'].get(t))} |")
             swaps = list(tr["swap_after_publish_s"].values())
             if swaps:
