@@ -13,7 +13,7 @@ from clseg_core.sample import SceneSpec, synth_scenes
 from clseg_tools import evaluate
 from ros_helpers import ROOT
 
-SIZE = (160, 120)
+SIZE = (320, 240)
 
 
 @pytest.fixture(scope="module")
@@ -21,14 +21,10 @@ def bags(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("loop")
     quiet = {"log": lambda m: None}
     pre = cv.write_scenes(tmp / "pre", synth_scenes([SceneSpec("source_b", 3, 10, 0)], *SIZE), **quiet)
-    target = cv.write_scenes(tmp / "target", synth_scenes([SceneSpec("target_night", 15, 40, 1)], *SIZE), **quiet)
+    target = cv.write_scenes(tmp / "target", synth_scenes([SceneSpec("target_night", 15, 60, 1)], *SIZE), **quiet)
     params = yaml.safe_load((ROOT / "params" / "trainer.yaml").read_text())
-    params["/**"]["ros__parameters"].update(budget_steps=40, batch_size=4, input_height=SIZE[1], input_width=SIZE[0],
-                                            crop_height=0, crop_width=0, checkpoint_interval=20, lr_max=0.02)
+    params["/**"]["ros__parameters"].update(budget_steps=40, batch_size=4, checkpoint_interval=20)
     (tmp / "trainer.yaml").write_text(yaml.safe_dump(params))
-    seg = yaml.safe_load((ROOT / "params" / "segmentation.yaml").read_text())
-    seg["/**"]["ros__parameters"].update(input_height=SIZE[1], input_width=SIZE[0])
-    (tmp / "segmentation.yaml").write_text(yaml.safe_dump(seg))
     return tmp, pre, target
 
 
@@ -36,8 +32,7 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     tmp, pre, target = bags
     out = tmp / "eval"
     code = evaluate.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out),
-                          "--tracks", "self_supervised", "--trainer-params", str(tmp / "trainer.yaml"),
-                          "--params", str(tmp / "segmentation.yaml")])
+                          "--tracks", "self_supervised", "--trainer-params", str(tmp / "trainer.yaml")])
     assert code == 0, (out / "self_supervised_replay" / "graph.log").read_text()[-3000:]
     report = json.loads((out / "report.json").read_text())
     run = report["runs"][0]

@@ -57,7 +57,8 @@ def cmd_delegate(args: argparse.Namespace, extra: list[str]) -> int:
 def cmd_env(args: argparse.Namespace, extra: list[str]) -> int:
     """Print shell exports, so that a shell can run the nodes directly: eval "$(./clseg env)"."""
     for var in ("AMENT_PREFIX_PATH", "PYTHONPATH", "LD_LIBRARY_PATH", "PATH",
-                "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "ROS_AUTOMATIC_DISCOVERY_RANGE", "CLSEG_ROOT"):
+                "_ROS_WHEELS_BOOTSTRAP_COMPLETE", "ROS_AUTOMATIC_DISCOVERY_RANGE", "FASTRTPS_DEFAULT_PROFILES_FILE",
+                "CLSEG_ROOT"):
         print(f"export {var}='{os.environ.get(var, '')}'")
     return 0
 

@@ -104,15 +104,17 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
         return not with_map or set(tasks) <= done
 
     last_len, last_change = 0, time.monotonic()
-    while thread.is_alive() and not finished():
-        time.sleep(0.5)
-        if len(log.lines) != last_len:
-            last_len, last_change = len(log.lines), time.monotonic()
-        elif time.monotonic() - last_change > idle_timeout:
-            break
-    runner.request_stop()
-    thread.join(timeout=120)
-    log.file.close()
+    try:
+        while thread.is_alive() and not finished():
+            time.sleep(0.5)
+            if len(log.lines) != last_len:
+                last_len, last_change = len(log.lines), time.monotonic()
+            elif time.monotonic() - last_change > idle_timeout:
+                break
+    finally:  # also on Ctrl-C or a caller's timeout: never leave the nodes running
+        runner.request_stop()
+        thread.join(timeout=120)
+        log.file.close()
     if result.get("code", 1) != 0 or not finished():
         tail = "\n".join(log.lines[-15:])
         raise RuntimeError(f"the evaluation graph did not finish cleanly; last lines of {out / 'graph.log'}:\n{tail}")
