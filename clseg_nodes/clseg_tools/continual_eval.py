@@ -140,7 +140,7 @@ def run_supervised(checkpoint: Path, tasks: dict[int, TaskData], trainer_config:
     trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, trainer_config.seed), trainer_config)
     ids = list(tasks)
     rows = [accuracy_row(model, tasks)]
-    curves: list[dict] = []
+    curves: list[dict] = [{"step": 0, "task": ids[0], "acc": [c["acc"] * 100 for c in rows[0]]}]
     images, seconds = 0, 0.0
     trainer.begin_task(ids[0])
     for s in tasks[ids[0]].train:
@@ -232,7 +232,7 @@ def curves_png(curves: list[dict], task_ids: list[int], title: str, path: Path) 
     """Test accuracy of every task over the optimizer steps (one line per task)."""
     if not curves:
         return
-    w, h, m = 720, 360, 50
+    w, h, m = 720, 380, 50
     img = np.full((h, w, 3), 255, np.uint8)
     steps = [c["step"] for c in curves]
     s0, s1 = min(steps + [0]), max(steps)
@@ -246,7 +246,7 @@ def curves_png(curves: list[dict], task_ids: list[int], title: str, path: Path) 
         color = palette[j % len(palette)][::-1]
         pts = np.array([xy(c["step"], c["acc"][j]) for c in curves], np.int32)
         cv2.polylines(img, [pts], False, color, 2, cv2.LINE_AA)
-        cv2.putText(img, f"test {t}", (w - m - 90, m + 18 + 16 * j), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
+        cv2.putText(img, f"test {t}", (m + 80 * j, h - 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, color, 1, cv2.LINE_AA)
     cv2.putText(img, f"{title} (x: optimizer step {s0}..{s1}, y: test accuracy %)", (m, 30),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.45, (0, 0, 0), 1, cv2.LINE_AA)
     cv2.imwrite(str(path), img)
