@@ -88,13 +88,16 @@ def test_frames_have_the_sensorframe_layout():
 
 
 # -- styles ------------------------------------------------------------------------------------
+FULL_STYLES = ("source_a", "source_b", "target_warm", "target_dark")
+
 
 @pytest.fixture(scope="module")
 def style_pixels():
-    """Colour and label pixels of 8 frames from 2 rooms per style."""
+    """Colour and label pixels of 8 frames from 2 rooms per style (the four full styles; the partial
+    shifts share half of a source style on purpose)."""
     K = make_K(W, H)
     out = {}
-    for name in STYLES:
+    for name in FULL_STYLES:
         px, lab = [], []
         for seed in (0, 1):
             room = make_room(name, seed)
@@ -108,9 +111,15 @@ def style_pixels():
 
 
 def test_at_least_four_named_styles():
-    assert {"source_a", "source_b", "target_warm", "target_dark"} <= set(STYLES)
+    assert set(FULL_STYLES) <= set(STYLES)
     for name, st in STYLES.items():
         assert isinstance(st, SynthStyle) and st.name == name and st.description
+
+
+def test_partial_shifts_take_their_fields_from_two_styles():
+    refurnished, night = STYLES["target_refurnished"], STYLES["target_night"]
+    assert refurnished.wall == STYLES["source_a"].wall and refurnished.hard == STYLES["target_dark"].hard
+    assert night.floor == STYLES["source_b"].floor and night.ambient == STYLES["target_dark"].ambient
 
 
 def test_styles_have_clearly_different_colour_statistics(style_pixels):
