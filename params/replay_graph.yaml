@@ -1,7 +1,9 @@
 # The whole graph on a recording, in real time: ./clseg launch params/replay_graph.yaml
 # (run ./clseg synth --sample first, or point the player's bag at your own standard-layout bag).
 # Subscribe to /pseudo_labels, /segmentation/overlay or /semantic_map/cloud to watch it; for a
-# deterministic run that drops nothing use ./clseg eval instead (lockstep).
+# deterministic run that drops nothing use ./clseg eval instead (lockstep). The trainer retrains the
+# network on each task's hindsight pseudo labels after the task (checkpoints in runs/trainer, also
+# published on /checkpoints and swapped into the segmentation node); /trainer/status shows progress.
 graph:
   name: replay
   use_sim_time: true
@@ -23,9 +25,14 @@ graph:
       executable: pseudo_labels
       params: [mapper.yaml]
       parameters: {mode: both}
+    - name: trainer
+      executable: trainer
+      params: [trainer.yaml]
+      parameters: {output_dir: runs/trainer, pretrain_bag: bags/sample/source}
     - name: player
       executable: player
       params: [player.yaml]
       # 0.25x real time: the mapper and the ray cast keep up with about 8 frames/s here
-      parameters: {bag: bags/sample/target, rate: 0.25,
-                   wait_for_nodes: [segmentation, pose_intake, mapper, pseudo_labels]}
+      # task_gate_topic: after each task, wait until the trainer has trained it
+      parameters: {bag: bags/sample/target, rate: 0.25, task_gate_topic: /trainer/status,
+                   wait_for_nodes: [segmentation, pose_intake, mapper, pseudo_labels, trainer]}
