@@ -221,6 +221,9 @@ class TrainerNode(Node):
         stored = False
         try:
             if task in self.trainer.tasks_done:
+                self.get_logger().warning(f"frames of task {task}, which is trained already (in {self.out}); they are "
+                                          "not used. Use another output_dir or resume:=false to train it again",
+                                          throttle_duration_sec=30.0)
                 return
             with self.state_lock:
                 state = self._task(task)
