@@ -268,6 +268,16 @@ def load_checkpoint(path: Path, expected_architecture: str, expected_num_classes
         raise CheckpointError(f"{path}: {exc}") from exc
 
 
+def load_weights(model: torch.nn.Module, path: Path, expected_architecture: str, expected_num_classes: int,
+                 **kwargs: Any) -> CheckpointMeta:
+    """Load a weights checkpoint file into `model` (shapes checked against the model; fp16 weights
+    are loaded as fp32) and return its metadata. Keyword arguments as for `load_checkpoint_bytes`."""
+    state, meta = load_checkpoint(path, expected_architecture, expected_num_classes,
+                                  expected_shapes=model_shapes(model), **kwargs)
+    model.load_state_dict({k: v.float() for k, v in state.items()})
+    return meta
+
+
 # --- optimizer state -------------------------------------------------------------------------------
 
 

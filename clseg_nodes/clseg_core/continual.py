@@ -24,7 +24,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, nullcontext
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -37,11 +37,27 @@ from clseg_core.augment import AugmentConfig, Augmenter
 from clseg_core.checkpoint import (CheckpointMeta, load_checkpoint, load_optimizer_state, model_shapes,
                                    optimizer_state_path, save_checkpoint, save_optimizer_state)
 from clseg_core.fast_scnn import ARCHITECTURE
-from clseg_core.replay_buffer import ReplayBuffer, Sample
+from clseg_core.bag_io import SPLIT_TRAIN, read_frames
+from clseg_core.replay_buffer import ReplayBuffer, Sample, make_sample
 from clseg_core.segmenter import normalize, resize_image, resize_labels
 
 log = logging.getLogger(__name__)
 IGNORE_INDEX = 0
+
+
+def ground_truth_samples(bag: Path, input_size: tuple[int, int], task_id: int | None = None,
+                         limit: int | None = None) -> list[Sample]:
+    """The labelled training frames (split 0) of a bag as replay samples at input_size (h, w), with
+    their ground truth; task_id overrides the frames' own task; at most `limit` samples."""
+    out: list[Sample] = []
+    for bf in read_frames(Path(bag)):
+        if limit is not None and len(out) >= limit:
+            break
+        if bf.split == SPLIT_TRAIN and bf.frame.labels is not None:
+            out.append(make_sample(bf.task_id if task_id is None else task_id, bf.frame_index,
+                                   resize_image(bf.frame.color, input_size),
+                                   label=resize_labels(bf.frame.labels, input_size), label_source="ground_truth"))
+    return out
 
 
 @dataclass(frozen=True)
@@ -103,7 +119,6 @@ class TaskResult:
     seconds: float
     loss: float
     stopped: bool = False
-    curve: list[dict] = field(default_factory=list)
 
     @property
     def images_per_s(self) -> float:
@@ -236,7 +251,7 @@ class ContinualTrainer:
         return None
 
     def train(self, budget: Budget, should_stop: Callable[[], bool] = lambda: False,
-              on_step: Callable[[dict], None] | None = None, curve_every: int = 0,
+              on_step: Callable[[dict], None] | None = None,
               lock: AbstractContextManager | None = None) -> TaskResult:
         """Train the current task for `budget`. `on_step(record)` is called after every step with
         {"task", "step", "task_step", "loss", "lr", "replayed", "images_per_s"}; `should_stop()`
@@ -249,7 +264,6 @@ class ContinualTrainer:
         self.model.train()
         t0 = time.perf_counter()
         task_step, images, replayed_total, loss_sum, stopped, outside = 0, 0, 0, 0.0, False, 0.0
-        curve: list[dict] = []
         while True:
             elapsed = time.perf_counter() - t0 - outside
             progress = task_step / total if total else elapsed / budget.seconds
@@ -277,15 +291,13 @@ class ContinualTrainer:
             loss_sum += value
             record = {"task": self.task_id, "step": self.step, "task_step": task_step, "loss": value, "lr": lr,
                       "replayed": n_rep, "images_per_s": images / max(time.perf_counter() - t0 - outside, 1e-9)}
-            if curve_every and task_step % curve_every == 0:
-                curve.append(record)
             if on_step is not None:
                 t_cb = time.perf_counter()
                 on_step(record)
                 outside += time.perf_counter() - t_cb  # evaluation / checkpointing is not training time
         seconds = time.perf_counter() - t0 - outside
         result = TaskResult(self.task_id, task_step, images, replayed_total, seconds,
-                            loss_sum / task_step if task_step else math.nan, stopped, curve)
+                            loss_sum / task_step if task_step else math.nan, stopped)
         log.info("task %d: %d steps (%s), %d images (%d replayed), loss %.4f, %.2f images/s", self.task_id, task_step,
                  budget, images, replayed_total, result.loss, result.images_per_s)
         return result

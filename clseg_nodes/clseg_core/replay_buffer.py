@@ -36,7 +36,7 @@ from __future__ import annotations
 import json
 import os
 import re
-from collections.abc import Iterable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -291,9 +291,6 @@ class ReplayBuffer:
             out[s.task_id] = out.get(s.task_id, 0) + 1
         return dict(sorted(out.items()))
 
-    def stored_tasks(self) -> list[int]:
-        return [t for t in self.tasks if any(s.task_id == t for s in self.samples)]
-
     # -- filling --
     def add_task(self, task_id: int, candidates: Sequence[Sample], scores: dict[str, np.ndarray] | None = None) -> list[Sample]:
         """Fill the memory with a finished task's samples (its training samples); returns the samples
@@ -423,13 +420,4 @@ def summary(buffer: ReplayBuffer) -> str:
     """One line for logs: samples per task and memory."""
     sizes = ", ".join(f"task {t}: {n}" for t, n in buffer.task_sizes().items()) or "empty"
     return f"{len(buffer)} samples ({sizes}), {buffer.memory_bytes / 1e6:.2f} MB"
-
-
-def concat_histograms(samples: Iterable[Sample], num_classes: int = 41) -> np.ndarray:
-    """Sum of the samples' class histograms (labelled pixels per class)."""
-    out = np.zeros(num_classes, np.int64)
-    for s in samples:
-        if s.histogram is not None:
-            out += np.asarray(s.histogram[:num_classes], np.int64)
-    return out
 

@@ -63,6 +63,14 @@ def resize_labels(labels: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     return cv2.resize(labels, (w, h), interpolation=cv2.INTER_NEAREST)
 
 
+def resize_topk(maps: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """Nearest-neighbour resize of k x H x W top-k maps (ids or probabilities) to k x h x w; one
+    cv2 call for all k maps (as H x W x k)."""
+    if maps.shape[1:] == tuple(size):
+        return maps
+    return np.ascontiguousarray(resize_labels(maps.transpose(1, 2, 0), size).reshape(*size, -1).transpose(2, 0, 1))
+
+
 def topk_classes(logits: torch.Tensor, k: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Top-k class ids (int64, 1..C-1) and softmax probabilities over classes 1..C-1 of N x C x H x W
     logits; class 0 (unlabeled) is excluded, so it is never predicted. Probabilities are sorted
@@ -132,12 +140,7 @@ class _Backend:
         size = color.shape[:2]
         net_size = self.input_size or size
         ids, probs = self._run(np.ascontiguousarray(resize_image(color, net_size)))
-        if ids.shape[1:] != size:
-            # (k, h, w) -> (h, w, k): one cv2 call resizes all k maps
-            ids = np.ascontiguousarray(resize_labels(ids.transpose(1, 2, 0), size).reshape(*size, -1)
-                                       .transpose(2, 0, 1))
-            probs = np.ascontiguousarray(resize_labels(probs.transpose(1, 2, 0), size).reshape(*size, -1)
-                                         .transpose(2, 0, 1))
+        ids, probs = resize_topk(ids, size), resize_topk(probs, size)
         return ids[0].copy(), ids, probs
 
 

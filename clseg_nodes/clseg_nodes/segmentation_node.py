@@ -46,7 +46,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
-from clseg_core.checkpoint import CheckpointError, load_checkpoint, load_checkpoint_bytes, load_hmac_key, model_shapes
+from clseg_core.checkpoint import CheckpointError, load_checkpoint_bytes, load_hmac_key, load_weights, model_shapes
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES, PALETTE
 from clseg_core.segmenter import OnnxSegmenter, Segmenter
@@ -83,8 +83,7 @@ class SegmentationNode(Node):
 
         model = build_model(NUM_CLASSES)
         self.shapes = model_shapes(model)
-        state, meta = load_checkpoint(Path(ckpt), ARCHITECTURE, NUM_CLASSES, expected_shapes=self.shapes)
-        model.load_state_dict({k: v.float() for k, v in state.items()})
+        meta = load_weights(model, Path(ckpt), ARCHITECTURE, NUM_CLASSES)
         size = (h, w) if h and w else None
         if backend == "torch":
             self.segmenter = Segmenter(model, input_size=size, device=device, threads=threads, k=self.k,

@@ -66,13 +66,13 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
-from clseg_core.checkpoint import load_checkpoint, load_hmac_key, model_shapes, sha256_hex, sign
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
+from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample, summary
-from clseg_core.segmenter import resize_image, resize_labels
+from clseg_core.segmenter import resize_image, resize_labels, resize_topk
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
@@ -157,8 +157,7 @@ class TrainerNode(Node):
             self.get_logger().info(f"resumed from {latest}: step {self.trainer.step}, version {self.trainer.version}, "
                                    f"tasks done {self.trainer.tasks_done}, buffer {summary(buffer)}")
         else:
-            state, _ = load_checkpoint(Path(ckpt), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
-            model.load_state_dict({k: v.float() for k, v in state.items()})
+            load_weights(model, Path(ckpt), ARCHITECTURE, NUM_CLASSES)
             self.trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, seed), config)
             self.get_logger().info(f"starting from {ckpt}")
 
@@ -269,10 +268,7 @@ class TrainerNode(Node):
         task, index, color = entry
         try:
             ids, probs = msg_to_probabilities(msg.top_k)
-            if ids.shape[-2:] != color.shape[:2]:
-                ids = resize_labels(np.moveaxis(ids, 0, -1), self.input_size)
-                probs = resize_labels(np.moveaxis(probs, 0, -1), self.input_size)
-                ids, probs = (np.moveaxis(a.reshape(a.shape[:2] + (-1,)), -1, 0) for a in (ids, probs))
+            ids, probs = resize_topk(ids, self.input_size), resize_topk(probs, self.input_size)
             sample = make_sample(task, index, color, top_ids=ids[:3], top_probs=probs[:3], label_source="pseudo_label")
         except (ConversionError, ValueError) as exc:
             self.get_logger().warning(f"pseudo label of frame {msg.frame_index} not used: {exc}")
@@ -329,9 +325,7 @@ class TrainerNode(Node):
     def _fill_pretrain(self, bag: Path) -> None:
         self.phase = "loading"
         t0 = time.monotonic()
-        samples = [make_sample(0, bf.frame_index, resize_image(bf.frame.color, self.input_size),
-                               label=resize_labels(bf.frame.labels, self.input_size), label_source="ground_truth")
-                   for bf in read_frames(bag) if bf.split == SPLIT_TRAIN and bf.frame.labels is not None]
+        samples = ground_truth_samples(bag, self.input_size, task_id=0)
         if not samples:
             self.get_logger().warning(f"pretrain_bag {bag} has no labelled training frames; task 0 is not replayed")
             return

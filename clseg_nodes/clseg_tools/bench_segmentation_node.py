@@ -25,7 +25,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from clseg_core.checkpoint import CheckpointMeta, load_checkpoint, save_checkpoint
+from clseg_core.checkpoint import CheckpointMeta, load_weights, save_checkpoint
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.segmenter import OnnxSegmenter, Segmenter, normalize
@@ -46,8 +46,7 @@ def stats(ms: list[float]) -> str:
 def load_model(scratch: Path) -> tuple[torch.nn.Module, Path, str]:
     model = build_model(NUM_CLASSES).eval()
     if SHIPPED.is_file():
-        state, _ = load_checkpoint(SHIPPED, ARCHITECTURE, NUM_CLASSES)
-        model.load_state_dict({k: v.float() for k, v in state.items()})
+        load_weights(model, SHIPPED, ARCHITECTURE, NUM_CLASSES)
         return model, SHIPPED, "shipped checkpoint"
     path = scratch / "random.safetensors"
     save_checkpoint(path, model.state_dict(), CheckpointMeta(ARCHITECTURE, NUM_CLASSES))

@@ -15,13 +15,11 @@ from pathlib import Path
 
 import torch
 
-from clseg_core.bag_io import SPLIT_TRAIN, read_frames
-from clseg_core.checkpoint import load_checkpoint, model_shapes
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.checkpoint import load_weights
+from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample
-from clseg_core.segmenter import resize_image, resize_labels
+from clseg_core.replay_buffer import BufferConfig, ReplayBuffer
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
@@ -43,23 +41,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--crops", default="none,160x224", help="comma-separated crop sizes HxW ('none' = full)")
     args = ap.parse_args(argv)
     torch.set_num_threads(args.threads)
-    samples = []
-    for bf in read_frames(args.bag):
-        if bf.split == SPLIT_TRAIN and bf.frame.labels is not None:
-            samples.append(make_sample(bf.task_id, bf.frame_index, resize_image(bf.frame.color, args.input_size),
-                                       label=resize_labels(bf.frame.labels, args.input_size), label_source="ground_truth"))
-        if len(samples) >= args.frames:
-            break
+    samples = ground_truth_samples(args.bag, args.input_size, limit=args.frames)
     print(f"{len(samples)} samples from {args.bag}, {samples[0].nbytes / 1e3:.1f} kB each encoded; batch "
           f"{args.batch_size}, {args.threads} threads, input {args.input_size[0]}x{args.input_size[1]}")
     model = build_model(NUM_CLASSES)
-    state, _ = load_checkpoint(ROOT / "models/fast_scnn_synth_source.safetensors", ARCHITECTURE, NUM_CLASSES,
-                               expected_shapes=model_shapes(model))
     print("| crop | steps | images | replayed | images/s | s/step |")
     print("|---|---|---|---|---|---|")
     for crop_text in args.crops.split(","):
         crop = None if crop_text == "none" else size(crop_text)
-        model.load_state_dict({k: v.float() for k, v in state.items()})
+        load_weights(model, ROOT / "models/fast_scnn_synth_source.safetensors", ARCHITECTURE, NUM_CLASSES)
         buffer = ReplayBuffer(BufferConfig(), seed=0)
         buffer.add_task(0, samples[: len(samples) // 2])
         trainer = ContinualTrainer(model, buffer, TrainerConfig(batch_size=args.batch_size, input_size=args.input_size,

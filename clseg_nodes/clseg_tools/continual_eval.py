@@ -20,7 +20,7 @@ import torch
 import yaml
 
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
-from clseg_core.checkpoint import load_checkpoint, model_shapes
+from clseg_core.checkpoint import load_weights
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.metrics import continual_metrics
@@ -97,8 +97,7 @@ def configs_from_settings(p: dict[str, Any], no_replay: bool = False) -> tuple[T
 
 def load_model(checkpoint: Path) -> torch.nn.Module:
     model = build_model(NUM_CLASSES)
-    state, _ = load_checkpoint(Path(checkpoint), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
-    model.load_state_dict({k: v.float() for k, v in state.items()})
+    load_weights(model, Path(checkpoint), ARCHITECTURE, NUM_CLASSES)
     return model
 
 
@@ -197,8 +196,7 @@ def curve_from_checkpoints(paths: list[Path], tasks: dict[int, TaskData], initia
     points = []
     for p in ([initial] if initial else []) + list(paths):
         model = build_model(NUM_CLASSES)
-        state, meta = load_checkpoint(Path(p), ARCHITECTURE, NUM_CLASSES, expected_shapes=model_shapes(model))
-        model.load_state_dict({k: v.float() for k, v in state.items()})
+        meta = load_weights(model, Path(p), ARCHITECTURE, NUM_CLASSES)
         step = 0 if p == initial else meta.training_step
         points.append({"step": step, "acc": [c["acc"] * 100 for c in accuracy_row(model, tasks)]})
     return sorted(points, key=lambda c: c["step"])

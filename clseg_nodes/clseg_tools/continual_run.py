@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from clseg_core.bag_io import read_frames
+from clseg_core.metrics import continual_metrics
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
@@ -123,9 +124,10 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
         for no_replay in modes:
             results += _self_supervised(args, tasks, bag_tasks, no_replay, log)
     if joint is not None:
+        joint_acc = [c["acc"] * 100 for c in joint]
         for res in results:
-            res.update(matrix_result([[{"acc": a / 100, "miou": m / 100} for a, m in zip(ra, rm)]
-                                      for ra, rm in zip(res["R"], res["R_miou"])], list(tasks), joint=joint))
+            res["metrics"] = continual_metrics(res["R"], joint_acc)
+            res["joint"] = joint_acc
     for res in results:
         heatmap_png(res["R"], list(tasks), f"{res['name']}: accuracy %", args.out / f"R_{res['name']}.png")
         curves_png(res.get("curves", []), list(tasks), res["name"], args.out / f"curves_{res['name']}.png")
