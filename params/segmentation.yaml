@@ -6,7 +6,7 @@
     device: cpu
     threads: 1
     k: 3
-    output_scale: 0.5
+    output_scale: 0.25
     backend: torch
     ack_frames: false
     report_period: 10.0

@@ -75,7 +75,7 @@ def recorded_labels(out):
 
 
 def offline(m, bag):
-    seg = Segmenter(m, input_size=SIZE, threads=1, output_scale=0.5)  # the node's default
+    seg = Segmenter(m, input_size=SIZE, threads=1, output_scale=0.25)  # the node's default
     return [seg.predict(bf.frame.color)[0] for bf in read_frames(bag)]
 
 
@@ -108,8 +108,11 @@ def test_every_frame_is_labelled_like_the_core_and_hot_swap_drops_nothing(tmp_pa
     for lab, pr, bf, pa, pb in zip(labels, probs, frames, pred_a, pred_b):
         assert (lab.height, lab.width, lab.encoding) == (48, 64, "mono8")
         assert lab.header.stamp.sec * 10**9 + lab.header.stamp.nanosec == bf.frame.stamp_ns
-        assert (pr.k, pr.num_classes, pr.height, pr.width) == (3, NUM_CLASSES, 48, 64)
+        # the top-k grid of output_scale 0.25 x the 64x48 input; its rank 0 upsampled is the label image
+        assert (pr.k, pr.num_classes, pr.height, pr.width) == (3, NUM_CLASSES, 12, 16)
         got = np.asarray(lab.data, np.uint8).reshape(48, 64)
+        top1 = np.asarray(pr.class_ids, np.uint8)[:12 * 16].reshape(12, 16)
+        np.testing.assert_array_equal(np.repeat(np.repeat(top1, 4, 0), 4, 1), got)
         if np.array_equal(got, pa):
             which.append("a")
         elif np.array_equal(got, pb):

@@ -63,6 +63,19 @@ def test_network_size_differs_from_image_size(image):
     assert (labels[::2, ::2] == labels[1::2, 1::2]).all()
 
 
+def test_compact_top_k_is_predict_before_the_resize(image):
+    """predict_compact keeps the top-k at output_scale x the network input; resized nearest it is
+    exactly predict's, and its labels are predict's labels."""
+    from clseg_core.segmenter import resize_topk
+    seg = Segmenter(_model(2), input_size=(48, 64), output_scale=0.25)
+    labels, ids, probs = seg.predict(image)
+    c_labels, c_ids, c_probs = seg.predict_compact(image)
+    assert c_ids.shape == c_probs.shape == (3, 12, 16)
+    np.testing.assert_array_equal(c_labels, labels)
+    np.testing.assert_array_equal(resize_topk(c_ids, image.shape[:2]), ids)
+    np.testing.assert_array_equal(resize_topk(c_probs, image.shape[:2]), probs)
+
+
 def test_k_parameter_and_bad_input(image):
     seg = Segmenter(_model(0), k=5)
     labels, ids, probs = seg.predict(image)

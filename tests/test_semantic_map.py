@@ -322,3 +322,25 @@ def test_th_net_keeps_unconfident_pixels_out_of_the_class_update(frames):
     ids, probs = top1(f.labels, 0.6)
     st = m.integrate(f, top_k_ids=ids, top_k_probs=probs)
     assert st.label_points > 0 and m.labeled_voxel_count > 0
+
+
+@pytest.mark.parametrize("model", ["kimera", "confidence"])
+def test_coarse_top_k_grid_fuses_like_its_nearest_upsampling(frames, model):
+    """The segmentation node publishes the top-k at its own (coarser) grid; the map samples it
+    nearest, exactly as if it had been upsampled to the depth size first. A grid larger than the
+    depth image is refused."""
+    import cv2
+    coarse, full = SemanticMap(measurement_model=model), SemanticMap(measurement_model=model)
+    rng = np.random.default_rng(3)
+    for f in frames[:8]:
+        small = f.labels[::4, ::4]                                  # 60 x 80 over 240 x 320
+        ids = np.stack([small, (small % 40) + 1]).astype(np.uint8)
+        probs = np.stack([rng.uniform(0.5, 0.9, small.shape), rng.uniform(0.0, 0.1, small.shape)]).astype(np.float32)
+        up = lambda a: np.stack([cv2.resize(c, (W, H), interpolation=cv2.INTER_NEAREST) for c in a])  # noqa: E731
+        coarse.integrate(f, top_k_ids=ids, top_k_probs=probs)
+        full.integrate(f, top_k_ids=up(ids), top_k_probs=up(probs))
+    same_raycast(coarse, full, frames[:8:2])
+    f = frames[8]
+    big = np.ones((2, H + 1, W), np.uint8)
+    with pytest.raises(FrameRejected, match="do not fit depth"):
+        coarse.integrate(f, top_k_ids=big, top_k_probs=big.astype(np.float32) * 0.5)

@@ -7,6 +7,11 @@
 # Layout: rank-major planes. For rank r (0 = most likely), row v, column u the flat index is
 #   i = r * height * width + v * width + u
 # so `class_ids[0:height*width]` is the argmax label image.
+#
+# The grid may be coarser than the image it was computed from (the segmentation node publishes it
+# at its top-k resolution, output_scale x the network input): it covers the whole image, and image
+# pixel (u, v) of an image_width x image_height image reads grid cell
+#   (u * width // image_width, v * height // image_height)   (nearest neighbour).
 
 std_msgs/Header header        # stamp and optical frame of the source colour image
 

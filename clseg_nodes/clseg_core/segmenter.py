@@ -136,12 +136,19 @@ class _Backend:
         Returns (labels H x W uint8, top-k ids k x H x W uint8, top-k probabilities k x H x W
         float32), at the image's own size; labels == ids[0]; ids are in 1..40 (never 0).
         """
+        labels, ids, probs = self.predict_compact(color)
+        size = labels.shape
+        return labels, resize_topk(ids, size), resize_topk(probs, size)
+
+    def predict_compact(self, color: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Like `predict`, but the top-k ids and probabilities stay at the resolution they were
+        computed at (output_scale x the network input, e.g. 80 x 60); only the labels are resized
+        to the image. Resizing the k maps nearest to H x W (`resize_topk`) gives `predict`'s."""
         _check_image(color)
         size = color.shape[:2]
         net_size = self.input_size or size
         ids, probs = self._run(np.ascontiguousarray(resize_image(color, net_size)))
-        ids, probs = resize_topk(ids, size), resize_topk(probs, size)
-        return ids[0].copy(), ids, probs
+        return np.array(resize_labels(ids[0], size)), ids, probs
 
 
 class Segmenter(_Backend):

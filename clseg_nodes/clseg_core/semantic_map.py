@@ -130,25 +130,6 @@ class MapStats:
     geometry_bytes_per_voxel: int = 0
 
 
-def keep_freed_memory(limit_bytes: int = 256 * 2**20) -> bool:
-    """Ask glibc to keep freed blocks up to `limit_bytes` in the heap instead of unmapping them.
-
-    By default every freed numpy temporary above ~128 KB goes back to the OS and is page-faulted in
-    again on the next frame; a 320x240 ray cast + lookup makes ~40 such arrays (~2 ms here). A
-    process-wide setting, so it is opt-in: call it once in a process that integrates / ray-casts per
-    frame (the benchmark does). Returns False where glibc's mallopt is not available.
-    """
-    import ctypes
-    import ctypes.util
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
-        return bool(libc.mallopt(M_MMAP_THRESHOLD, int(limit_bytes))) and \
-            bool(libc.mallopt(M_TRIM_THRESHOLD, 2 * int(limit_bytes)))
-    except (OSError, AttributeError):
-        return False
-
-
 def _rigid_inverse(T: np.ndarray) -> np.ndarray:
     Ti = np.eye(4)
     R = T[:3, :3]
@@ -505,9 +486,10 @@ class SemanticMap:
             raise ValueError("top_k_ids and top_k_probs go together")
         if top_k_ids is not None:
             shape = np.shape(top_k_ids)
-            if len(shape) != 3 or shape[1:] != (h, w) or np.shape(top_k_probs) != shape:
+            if (len(shape) != 3 or not (1 <= shape[1] <= h and 1 <= shape[2] <= w)
+                    or np.shape(top_k_probs) != shape):
                 raise FrameRejected(f"top-k shapes {np.shape(top_k_ids)} / {np.shape(top_k_probs)} do not "
-                                    f"match depth {h}x{w} (expected k x H x W)", "size")
+                                    f"fit depth {h}x{w} (expected k x h x w with h <= {h}, w <= {w})", "size")
         if self.measurement_model == "confidence" and labels is not None and top_k_probs is None:
             raise ValueError("the 'confidence' measurement model needs top_k_ids / top_k_probs")
         if self.th_net > 0 and labels is not None and top_k_probs is None:
@@ -554,7 +536,8 @@ class SemanticMap:
         """Fuse one RGB-D frame (geometry) and, when given, its per-pixel classes into the map.
 
         labels: H x W uint8 class ids (0 = no class). top_k_ids / top_k_probs: k x H x W network
-        top-k classes and softmax probabilities (needed by the 'confidence' model and by th_net;
+        top-k classes and softmax probabilities, or k x h x w on a coarser grid covering the image
+        (sampled nearest) (needed by the 'confidence' model and by th_net;
         with the 'kimera' model top_k_ids[0] is the label when labels is None). frame.labels (ground
         truth) is never used implicitly. Raises FrameRejected before touching the map.
         """
@@ -608,8 +591,12 @@ class SemanticMap:
         valid = z > 0
         ids = probs = None
         if top_k_ids is not None:
-            ids = np.asarray(top_k_ids)[:, ::r, ::r]
-            probs = np.asarray(top_k_probs, dtype=np.float32)[:, ::r, ::r]
+            # A top-k grid coarser than the depth image is sampled nearest (as cv2.INTER_NEAREST
+            # would upsample it), so the segmentation node can publish it at its own resolution.
+            hp, wp = np.shape(top_k_ids)[1:]
+            pick = np.ix_(np.arange(0, h, r) * hp // h, np.arange(0, w, r) * wp // w)
+            ids = np.asarray(top_k_ids)[:, pick[0], pick[1]]
+            probs = np.asarray(top_k_probs, dtype=np.float32)[:, pick[0], pick[1]]
         lab = np.asarray(labels)[::r, ::r] if labels is not None else ids[0]
         valid &= (lab > 0) & (lab < NUM_CLASSES)                   # 0 = unlabeled, >= 41 e.g. 255 = ignore
         if self.th_net > 0:

@@ -49,7 +49,7 @@ from std_msgs.msg import Header
 
 from clseg_core.frames import SensorFrame
 from clseg_core.nyu40 import PALETTE
-from clseg_core.semantic_map import FrameRejected, SemanticMap, keep_freed_memory
+from clseg_core.semantic_map import FrameRejected, SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
@@ -111,7 +111,6 @@ def export_from_msg(msg: MapBlockUpdate) -> dict:
 
 def map_from_params(node: Node) -> SemanticMap:
     """Declare the map parameters on `node` and build the map (shared by mapper and pseudo_labels)."""
-    keep_freed_memory()  # ~2 ms less per ray cast: glibc keeps the large per-frame arrays
     ro = {"read_only": True}
     r_sub = declare(node, "r_sub", 0, "Pixel subsampling (0 = eq. 4.4)", int_range=(0, 64), **ro)
     return SemanticMap(

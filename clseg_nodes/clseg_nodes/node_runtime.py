@@ -10,6 +10,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from clseg_core.allocator import retain_freed_memory
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -65,6 +66,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """
     # SIGINT and SIGTERM raise KeyboardInterrupt in the spinning thread, so that the node is
     # destroyed (bags closed, files flushed) while its context is still valid.
+    retain_freed_memory()  # per-frame buffers are reused instead of page-faulted in again
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)

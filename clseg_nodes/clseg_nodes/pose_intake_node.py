@@ -201,8 +201,9 @@ class PoseIntakeNode(Node):
         if (depth.height, depth.width) != (color.height, color.width):
             return (f"depth {depth.width}x{depth.height} is not registered to colour {color.width}x{color.height} "
                     "(use the driver's aligned / registered depth)")
-        if pred is not None and (pred.height, pred.width) != (color.height, color.width):
-            return f"prediction {pred.width}x{pred.height} does not match colour {color.width}x{color.height}"
+        if pred is not None and not (0 < pred.height <= color.height and 0 < pred.width <= color.width):
+            return (f"prediction {pred.width}x{pred.height} does not fit colour {color.width}x{color.height} "
+                    "(it must be the colour size or a coarser grid over it)")
         err = rigid_error(T)
         return f"camera pose is not rigid: {err}" if err else None
 

@@ -12,7 +12,9 @@ Subscribed topics
   checkpoints (clseg_msgs/Checkpoint, reliable, transient local)  new weights.
 Published topics (same header as the colour image)
   segmentation/labels (sensor_msgs/Image, mono8)          NYU40 class id per pixel.
-  segmentation/probabilities (clseg_msgs/ClassProbabilities)  top-k classes and probabilities.
+  segmentation/probabilities (clseg_msgs/ClassProbabilities)  top-k classes and probabilities on
+                                                          the grid they are computed on (output_scale x the
+                                                          network input, 80x60 by default), covering the image.
   segmentation/overlay (sensor_msgs/Image, rgb8)          palette blended on the image; only
                                                           computed while somebody subscribes.
   frame_acks (clseg_msgs/FrameAck)                        after each frame, when ack_frames.
@@ -22,9 +24,10 @@ Parameters
   device (string, "cpu", read-only)                       "cpu" or "cuda" (falls back to cpu with a warning).
   threads (int, 1, read-only)                             torch / onnxruntime intra-op threads.
   k (int, 3, read-only)                                   classes per pixel in the probabilities.
-  output_scale (double, 0.5, read-only)                   resolution (fraction of the network input) of the
-                                                          per-pixel top-k, nearest-upsampled to the image;
-                                                          1.0 = full (the top-k dominates the CPU time).
+  output_scale (double, 0.25, read-only)                  resolution (fraction of the network input) of the
+                                                          per-pixel top-k and of the probabilities message; the
+                                                          labels are nearest-upsampled to the image. 1.0 = full
+                                                          (the top-k then costs more than the network).
   backend (string, "torch", read-only)                    "torch" or "onnxruntime".
   hmac_key (string, "", read-only)                        a key file path or the name of an environment
                                                           variable holding the key: checkpoints must then
@@ -68,7 +71,7 @@ class SegmentationNode(Node):
         device = declare(self, "device", "cpu", "'cpu' or 'cuda'", read_only=True)
         threads = declare(self, "threads", 1, "Intra-op threads", read_only=True, int_range=(1, 64))
         self.k = declare(self, "k", 3, "Classes per pixel in the probabilities", read_only=True, int_range=(1, 40))
-        scale = declare(self, "output_scale", 0.5, "Top-k resolution as a fraction of the network input",
+        scale = declare(self, "output_scale", 0.25, "Top-k resolution as a fraction of the network input",
                         read_only=True, float_range=(0.05, 1.0))
         backend = declare(self, "backend", "torch", "'torch' or 'onnxruntime'", read_only=True)
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
@@ -105,7 +108,7 @@ class SegmentationNode(Node):
         self._pending = None
         self._cond = threading.Condition()
         self._running = True
-        self.stats = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": []}
+        self.stats = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": [], "publish_ms": []}
         self._worker = threading.Thread(target=self._work, daemon=True)
         self._worker.start()
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -140,10 +143,12 @@ class SegmentationNode(Node):
             self._ack(msg, dropped=True, reason=str(exc))
             return
         t0 = time.perf_counter()
-        labels, ids, probs = self.segmenter.predict(np.ascontiguousarray(color))
-        self.stats["infer_ms"].append((time.perf_counter() - t0) * 1e3)
+        labels, ids, probs = self.segmenter.predict_compact(np.ascontiguousarray(color))
+        t1 = time.perf_counter()
         self.pub_labels.publish(array_to_image(labels, "mono8", msg.header))
         self.pub_probs.publish(probabilities_to_msg(ids, probs, NUM_CLASSES, msg.header))
+        self.stats["infer_ms"].append((t1 - t0) * 1e3)
+        self.stats["publish_ms"].append((time.perf_counter() - t1) * 1e3)
         if self.pub_overlay.get_subscription_count() > 0:
             overlay = (0.5 * color + 0.5 * PALETTE[labels]).astype(np.uint8)
             self.pub_overlay.publish(array_to_image(overlay, "rgb8", msg.header))
@@ -183,9 +188,10 @@ class SegmentationNode(Node):
         ms = self.stats["infer_ms"]
         if ms:
             self.get_logger().info(f"{self.stats['frames']} frames, {self.stats['skipped']} skipped (camera faster than "
-                                   f"the network), {self.stats['bad']} malformed; inference median {np.median(ms):.1f} ms, "
-                                   f"weights version {self.version}")
+                                   f"the network), {self.stats['bad']} malformed; median inference {np.median(ms):.1f} ms, "
+                                   f"publish {np.median(self.stats['publish_ms']):.1f} ms; weights version {self.version}")
             self.stats["infer_ms"] = ms[-1000:]
+            self.stats["publish_ms"] = self.stats["publish_ms"][-1000:]
 
     def destroy_node(self) -> None:
         self._running = False

@@ -33,8 +33,9 @@ import cv2
 import numpy as np
 import torch
 
+from clseg_core.allocator import retain_freed_memory
 from clseg_core.frames import SensorFrame
-from clseg_core.semantic_map import SemanticMap, _rigid_inverse, keep_freed_memory
+from clseg_core.semantic_map import SemanticMap, _rigid_inverse
 
 ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
@@ -256,9 +257,9 @@ def main(argv: list[str] | None = None) -> int:
     torch.set_num_threads(1)
     cv2.setNumThreads(1)
     if not args.no_malloc_tuning:
-        keep_freed_memory()
+        retain_freed_memory()  # as in every node process
     print(f"bench_mapper: pinned to CPU {sorted(os.sched_getaffinity(0))}, torch threads {torch.get_num_threads()}, "
-          f"freed memory kept (keep_freed_memory) {not args.no_malloc_tuning}; wall ms, best of {args.repeats} per frame;"
+          f"freed memory kept (retain_freed_memory) {not args.no_malloc_tuning}; wall ms, best of {args.repeats} per frame;"
           f"\n  targets at 320x240: integrate < 15 ms, "
           f"ray cast + lookup < 25 ms")
     base = {"voxel_size": args.voxel}

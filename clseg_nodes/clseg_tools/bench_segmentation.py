@@ -47,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     import onnxruntime as ort
     import torch
 
+    from clseg_core.allocator import retain_freed_memory
+    retain_freed_memory()  # as in every node process (clseg_core.allocator)
+
     from clseg_core.fast_scnn import build_model, parameter_count
     from clseg_core.segmenter import OnnxSegmenter, Segmenter, export_onnx
 

@@ -3,9 +3,11 @@ the bare forward pass and the bare `Segmenter.predict` of the same weights in th
 
 For each size the node runs as its own process (threads 1, network input = image size); this
 process publishes one rgb8 image at a time and waits for both its labels and its probabilities
-(same stamp). The node's overhead is its median latency over the bare predict median.
+(same stamp). After each node frame this process runs the bare forward pass (normalised input ->
+41-channel logits at the input size) and the bare predict, so the three are measured interleaved,
+one at a time. The node's overhead is its median latency over the bare forward (and predict) median.
 
-    ./clseg bench segmentation_node [--frames 100] [--backend torch|onnxruntime] [--output-scale 0.5]
+    ./clseg bench segmentation_node [--frames 100] [--backend torch|onnxruntime] [--output-scale 0.25]
 """
 from __future__ import annotations
 
@@ -25,6 +27,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from clseg_core.allocator import retain_freed_memory
 from clseg_core.checkpoint import CheckpointMeta, load_weights, save_checkpoint
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
@@ -67,6 +70,7 @@ class Client(Node):
     def _done(self, msg, kind: str) -> None:
         now = time.perf_counter()
         s = stamp_ns(msg.header.stamp)
+
         with self.cond:
             self.got.setdefault(s, set()).add(kind)
             if len(self.got[s]) == 2:
@@ -74,14 +78,39 @@ class Client(Node):
                 self.cond.notify_all()
 
 
-def bench_node(client: Client, ckpt: Path, size: tuple[int, int], frames: int, backend: str, scale: float,
-               scratch: Path, image: np.ndarray) -> list[float]:
+class Bare:
+    """The bare forward pass and the bare `predict` of the same weights, in this process."""
+
+    def __init__(self, model: torch.nn.Module, size: tuple[int, int], backend: str, scale: float,
+                 image: np.ndarray) -> None:
+        torch.set_num_threads(1)
+        self.model, self.image = model, image
+        self.seg = (Segmenter(model, size, threads=1, output_scale=scale) if backend == "torch"
+                    else OnnxSegmenter.from_model(model, size, threads=1, output_scale=scale))
+        self.x = normalize(torch.from_numpy(image)[None])
+
+    @torch.inference_mode()
+    def forward_ms(self) -> float:
+        t0 = time.perf_counter()
+        self.model(self.x)
+        return (time.perf_counter() - t0) * 1e3
+
+    def predict_ms(self) -> float:
+        t0 = time.perf_counter()
+        self.seg.predict(self.image)
+        return (time.perf_counter() - t0) * 1e3
+
+
+def bench_size(client: Client, ckpt: Path, size: tuple[int, int], frames: int, backend: str, scale: float,
+               scratch: Path, bare: Bare) -> dict[str, list[float]]:
+    """Node round trip, bare forward and bare predict, interleaved frame by frame (one at a time,
+    so they never compete for a core, and machine load drifts hit all three alike)."""
     h, w = size
     g = scratch / f"seg_{w}x{h}_graph.yaml"
     g.write_text(yaml.safe_dump({"graph": {"name": "bench_seg", "nodes": [{
         "name": "segmentation", "executable": "segmentation",
         "parameters": {"checkpoint": str(ckpt), "input_height": h, "input_width": w, "threads": 1,
-                       "backend": backend, "output_scale": scale, "report_period": 3600.0},
+                       "backend": backend, "output_scale": scale, "report_period": 5.0},
         "remappings": {"color/image_raw": "/bench/color"}}]}}))
     log = open(scratch / f"seg_{w}x{h}.log", "w")
     runner = GraphRunner(load_graph(g), out=log)
@@ -96,51 +125,36 @@ def bench_node(client: Client, ckpt: Path, size: tuple[int, int], frames: int, b
     with client.cond:
         client.got.clear()
         client.t_done.clear()
-    lat = []
+    out: dict[str, list[float]] = {"node": [], "forward": [], "predict": []}
     try:
         for i in range(frames + 5):
             s = 10**9 + i
-            msg = array_to_image(image, "rgb8", Header(stamp=to_stamp(s), frame_id="camera_color_optical_frame"))
+            msg = array_to_image(bare.image, "rgb8", Header(stamp=to_stamp(s), frame_id="camera_color_optical_frame"))
             t0 = time.perf_counter()
             client.pub.publish(msg)
             with client.cond:
                 if not client.cond.wait_for(lambda: s in client.t_done, 10.0):
                     raise RuntimeError(f"no output for frame {i} within 10 s")
+            node_ms = (client.t_done[s] - t0) * 1e3
+            fwd_ms, pred_ms = bare.forward_ms(), bare.predict_ms()
             if i >= 5:  # warm-up
-                lat.append((client.t_done[s] - t0) * 1e3)
+                out["node"].append(node_ms)
+                out["forward"].append(fwd_ms)
+                out["predict"].append(pred_ms)
     finally:
         runner.request_stop()
         t.join(timeout=30)
         log.close()
-    return lat
-
-
-def bench_bare(model: torch.nn.Module, size: tuple[int, int], frames: int, backend: str, scale: float,
-               image: np.ndarray) -> tuple[list[float], list[float]]:
-    torch.set_num_threads(1)
-    seg = (Segmenter(model, size, threads=1, output_scale=scale) if backend == "torch"
-           else OnnxSegmenter.from_model(model, size, threads=1, output_scale=scale))
-    x = normalize(torch.from_numpy(image)[None])
-    fwd, pred = [], []
-    with torch.inference_mode():
-        for i in range(frames + 5):
-            t0 = time.perf_counter()
-            model(x)
-            t1 = time.perf_counter()
-            seg.predict(image)
-            t2 = time.perf_counter()
-            if i >= 5:
-                fwd.append((t1 - t0) * 1e3)
-                pred.append((t2 - t1) * 1e3)
-    return fwd, pred
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--frames", type=int, default=100)
     ap.add_argument("--backend", choices=["torch", "onnxruntime"], default="torch")
-    ap.add_argument("--output-scale", type=float, default=0.5)
+    ap.add_argument("--output-scale", type=float, default=0.25)
     args = ap.parse_args(argv)
+    retain_freed_memory()  # as in every node process (clseg_core.allocator)
     os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
     scratch = Path(tempfile.mkdtemp(prefix="clseg-bench-seg-"))
     model, ckpt, what = load_model(scratch)
@@ -153,14 +167,16 @@ def main(argv: list[str] | None = None) -> int:
               f"{args.output_scale} of the input, {args.frames} frames per size, one in flight")
         for size in ((240, 320), (480, 640)):
             image = rng.integers(0, 256, (*size, 3), dtype=np.uint8)
-            node = bench_node(client, ckpt, size, args.frames, args.backend, args.output_scale, scratch, image)
-            fwd, pred = bench_bare(model, size, args.frames, args.backend, args.output_scale, image)
+            bare = Bare(model, size, args.backend, args.output_scale, image)
+            r = bench_size(client, ckpt, size, args.frames, args.backend, args.output_scale, scratch, bare)
+            node, fwd, pred = r["node"], r["forward"], r["predict"]
             h, w = size
             print(f"  {w}x{h}:")
             print(f"    node, topic in -> labels + probabilities out: {stats(node)}")
             print(f"    bare Segmenter.predict (resize, network, top-k): {stats(pred)}")
             print(f"    bare network forward pass (torch): {stats(fwd)}")
-            print(f"    node overhead over bare predict: {np.median(node) / np.median(pred) - 1:+.0%}")
+            print(f"    node overhead over the forward pass: {np.median(node) / np.median(fwd) - 1:+.0%}, "
+                  f"over bare predict: {np.median(node) / np.median(pred) - 1:+.0%}")
         return 0
     finally:
         spinner.stop()

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import torch
 
+from clseg_core.allocator import retain_freed_memory
 from clseg_core.checkpoint import load_weights
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
@@ -40,6 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--input-size", type=size, default=(240, 320), help="HxW")
     ap.add_argument("--crops", default="none,160x224", help="comma-separated crop sizes HxW ('none' = full)")
     args = ap.parse_args(argv)
+    retain_freed_memory()  # as in every node process (clseg_core.allocator)
     torch.set_num_threads(args.threads)
     samples = ground_truth_samples(args.bag, args.input_size, limit=args.frames)
     print(f"{len(samples)} samples from {args.bag}, {samples[0].nbytes / 1e3:.1f} kB each encoded; batch "

@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from clseg_core.allocator import retain_freed_memory
+
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 
@@ -102,6 +104,7 @@ def main(argv: list[str] | None = None) -> int:
     args, extra = parser.parse_known_args(argv)
     if extra and args.command not in ("test", "bench", *DELEGATES):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
+    retain_freed_memory()  # training, evaluation and benchmarks run in this process
     return args.fn(args, extra)
 
 

@@ -1,0 +1,45 @@
+"""Keep glibc malloc from giving freed memory back to the kernel after every frame.
+
+Every frame allocates and frees the same few large buffers (network activations, logits, images;
+1 to 30 MB). With glibc's defaults those are either mmap'ed and unmapped per allocation, or freed
+to the top of a thread's heap and trimmed back to the kernel; either way the next frame page-faults
+the memory in again. Measured in the segmentation node at 320x240 (one thread): about 2,500 minor
+page faults and 4 to 8 ms of kernel time per frame, a third of the forward pass; with the settings
+below, none (see README, "Segmentation node speed").
+
+`retain_freed_memory()` sets a fixed mmap threshold (blocks below it come from the heap and are
+reused) and a large trim threshold (freed heap memory stays mapped). Every node process calls it
+(`node_runtime.run`), so do `./clseg` and the benchmarks. A process's resident memory
+then stays at its peak instead of shrinking between frames. It is a no-op where the C library is
+not glibc.
+"""
+from __future__ import annotations
+
+import ctypes
+import ctypes.util
+import logging
+
+log = logging.getLogger(__name__)
+
+# mallopt(3) parameter numbers from glibc's malloc.h.
+M_TRIM_THRESHOLD = -1
+M_MMAP_THRESHOLD = -3
+
+MMAP_THRESHOLD = 64 * 1024 * 1024
+TRIM_THRESHOLD = 512 * 1024 * 1024
+
+
+def retain_freed_memory(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: int = TRIM_THRESHOLD) -> bool:
+    """Apply the malloc settings above to this process; True when glibc accepted both."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        mallopt = libc.mallopt
+    except (OSError, AttributeError):
+        log.debug("no glibc mallopt; allocator settings left as they are")
+        return False
+    mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
+    mallopt.restype = ctypes.c_int
+    ok = bool(mallopt(M_MMAP_THRESHOLD, mmap_threshold)) and bool(mallopt(M_TRIM_THRESHOLD, trim_threshold))
+    if not ok:
+        log.warning("mallopt refused the allocator settings; frames may page-fault their buffers in again")
+    return ok
