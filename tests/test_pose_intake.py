@@ -102,3 +102,28 @@ def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):
     assert "is not registered to colour 64x48" in log
     assert "depth encoding 'mono8' is not REP 118" in log
     assert "0 ack timeouts" in log  # dropped frames were acknowledged, the player never waited
+
+
+def test_a_recording_without_poses_gets_estimated_odometry_poses(tmp_path):
+    """No tf and no pose topic in the bag: pose_intake falls back to RGB-D odometry, says the poses
+    are estimated, and its trajectory (relative to the first frame) follows the true one."""
+    from clseg_core.synth import generate_scene
+    src = list(generate_scene("source_a", 0, 12, 320, 240))
+    bag = tmp_path / "src"
+    with FrameBagWriter(bag) as w:
+        for f in src:
+            w.write_frame(f, with_pose=False)
+    assert "/tf" not in info(bag) and "/camera/pose" not in info(bag)
+    out, log = run_graph(tmp_path, bag)
+    frames = sorted(recorded_frames(out), key=lambda m: m.frame_index)
+    assert "ESTIMATED by RGB-D odometry" in log
+    assert len(frames) == len(src), log
+    T0 = np.linalg.inv(src[0].T_map_camera)
+    errors = []
+    for m, f in zip(frames, src):
+        p, q = m.camera_to_map.position, m.camera_to_map.orientation
+        T = pose_to_matrix(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
+        errors.append(np.linalg.norm(T[:3, 3] - (T0 @ f.T_map_camera)[:3, 3]))
+    path = sum(np.linalg.norm(a.T_map_camera[:3, 3] - b.T_map_camera[:3, 3]) for a, b in zip(src, src[1:]))
+    assert errors[0] < 1e-9 and path > 0.1
+    assert max(errors) < 0.03, (errors, path)

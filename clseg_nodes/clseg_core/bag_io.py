@@ -171,8 +171,9 @@ class FrameBagWriter:
                                                              task_name=name, event=event)
         self._write(TOPICS.task_events, "clseg_msgs/msg/TaskEvent", msg, stamp_ns, LATCHED_QOS)
 
-    def write_frame(self, frame: SensorFrame, task_id: int = 0, split: int = SPLIT_TRAIN) -> None:
-        """Write one frame: color, depth, camera info, tf + pose, labels (if any), frame meta."""
+    def write_frame(self, frame: SensorFrame, task_id: int = 0, split: int = SPLIT_TRAIN, with_pose: bool = True) -> None:
+        """Write one frame: color, depth, camera info, tf + pose (unless with_pose is False: a
+        recording without poses), labels (if any), frame meta."""
         s = int(frame.stamp_ns)
         if s <= self._last_stamp:
             raise BagError(f"frame {self.frames}: stamp {s} ns is not after the previous frame's {self._last_stamp}")
@@ -195,14 +196,15 @@ class FrameBagWriter:
         self._write(TOPICS.depth, "sensor_msgs/msg/Image", image_msg(depth, depth_enc, s), s)
         self._write(TOPICS.camera_info, "sensor_msgs/msg/CameraInfo",
                     camera_info_msg(frame.K, frame.width, frame.height, s), s)
-        vec, point, quat = _pose_fields(frame.T_map_camera)
-        tf = t["geometry_msgs/msg/TransformStamped"](header=_header(s, MAP_FRAME), child_frame_id=CAMERA_FRAME,
-                                                      transform=t["geometry_msgs/msg/Transform"](translation=vec,
-                                                                                                  rotation=quat))
-        self._write(TOPICS.tf, "tf2_msgs/msg/TFMessage", t["tf2_msgs/msg/TFMessage"](transforms=[tf]), s)
-        pose = t["geometry_msgs/msg/PoseStamped"](header=_header(s, MAP_FRAME),
-                                                  pose=t["geometry_msgs/msg/Pose"](position=point, orientation=quat))
-        self._write(TOPICS.pose, "geometry_msgs/msg/PoseStamped", pose, s)
+        if with_pose:
+            vec, point, quat = _pose_fields(frame.T_map_camera)
+            tf = t["geometry_msgs/msg/TransformStamped"](header=_header(s, MAP_FRAME), child_frame_id=CAMERA_FRAME,
+                                                          transform=t["geometry_msgs/msg/Transform"](translation=vec,
+                                                                                                      rotation=quat))
+            self._write(TOPICS.tf, "tf2_msgs/msg/TFMessage", t["tf2_msgs/msg/TFMessage"](transforms=[tf]), s)
+            pose = t["geometry_msgs/msg/PoseStamped"](header=_header(s, MAP_FRAME),
+                                                      pose=t["geometry_msgs/msg/Pose"](position=point, orientation=quat))
+            self._write(TOPICS.pose, "geometry_msgs/msg/PoseStamped", pose, s)
         if frame.labels is not None:
             self._write(TOPICS.labels, "sensor_msgs/msg/Image", image_msg(frame.labels.astype(np.uint8), "mono8", s), s)
         meta = t["clseg_msgs/msg/FrameMeta"](header=_header(s, CAMERA_FRAME), frame_index=self.frames,

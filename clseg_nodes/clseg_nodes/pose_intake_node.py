@@ -2,7 +2,12 @@
 network's probabilities of the same frame into one clseg_msgs/RGBDFrame.
 
 The pose comes from tf (`map_frame` -> the colour image's frame at the image stamp; a frame whose
-pose is not in tf yet waits for it up to `tf_timeout`) or from a PoseStamped topic. Frames that
+pose is not in tf yet waits for it up to `tf_timeout`), from a PoseStamped topic, or is ESTIMATED by
+frame-to-model RGB-D odometry (clseg_core/odometry.py: Open3D point-to-plane odometry against a TSDF
+of its own) when pose_source is "odometry", or when pose_source is "tf", `odometry_fallback` is on
+and tf has given no pose for the camera at all (a recording without poses). Estimated poses are
+logged as such, start at the identity (the first frame of each task defines `map_frame`), and a
+frame whose alignment fails is dropped ("odometry lost tracking") rather than given a guess. Frames that
 cannot be matched, or are malformed (wrong encoding, size mismatch, no intrinsics), are dropped,
 counted by reason, logged on a period and acknowledged as dropped on `frame_acks` (so that a
 lockstep player goes on).
@@ -20,8 +25,15 @@ Subscribed topics
 Published topics
   frames (clseg_msgs/RGBDFrame)                  one message per matched frame.
   frame_acks (clseg_msgs/FrameAck)               dropped frames, acknowledged as dropped.
+  odometry/pose (geometry_msgs/PoseStamped)      the estimated camera pose, while odometry is in use.
 Parameters
-  pose_source (string, "tf", read-only)          "tf" or "pose_topic".
+  pose_source (string, "tf", read-only)          "tf", "pose_topic" or "odometry".
+  odometry_fallback (bool, true, read-only)      with "tf": estimate poses by odometry when tf has no
+                                                 camera pose for a frame and never had one.
+  odometry_voxel_size (double, 0.02 m, read-only)  voxel of the odometry's own TSDF model.
+  odometry_depth_max (double, 4.0 m, read-only)  depth beyond this is not used for tracking.
+  odometry_min_fitness (double, 0.3, read-only)  a frame whose share of valid pixels with a
+                                                 correspondence is below this is lost.
   map_frame (string, "map")                      fixed frame of the poses.
   camera_frame (string, "")                      "" = the colour image's header.frame_id.
   sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
@@ -38,6 +50,7 @@ Parameters
 from __future__ import annotations
 
 from collections import deque
+from typing import TYPE_CHECKING
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
@@ -45,6 +58,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import CameraInfo, Image
+from std_msgs.msg import Header
 from tf2_msgs.msg import TFMessage
 
 from clseg_core.geometry import pose_to_matrix, rigid_error
@@ -52,8 +66,11 @@ from clseg_core.keyframes import KeyframeSelector
 from clseg_core.sync import FrameSync
 from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
-from clseg_nodes.conversions import camera_info_K, pose_to_T, stamp_ns, T_to_pose
+from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.node_runtime import declare, run
+
+if TYPE_CHECKING:
+    from clseg_core.odometry import RgbdOdometry
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
@@ -79,8 +96,19 @@ class PoseIntakeNode(Node):
             declare(self, "keyframe_interval", 0.0, "Keyframe: min interval [s]", float_range=(0.0, 3600.0)))
         self.keyframes_only = declare(self, "keyframes_only", False, "Publish only keyframes")
         period = declare(self, "report_period", 10.0, "Seconds between drop reports", float_range=(0.1, 3600.0))
-        if self.pose_source not in ("tf", "pose_topic"):
-            raise ValueError(f"pose_source must be 'tf' or 'pose_topic', not '{self.pose_source}'")
+        self.odometry_fallback = declare(self, "odometry_fallback", True, "Estimate poses by RGB-D odometry when "
+                                         "tf never has a camera pose", read_only=True)
+        ro = {"read_only": True}
+        self._odometry_args = {
+            "voxel_size": declare(self, "odometry_voxel_size", 0.02, "Odometry model voxel [m]",
+                                  float_range=(0.005, 0.2), **ro),
+            "depth_max": declare(self, "odometry_depth_max", 4.0, "Odometry max depth [m]", float_range=(0.5, 20.0), **ro),
+            "min_fitness": declare(self, "odometry_min_fitness", 0.3, "Odometry: min share of matched pixels",
+                                   float_range=(0.0, 1.0), **ro)}
+        if self.pose_source not in ("tf", "pose_topic", "odometry"):
+            raise ValueError(f"pose_source must be 'tf', 'pose_topic' or 'odometry', not '{self.pose_source}'")
+        self.odometry: RgbdOdometry | None = None
+        self.tf_poses_found = 0
 
         others = (["depth", "info"] + (["prediction"] if self.with_prediction else []) + (["gt"] if self.with_gt else [])
                   + (["meta"] if self.with_meta else []))
@@ -112,16 +140,22 @@ class PoseIntakeNode(Node):
             self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.pub = self.create_publisher(RGBDFrame, "frames", QoSProfile(depth=10))
+        self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
         self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.get_logger().info(f"synchronising color + {', '.join(others)}; poses from "
-                               f"{'tf ' + self.map_frame + ' -> camera' if self.pose_source == 'tf' else 'the pose topic'}")
+        source = {"tf": f"tf {self.map_frame} -> camera" + (" (RGB-D odometry if tf has none)" if self.odometry_fallback else ""),
+                  "pose_topic": "the pose topic", "odometry": "RGB-D odometry (ESTIMATED)"}[self.pose_source]
+        self.get_logger().info(f"synchronising color + {', '.join(others)}; poses from {source}")
+        if self.pose_source == "odometry":
+            self._start_odometry("pose_source is 'odometry'")
 
     # --- inputs -------------------------------------------------------------------------
     def _on_task(self, msg: TaskEvent) -> None:
         if msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
             self.task_id = msg.task_id
             self.keyframes.reset()
+            if self.odometry is not None:
+                self.odometry.reset()  # a new room: its first frame defines the map frame again
             self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
@@ -140,6 +174,9 @@ class PoseIntakeNode(Node):
 
     # --- matching ------------------------------------------------------------------------
     def _handle(self, stamp: int, parts: dict) -> None:
+        if self.odometry is not None:
+            self._emit_odometry(stamp, parts)
+            return
         if self.pose_source == "pose_topic":
             T = pose_to_T(parts["pose"].pose)
             self._emit(stamp, parts, T)
@@ -159,11 +196,42 @@ class PoseIntakeNode(Node):
                 newest_frame = self.waiting_for_tf[-1][0]
                 if self.tf.newest_stamp() < stamp and newest_frame - stamp < self.tf_timeout_ns:
                     return  # its pose may still arrive
+                if self.odometry_fallback and self.tf_poses_found == 0:
+                    self._start_odometry(f"tf has no camera pose ({exc})")
+                    while self.waiting_for_tf:
+                        self._emit_odometry(*self.waiting_for_tf.popleft())
+                    return
                 self.waiting_for_tf.popleft()
                 self._drop(parts["color"], f"no pose in tf ({exc})")
                 continue
             self.waiting_for_tf.popleft()
+            self.tf_poses_found += 1
             self._emit(stamp, parts, T)
+
+    # --- odometry ------------------------------------------------------------------------
+    def _start_odometry(self, why: str) -> None:
+        from clseg_core.odometry import RgbdOdometry  # Open3D: imported only when needed (start-up time)
+        self.odometry = RgbdOdometry(**self._odometry_args)
+        self.get_logger().warning(f"{why}: camera poses are ESTIMATED by RGB-D odometry from here on "
+                                  f"(frame to model, {self._odometry_args['voxel_size'] * 100:.0f} cm model); "
+                                  f"the first frame of each task defines '{self.map_frame}'")
+
+    def _emit_odometry(self, stamp: int, parts: dict) -> None:
+        color, depth = parts["color"], parts["depth"]
+        try:
+            K = camera_info_K(parts["info"])
+            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K)
+        except (ConversionError, ValueError) as exc:
+            self._drop(color, f"odometry cannot use this frame ({exc})")
+            return
+        if not result.tracked:
+            self._drop(color, "odometry lost tracking")
+            self.get_logger().warning(f"odometry lost tracking at {stamp / 1e9:.3f} s (fitness {result.fitness:.2f}); "
+                                      "the frame is dropped", throttle_duration_sec=5.0)
+            return
+        self.pub_odometry.publish(PoseStamped(header=Header(stamp=color.header.stamp, frame_id=self.map_frame),
+                                              pose=T_to_pose(result.T_map_camera)))
+        self._emit(stamp, parts, result.T_map_camera)
 
     def _emit(self, stamp: int, parts: dict, T: np.ndarray) -> None:
         color, depth = parts["color"], parts["depth"]
@@ -223,6 +291,9 @@ class PoseIntakeNode(Node):
             self.get_logger().warning(f"{self.published} frames published; dropped since last report: "
                                       + ", ".join(f"{n} ({r})" for r, n in sorted(new.items())))
             self.dropped_reported = dict(self.sync.dropped)
+        if self.odometry is not None and self.odometry.frames:
+            self.get_logger().info(f"odometry (ESTIMATED poses): {self.odometry.frames} frames of this task, "
+                                   f"{self.odometry.lost} lost")
 
 
 def main(args: list[str] | None = None) -> int:
