@@ -45,7 +45,7 @@ class RgbdOdometry:
 
     def __init__(self, voxel_size: float = 0.02, depth_min: float = 0.1, depth_max: float = 4.0,
                  depth_diff: float = 0.07, min_fitness: float = 0.3, max_step_m: float = 0.3,
-                 iterations: tuple[int, ...] = (10, 5, 3), initial_pose: np.ndarray | None = None) -> None:
+                 iterations: tuple[int, ...] = (6, 3, 1), initial_pose: np.ndarray | None = None) -> None:
         self.voxel_size, self.depth_min, self.depth_max = voxel_size, depth_min, depth_max
         self.min_fitness, self.max_step_m = min_fitness, max_step_m
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in iterations]
