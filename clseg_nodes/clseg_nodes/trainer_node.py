@@ -58,6 +58,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import cv2
 import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -71,7 +72,7 @@ from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample, summary
+from clseg_core.replay_buffer import JPEG_QUALITY, BufferConfig, ReplayBuffer, make_sample, summary
 from clseg_core.segmenter import resize_image, resize_labels, resize_topk
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
@@ -165,7 +166,9 @@ class TrainerNode(Node):
         self.state_lock = threading.Lock()  # tasks, pending images
         self.tasks: dict[int, TaskState] = {}
         self.current_task: int | None = None
-        self.images: dict[int, tuple[int, int, np.ndarray]] = {}  # stamp -> (task, frame index, resized image)
+        # stamp -> (task, frame index, resized image as JPEG): a frame waits for its pseudo label, in
+        # hindsight mode until its task ends; JPEG keeps 2000 waiting 320x240 frames at ~60 MB, not 460.
+        self.images: dict[int, tuple[int, int, bytes]] = {}
         self.splits: dict[int, int] = {}
         self.skipped_test = 0
         self.phase = "idle"
@@ -238,8 +241,11 @@ class TrainerNode(Node):
                     self._store(state, stamp, sample)
                 stored = True
             else:
+                ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(color[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+                if not ok:
+                    raise ValueError("OpenCV could not encode the colour image")
                 with self.state_lock:
-                    self.images[stamp] = (task, int(msg.frame_index), color)
+                    self.images[stamp] = (task, int(msg.frame_index), jpeg.tobytes())
                     while len(self.images) > MAX_PENDING_IMAGES:
                         self.images.pop(next(iter(self.images)))
         except (ConversionError, ValueError) as exc:
@@ -258,15 +264,17 @@ class TrainerNode(Node):
             return
         stamp = stamp_ns(msg.header.stamp)
         with self.state_lock:
-            entry = self.images.get(stamp)
+            # A frame gets one hindsight label: its image is not needed afterwards.
+            entry = self.images.pop(stamp, None) if self.pl_mode == "hindsight" else self.images.get(stamp)
             if int(msg.task_id) in self.trainer.tasks_done:
                 return
         if entry is None:
             self.get_logger().warning(f"pseudo label of frame {msg.frame_index}: its colour image never arrived on "
                                       "'frames'; skipped", throttle_duration_sec=10.0)
             return
-        task, index, color = entry
+        task, index, jpeg = entry
         try:
+            color = np.ascontiguousarray(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)[..., ::-1])
             ids, probs = msg_to_probabilities(msg.top_k)
             ids, probs = resize_topk(ids, self.input_size), resize_topk(probs, self.input_size)
             sample = make_sample(task, index, color, top_ids=ids[:3], top_probs=probs[:3], label_source="pseudo_label")
