@@ -69,6 +69,13 @@ MEASUREMENT_MODELS = ("kimera", "confidence")
 _NUM_REAL = NUM_CLASSES - 1          # classes 1..40
 _PROB_EPS = 1e-6
 _CORNERS = np.array([[k & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.int32)  # Open3D's order
+_CORNERS_T = np.ascontiguousarray(_CORNERS.T)[:, :, None]       # axis x corner x 1
+
+
+def _gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
+    """a[idx] for a 1-D array and in-range int32/int64 indices (checked): torch's index_select, about
+    3x faster than numpy's take on int32 indices (a vectorised gather; numpy converts to intp first)."""
+    return torch.index_select(torch.from_numpy(a), 0, torch.from_numpy(idx)).numpy()
 
 
 class FrameRejected(ValueError):
@@ -410,30 +417,95 @@ class SemanticMap:
         buf, found = self._hm.find(o3c.Tensor.from_numpy(keys))
         return np.where(found.numpy(), buf.numpy().astype(np.int64), -1)
 
-    def _grid_rows(self, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> np.ndarray:
-        """Class-table row (-1 = none) of integer grid points."""
-        lin, found = self._grid_lin(gx, gy, gz)
-        slots = self._slot_flat()[np.where(found, lin, 0)]
-        return np.where(found, slots.astype(np.int64) - 1, -1)
+    def _grid_locator(self, g: tuple[np.ndarray, np.ndarray, np.ndarray], margin: int) -> tuple:
+        """What _grid_rows needs to look up integer grid points within `margin` voxels of the points g.
 
-    def _point_rows(self, x: np.ndarray, y: np.ndarray, z: np.ndarray) -> np.ndarray:
-        """Row (-1 = none) of points given in voxel units (map coordinates / voxel_size): the nearest
-        grid point if it is labelled, else the labelled one of the 8 grid points around the point with
-        the largest trilinear weight (the ray-cast lookup rule)."""
-        def rint32(a: np.ndarray) -> np.ndarray:
-            return np.rint(a).astype(np.int32)
-        rows = self._grid_rows(rint32(x), rint32(y), rint32(z))
-        miss = np.flatnonzero(rows < 0)
-        if miss.size:                                               # few (1-5 %): N x 8 x 3 arrays are fine
-            p = np.stack([x[miss], y[miss], z[miss]], 1)
+        Queries come in bulk from one view, so they fall into a small box of block keys: look the box
+        up once (one hash find per box cell) into a dense table of each block's first linear voxel
+        index (-R^3 = not allocated) and index that, instead of one hash find per query; with the
+        margin, one table serves both passes of _point_rows. A box too large for that (a huge map
+        seen whole) falls back to one hash find per query.
+        """
+        res = self.block_resolution
+        blo = [(int(a.min()) - margin) // res for a in g]           # floor division: block keys
+        ext = [(int(a.max()) + margin) // res - b + 1 for a, b in zip(g, blo)]
+        if ext[0] * ext[1] * ext[2] > max(4096, len(g[0]) // 4):
+            return ("hash",)
+        cells = (np.indices(ext).reshape(3, -1).T + np.array(blo)).astype(np.int32)
+        cbuf, cfound = self._hm.find(o3c.Tensor(cells))
+        # int32 where it fits: half the memory traffic of int64 in the index arithmetic.
+        table = cbuf.numpy().astype(np.int32 if self._hm.capacity() * self._R3 < 2 ** 31 else np.int64)
+        table *= self._R3
+        table[~cfound.numpy()] = -self._R3        # absent: table + voxel offset < 0 for every voxel
+        # Cell of block key b: ((b0 - blo0) * ext1 + (b1 - blo1)) * ext2 + b2 - blo2, i.e. the same
+        # Horner form on the keys themselves minus one constant.
+        first = (blo[0] * ext[1] + blo[1]) * ext[2] + blo[2]
+        return ("box", table, ext, first)
+
+    def _grid_rows(self, loc: tuple, gx: np.ndarray, gy: np.ndarray, gz: np.ndarray) -> np.ndarray:
+        """Class-table row (int32, -1 = none) of integer grid points (int32, one array per axis), with
+        a _grid_locator() made for them."""
+        if loc[0] == "hash":
+            lin, found = self._grid_lin(gx, gy, gz)
+            lin[~found] = -1
+        else:
+            _, table, ext, first = loc
+            res = self.block_resolution
+            # In place, int32 (Python-int operands keep the dtype): few and small temporaries.
+            if res & (res - 1) == 0:              # power of two: shift / mask (floor for negatives too)
+                sh, m = res.bit_length() - 1, res - 1
+                cell = gx >> sh
+                cell *= ext[1]
+                cell += gy >> sh
+                cell *= ext[2]
+                cell += gz >> sh
+                off = gz & m
+                off *= res
+                off += gy & m
+                off *= res
+                off += gx & m
+            else:
+                bx, by, bz = gx // res, gy // res, gz // res
+                cell = (bx * ext[1] + by) * ext[2] + bz
+                off = ((gz - bz * res) * res + (gy - by * res)) * res + (gx - bx * res)
+            cell -= first
+            lin = _gather(table, cell)
+            lin += off                            # < 0: block not allocated
+        absent = lin < 0
+        np.maximum(lin, 0, out=lin)               # any voxel: masked below
+        rows = _gather(self._slot_flat(), lin)
+        rows -= 1                                 # slot 0 = no label -> row -1
+        rows[absent] = -1
+        return rows
+
+    def _point_rows(self, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+                    valid: np.ndarray | None = None) -> np.ndarray:
+        """Row (int32, -1 = none) of points given in voxel units (map coordinates / voxel_size): the
+        nearest grid point if it is labelled, else the labelled one of the 8 grid points around the
+        point with the largest trilinear weight (the ray-cast lookup rule). valid: bool mask of the
+        points to look up (the others get -1; they only need finite coordinates)."""
+        if len(x) == 0 or self.block_count == 0:
+            return np.full(len(x), -1, np.int32)
+        g = tuple(np.rint(a).astype(np.int32) for a in (x, y, z))
+        # The corners floor(p), floor(p) + 1 of the second pass lie within one voxel of rint(p).
+        loc = self._grid_locator(g, margin=1)
+        rows = self._grid_rows(loc, *g)
+        todo = rows < 0
+        if valid is not None:
+            todo &= valid
+        miss = np.flatnonzero(todo)
+        if miss.size:                             # few (1-5 %): 3 x 8 x M arrays, corner k in row k
+            p = np.stack([a.take(miss) for a in (x, y, z)])[:, None, :]          # 3 x 1 x M
             base = np.floor(p)
             up = p - base                                           # weight of the upper corner per axis
-            w8 = np.where(_CORNERS[None] > 0, up[:, None, :], 1.0 - up[:, None, :]).prod(2)
-            g8 = (base.astype(np.int32)[:, None, :] + _CORNERS[None]).reshape(-1, 3)
-            r8 = self._grid_rows(g8[:, 0], g8[:, 1], g8[:, 2]).reshape(-1, 8)
+            w = np.where(_CORNERS_T > 0, up, 1.0 - up)              # 3 x 8 x M, float32 as p
+            w8 = w[0] * w[1] * w[2]                                 # (wx * wy) * wz, as prod() did
+            r8 = self._grid_rows(loc, *(base.astype(np.int32) + _CORNERS_T).reshape(3, -1)).reshape(8, -1)
             w8[r8 < 0] = -1.0
-            best = w8.argmax(1)
-            rows[miss] = r8[np.arange(miss.size), best]             # -1 when no corner is labelled
+            best = w8.argmax(0)                                     # first maximum: Open3D corner order
+            rows[miss] = r8[best, np.arange(miss.size)]             # -1 when no corner is labelled
+        if valid is not None:
+            rows[~valid] = -1
         return rows
 
     def _active_keys(self) -> o3c.Tensor:
@@ -645,13 +717,14 @@ class SemanticMap:
     # ------------------------------------------------------------------ queries
 
     def _pixel_coords(self, K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-        """Per pixel (flattened) normalised image coordinates (u - cx) / fx and (v - cy) / fy, cached."""
+        """Normalised image coordinates (u - cx) / fx per column (1 x W) and (v - cy) / fy per row
+        (H x 1), float32, cached: broadcast, they stand for the H x W grids at a fraction of the
+        memory traffic."""
         key = ("px", width, height, K[0, 0], K[1, 1], K[0, 2], K[1, 2])
         hit = self._ray_cache.get(key)
         if hit is None:
-            v, u = np.mgrid[0:height, 0:width].astype(np.float64)
-            hit = (((u - K[0, 2]) / K[0, 0]).astype(np.float32).reshape(-1),
-                   ((v - K[1, 2]) / K[1, 1]).astype(np.float32).reshape(-1))
+            hit = (((np.arange(width, dtype=np.float64) - K[0, 2]) / K[0, 0]).astype(np.float32)[None, :],
+                   ((np.arange(height, dtype=np.float64) - K[1, 2]) / K[1, 1]).astype(np.float32)[:, None])
             self._cache_put(key, hit)
         return hit
 
@@ -682,12 +755,11 @@ class SemanticMap:
             return out
         t0 = time.perf_counter()
         hw = (height, width)
-        res = RaycastResult(labels=np.zeros(hw, np.uint8), confidence=np.zeros(hw, np.float32),
-                            top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
-                            top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
-                            depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
         if self.block_count == 0:
-            return res
+            return RaycastResult(labels=np.zeros(hw, np.uint8), confidence=np.zeros(hw, np.float32),
+                                 top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
+                                 top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
+                                 depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
         keys = self._active_keys()
         self._ensure_fragments(int(keys.shape[0]), width, height)
         # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
@@ -699,25 +771,37 @@ class SemanticMap:
                                  ["depth"], 1.0, self.depth_min, self.depth_max,
                                  self.weight_threshold, self.truncation, self.range_map_down_factor)
         t1 = time.perf_counter()
-        depth = out["depth"].numpy()[..., 0].copy()
-        flat_depth = depth.reshape(-1)
-        pix = np.flatnonzero(flat_depth > 0)
-        # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units.
+        # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
+        depth = out["depth"].numpy()[..., 0]
+        hit = depth > 0
+        # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units:
+        # p_i = A_i0 * xc + A_i1 * yc + A_i2 * dz + o_i in float32, in this order (in place, one scratch).
+        # Over all pixels: most hit in a mapped view, and that is cheaper than gathering the hits and
+        # scattering their rows back; a pixel without a hit (depth 0) lands on the camera centre.
         xn, yn = self._pixel_coords(K, width, height)
-        dz = flat_depth[pix]
-        xc, yc = xn[pix] * dz, yn[pix] * dz
-        A = T[:3, :3] / self.voxel_size
-        o = T[:3, 3] / self.voxel_size
-        x, y, z = (np.float32(A[i, 0]) * xc + np.float32(A[i, 1]) * yc + np.float32(A[i, 2]) * dz
-                   + np.float32(o[i]) for i in range(3))
-        rows = np.full(height * width, -1, np.int64)                # -1 = the zero sentinel column
-        rows[pix] = self._point_rows(x, y, z)
-        for j in range(TOP_K):
-            res.top_k_ids[j].reshape(-1)[:] = np.take(self._top_ids[j], rows)
-            res.top_k_probs[j].reshape(-1)[:] = np.take(self._top_probs[j], rows)
-        res.labels[...] = res.top_k_ids[0]
-        res.confidence[...] = res.top_k_probs[0]
-        res.depth, res.hit_mask = depth, depth > 0
+        dz = depth
+        xc = xn * dz
+        yc = yn * dz
+        A = (T[:3, :3] / self.voxel_size).astype(np.float32)
+        o = (T[:3, 3] / self.voxel_size).astype(np.float32)
+        tmp = np.empty_like(dz)
+        p = []
+        for i in range(3):                        # the 3 axes
+            v = xc * A[i, 0]
+            v += np.multiply(yc, A[i, 1], out=tmp)
+            v += np.multiply(dz, A[i, 2], out=tmp)
+            v += o[i]
+            p.append(v.reshape(-1))
+        rows = self._point_rows(*p, valid=hit.reshape(-1))
+        rows[rows < 0] = self._top_ids.shape[1] - 1                 # the zero sentinel column
+        top_ids = np.empty((TOP_K,) + hw, np.uint8)
+        top_probs = np.empty((TOP_K,) + hw, np.float32)
+        np.take(self._top_ids, rows, axis=1, out=top_ids.reshape(TOP_K, -1))
+        # torch's gather is ~2x numpy's take on float32 (not on uint8)
+        torch.index_select(torch.from_numpy(self._top_probs), 1, torch.from_numpy(rows),
+                           out=torch.from_numpy(top_probs).view(TOP_K, -1))
+        res = RaycastResult(labels=top_ids[0].copy(), confidence=top_probs[0].copy(), top_k_ids=top_ids,
+                            top_k_probs=top_probs, depth=depth, hit_mask=hit)
         res.raycast_ms = (t1 - t0) * 1e3
         res.lookup_ms = (time.perf_counter() - t1) * 1e3
         return res
