@@ -16,3 +16,4 @@
     label_band: 1
     max_translation: 0.5
     max_rotation: 30.0
+    relocalise_after: 5

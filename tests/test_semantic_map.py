@@ -344,3 +344,38 @@ def test_coarse_top_k_grid_fuses_like_its_nearest_upsampling(frames, model):
     big = np.ones((2, H + 1, W), np.uint8)
     with pytest.raises(FrameRejected, match="do not fit depth"):
         coarse.integrate(f, top_k_ids=big, top_k_probs=big.astype(np.float32) * 0.5)
+
+
+def test_a_confirmed_pose_jump_is_accepted_as_a_relocalisation(frames):
+    """A localiser that re-localises moves the whole trajectory: after relocalise_after consecutive
+    frames that jumped the same way the map follows; a lone outlier in between is never fused, and
+    relocalise_after=0 rejects jumps for good."""
+    shift = np.eye(4)
+    shift[:3, 3] = [1.0, 0.0, 0.0]
+
+    def moved(f: SensorFrame) -> SensorFrame:
+        return SensorFrame(f.stamp_ns, f.color, f.depth, f.K, shift @ f.T_map_camera, f.labels)
+
+    m, never = SemanticMap(relocalise_after=3), SemanticMap(relocalise_after=0)
+    for f in frames[:5]:
+        m.integrate(f, labels=f.labels)
+        never.integrate(f, labels=f.labels)
+    outlier = moved(frames[5])
+    with pytest.raises(FrameRejected, match="2 more consistent"):
+        m.integrate(outlier, labels=outlier.labels)
+    m.integrate(frames[6], labels=frames[6].labels)       # back on track: the outlier is forgotten
+    version = m.version
+    results = []
+    for f in frames[7:11]:
+        try:
+            results.append(m.integrate(moved(f), labels=f.labels).relocalised)
+        except FrameRejected as exc:
+            assert exc.kind == "pose_jump"
+            results.append(None)
+    assert results == [None, None, True, False]           # the third jumped frame is accepted
+    assert m.version == version + 2
+    np.testing.assert_allclose(m.last_pose, moved(frames[10]).T_map_camera)
+    for f in frames[7:11]:
+        with pytest.raises(FrameRejected, match="pose jump") as exc:
+            never.integrate(moved(f), labels=f.labels)
+        assert "relocalisation" not in exc.value.reason

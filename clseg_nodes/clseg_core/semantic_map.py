@@ -104,6 +104,7 @@ class IntegrationStats:
     geometry_ms: float = 0.0
     class_ms: float = 0.0
     total_ms: float = 0.0
+    relocalised: bool = False    # this frame's pose jump was accepted (relocalise_after confirmations)
 
 
 @dataclass
@@ -158,7 +159,7 @@ class SemanticMap:
                  r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
                  p_meas: float = 0.8, confidence_weight: float = 1.0, label_band: int = 1,
                  weight_threshold: float = 1.0, integrate_color: bool = False,
-                 max_translation: float = 0.5, max_rotation_deg: float = 30.0,
+                 max_translation: float = 0.5, max_rotation_deg: float = 30.0, relocalise_after: int = 5,
                  range_map_down_factor: int = 8, label_capacity: int = 16384) -> None:
         """voxel_size: metres.
         block_resolution: voxels per block edge. 8, not Open3D's 16: its ray cast jumps one block
@@ -172,6 +173,9 @@ class SemanticMap:
         label_band: voxels updated on each side of the surface along the ray.
         weight_threshold: minimum TSDF weight (observations) of a ray-cast hit.
         max_translation / max_rotation_deg: pose-jump limits between consecutive accepted frames.
+        relocalise_after: a pose jump is accepted (as the localiser's relocalisation) once this many
+        consecutive frames confirm it, i.e. jumped and then moved within the limits from one to the
+        next; the frames before that are rejected. 0 = never accept a jump.
         range_map_down_factor: Open3D ray_cast's range-map subsampling. label_capacity: initial rows
         of the class table (grows by doubling).
         """
@@ -191,7 +195,7 @@ class SemanticMap:
             confidence_weight=float(confidence_weight), label_band=int(label_band),
             weight_threshold=float(weight_threshold), integrate_color=bool(integrate_color),
             max_translation=float(max_translation), max_rotation_deg=float(max_rotation_deg),
-            range_map_down_factor=int(range_map_down_factor), label_capacity=int(label_capacity))
+            relocalise_after=int(relocalise_after), range_map_down_factor=int(range_map_down_factor), label_capacity=int(label_capacity))
         for k, v in self.params.items():
             if k != "block_count":            # block_count is the live count (property)
                 setattr(self, k, v)
@@ -219,6 +223,8 @@ class SemanticMap:
         self._n_slots = 0
         self._version = 0
         self._last_pose: np.ndarray | None = None
+        self._jump_track: tuple[np.ndarray, int] | None = None  # (last pose of a jumped track, its length)
+        self._relocalised = False
         self._keys_cache: tuple[int, int, o3c.Tensor] | None = None
 
     @property
@@ -544,7 +550,8 @@ class SemanticMap:
 
     def _validate(self, frame: SensorFrame, labels: np.ndarray | None, top_k_ids: np.ndarray | None,
                   top_k_probs: np.ndarray | None) -> np.ndarray:
-        """Depth in metres (invalid = 0) of an acceptable frame, else FrameRejected. Touches nothing."""
+        """Depth in metres (invalid = 0) of an acceptable frame, else FrameRejected. Touches nothing
+        but the pose-jump bookkeeping (see relocalise_after)."""
         depth = np.asarray(frame.depth)
         if depth.ndim != 2:
             raise FrameRejected(f"depth must be H x W, got shape {depth.shape}", "size")
@@ -579,13 +586,29 @@ class SemanticMap:
         d[(d < self.depth_min) | (d > self.depth_max)] = 0.0
         if not (d > 0).any():
             raise FrameRejected(f"no valid depth in [{self.depth_min}, {self.depth_max}] m", "depth")
+        self._relocalised = False
         if self._last_pose is not None:
-            dt = float(np.linalg.norm(T[:3, 3] - self._last_pose[:3, 3]))
-            dr = _rotation_angle_deg(self._last_pose[:3, :3], T[:3, :3])
+            dt, dr = self._motion(self._last_pose, T)
             if dt > self.max_translation or dr > self.max_rotation_deg:
-                raise FrameRejected(f"pose jump of {dt:.2f} m / {dr:.1f} deg from the previous frame exceeds "
-                                    f"{self.max_translation} m / {self.max_rotation_deg} deg", "pose_jump")
+                track = self._jump_track
+                n = track[1] + 1 if track is not None and self._within_limits(track[0], T) else 1
+                self._jump_track = (T.copy(), n)
+                if not 0 < self.relocalise_after <= n:
+                    more = (f"; {self.relocalise_after - n} more consistent frame(s) accept it as a relocalisation"
+                            if self.relocalise_after > 0 else "")
+                    raise FrameRejected(f"pose jump of {dt:.2f} m / {dr:.1f} deg from the last accepted frame exceeds "
+                                        f"{self.max_translation} m / {self.max_rotation_deg} deg{more}", "pose_jump")
+                self._relocalised = True
+            self._jump_track = None
         return np.ascontiguousarray(d, dtype=np.float32)
+
+    @staticmethod
+    def _motion(Ta: np.ndarray, Tb: np.ndarray) -> tuple[float, float]:
+        return float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3])), _rotation_angle_deg(Ta[:3, :3], Tb[:3, :3])
+
+    def _within_limits(self, Ta: np.ndarray, Tb: np.ndarray) -> bool:
+        dt, dr = self._motion(Ta, Tb)
+        return dt <= self.max_translation and dr <= self.max_rotation_deg
 
     def _rays(self, K: np.ndarray, h: int, w: int, r: int) -> tuple[np.ndarray, np.ndarray]:
         """Camera-frame rays (z = 1) and their lengths of the subsampled pixel grid, cached."""
@@ -619,7 +642,7 @@ class SemanticMap:
         T = np.asarray(frame.T_map_camera, dtype=np.float64)
         h, w = depth.shape
         r = self.r_sub_for(K[0, 0])
-        stats = IntegrationStats(version=self._version + 1, r_sub=r)
+        stats = IntegrationStats(version=self._version + 1, r_sub=r, relocalised=self._relocalised)
 
         # --- geometry (Open3D)
         Kt, Et = o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T))

@@ -29,7 +29,9 @@ Parameters (read-only unless noted)
   r_sub (int, 0 = eq. 4.4: d_voxel * f_x / Z_obj), th_net (double, 0.0), measurement_model (string,
   "kimera" or "confidence"), p_meas (double, 0.8), confidence_weight (double, 1.0),
   label_band (int, 1 voxel each side of the surface), max_translation (double, 0.5 m) and
-  max_rotation (double, 30 deg) between consecutive frames, use_ground_truth (bool, false: fuse the
+  max_rotation (double, 30 deg) between consecutive frames, relocalise_after (int, 5: a pose jump
+  confirmed by this many consecutive, mutually consistent frames is accepted as a relocalisation;
+  0 = never), use_ground_truth (bool, false: fuse the
   frame's ground-truth labels instead of the prediction — the pipeline check),
   save_dir (string, "maps"), viz_period (double, 2.0 s), report_period (double, 10.0 s).
 """
@@ -128,7 +130,9 @@ def map_from_params(node: Node) -> SemanticMap:
                                   float_range=(0.0, 10.0), **ro),
         label_band=declare(node, "label_band", 1, "Voxels updated each side of the surface", int_range=(0, 5), **ro),
         max_translation=declare(node, "max_translation", 0.5, "Pose jump limit [m]", float_range=(0.0, 100.0), **ro),
-        max_rotation_deg=declare(node, "max_rotation", 30.0, "Pose jump limit [deg]", float_range=(0.0, 360.0), **ro))
+        max_rotation_deg=declare(node, "max_rotation", 30.0, "Pose jump limit [deg]", float_range=(0.0, 360.0), **ro),
+        relocalise_after=declare(node, "relocalise_after", 5, "Consistent frames that accept a pose jump (0 = never)",
+                                 int_range=(0, 1000), **ro))
 
 
 class MapperNode(Node):
@@ -190,8 +194,11 @@ class MapperNode(Node):
             elif msg.prediction.k:
                 ids, probs = msg_to_probabilities(msg.prediction)
             t0 = time.perf_counter()
-            self.map.integrate(frame, labels=labels, top_k_ids=ids, top_k_probs=probs)
+            stats = self.map.integrate(frame, labels=labels, top_k_ids=ids, top_k_probs=probs)
             self.times.append((time.perf_counter() - t0) * 1e3)
+            if stats.relocalised:
+                self.get_logger().warning(f"frame {msg.frame_index}: the pose jump was confirmed by "
+                                          f"{self.map.relocalise_after} consecutive frames; accepted as a relocalisation")
         except (FrameRejected, ConversionError) as exc:
             self.rejected += 1
             self.get_logger().warning(f"frame {msg.frame_index} rejected: {exc}")
