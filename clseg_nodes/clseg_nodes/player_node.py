@@ -27,6 +27,7 @@ Parameters
   wait_for_topics (string[], [])               before playing, wait until these topics have a subscriber
                                                (up to 60 s): the nodes that must see the first frame.
   wait_for_nodes (string[], [])                before playing, wait until these nodes are in the graph
+                                               with topics of their own (constructed)
                                                (up to 120 s; the pipeline of a lockstep evaluation).
   end_delay (double, 0.5)                      seconds to wait after the last message (all reliable
                                                messages acknowledged first) before exiting.
@@ -189,10 +190,23 @@ class PlayerNode(Node):
             self.get_logger().warning(f"the trainer did not report task {task_id} within {self.gate_timeout:.0f} s; "
                                       "going on")
 
+    def _node_ready(self, name: str, namespace: str) -> bool:
+        """A node is up once it has its own topics: a node joins the graph when it is created, but
+        ours advertise and subscribe only at the end of their constructors, after the slow part
+        (loading a network, building a map). Frames sent before that would be lost."""
+        builtin = {"/rosout", "/parameter_events", "/clock"}
+        try:
+            topics = (self.get_publisher_names_and_types_by_node(name, namespace)
+                      + self.get_subscriber_names_and_types_by_node(name, namespace))
+        except Exception:  # noqa: BLE001 - the node left the graph between the two calls
+            return False
+        return any(t not in builtin for t, _types in topics)
+
     def _wait_for_nodes(self, timeout: float) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline and rclpy.ok():
-            missing = sorted(set(self.wait_for_nodes) - set(self.get_node_names()))
+            present = {n: ns for n, ns in self.get_node_names_and_namespaces()}
+            missing = sorted(n for n in set(self.wait_for_nodes) if n not in present or not self._node_ready(n, present[n]))
             if not missing:
                 return
             time.sleep(0.1)
