@@ -119,31 +119,49 @@ class Sample:
         return img[..., ::-1].copy(), hard_label(lab[..., ::-1], min_confidence)
 
 
-def make_sample(task_id: int, frame_index: int, image: np.ndarray, label: np.ndarray | None = None,
+@dataclass(frozen=True)
+class EncodedImage:
+    """An RGB image already encoded as a Sample stores it (JPEG), with its size: a frame can wait
+    for its label in this form (about 30 kB instead of 230 kB at 320x240)."""
+
+    jpeg: bytes
+    size: tuple[int, int]  # (h, w)
+
+    @classmethod
+    def of(cls, image: np.ndarray) -> "EncodedImage":
+        if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
+            raise ValueError(f"image must be H x W x 3 uint8 RGB, got {image.shape} {image.dtype}")
+        ok, jpg = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+        if not ok:
+            raise BufferError("OpenCV could not encode the image")
+        return cls(jpg.tobytes(), (int(image.shape[0]), int(image.shape[1])))
+
+
+def make_sample(task_id: int, frame_index: int, image: np.ndarray | EncodedImage, label: np.ndarray | None = None,
                 top_ids: np.ndarray | None = None, top_probs: np.ndarray | None = None,
                 label_source: str = "pseudo_label", num_classes: int = 41) -> Sample:
-    """Encode an RGB image and either a hard label map (H x W class ids, probability 1) or top-k
-    ids and probabilities (k x H x W) into a Sample. Sizes must match."""
+    """Encode an RGB image (or take an EncodedImage as it is) and either a hard label map (H x W
+    class ids, probability 1) or top-k ids and probabilities (k x H x W) into a Sample. Sizes must
+    match."""
     if label_source not in LABEL_SOURCES:
         raise ValueError(f"label_source must be one of {LABEL_SOURCES}")
-    if image.ndim != 3 or image.shape[2] != 3 or image.dtype != np.uint8:
-        raise ValueError(f"image must be H x W x 3 uint8 RGB, got {image.shape} {image.dtype}")
+    if not isinstance(image, EncodedImage):
+        image = EncodedImage.of(image)
     if label is not None:
         label = np.asarray(label)
         top_ids, top_probs = label[None], (label > 0).astype(np.float32)[None]
     if top_ids is None or top_probs is None:
         raise ValueError("give a label map or top-k ids and probabilities")
-    if top_ids.shape[-2:] != image.shape[:2]:
-        raise ValueError(f"label size {top_ids.shape[-2:]} differs from image size {image.shape[:2]}")
+    if top_ids.shape[-2:] != image.size:
+        raise ValueError(f"label size {top_ids.shape[-2:]} differs from image size {image.size}")
     packed = pack_top3(top_ids, top_probs)
-    ok_i, jpg = cv2.imencode(".jpg", np.ascontiguousarray(image[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-    ok_l, png = cv2.imencode(".png", np.ascontiguousarray(packed[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 3])
-    if not (ok_i and ok_l):
+    ok, png = cv2.imencode(".png", np.ascontiguousarray(packed[..., ::-1]), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
         raise BufferError("OpenCV could not encode the sample")
     top1 = np.asarray(top_ids)[0] if np.asarray(top_ids).ndim == 3 else np.asarray(top_ids)
     hist = np.bincount(top1.ravel().astype(np.int64), minlength=num_classes)[:num_classes]
     hist[0] = 0
-    return Sample(int(task_id), int(frame_index), jpg.tobytes(), png.tobytes(), label_source, hist.tolist())
+    return Sample(int(task_id), int(frame_index), image.jpeg, png.tobytes(), label_source, hist.tolist())
 
 
 # --- configuration ---------------------------------------------------------------------------------

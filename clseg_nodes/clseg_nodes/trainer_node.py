@@ -58,7 +58,6 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -72,7 +71,7 @@ from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import JPEG_QUALITY, BufferConfig, ReplayBuffer, make_sample, summary
+from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
 from clseg_core.segmenter import resize_image, resize_labels, resize_topk
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
@@ -166,9 +165,10 @@ class TrainerNode(Node):
         self.state_lock = threading.Lock()  # tasks, pending images
         self.tasks: dict[int, TaskState] = {}
         self.current_task: int | None = None
-        # stamp -> (task, frame index, resized image as JPEG): a frame waits for its pseudo label, in
-        # hindsight mode until its task ends; JPEG keeps 2000 waiting 320x240 frames at ~60 MB, not 460.
-        self.images: dict[int, tuple[int, int, bytes]] = {}
+        # stamp -> (task, frame index, resized image, encoded as its sample will store it): a frame
+        # waits for its pseudo label, in hindsight mode until its task ends; encoded, 2000 waiting
+        # 320x240 frames take ~60 MB, not 460.
+        self.images: dict[int, tuple[int, int, EncodedImage]] = {}
         self.splits: dict[int, int] = {}
         self.skipped_test = 0
         self.phase = "idle"
@@ -241,11 +241,9 @@ class TrainerNode(Node):
                     self._store(state, stamp, sample)
                 stored = True
             else:
-                ok, jpeg = cv2.imencode(".jpg", np.ascontiguousarray(color[..., ::-1]), [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
-                if not ok:
-                    raise ValueError("OpenCV could not encode the colour image")
+                encoded = EncodedImage.of(color)
                 with self.state_lock:
-                    self.images[stamp] = (task, int(msg.frame_index), jpeg.tobytes())
+                    self.images[stamp] = (task, int(msg.frame_index), encoded)
                     while len(self.images) > MAX_PENDING_IMAGES:
                         self.images.pop(next(iter(self.images)))
         except (ConversionError, ValueError) as exc:
@@ -272,9 +270,8 @@ class TrainerNode(Node):
             self.get_logger().warning(f"pseudo label of frame {msg.frame_index}: its colour image never arrived on "
                                       "'frames'; skipped", throttle_duration_sec=10.0)
             return
-        task, index, jpeg = entry
+        task, index, color = entry
         try:
-            color = np.ascontiguousarray(cv2.imdecode(np.frombuffer(jpeg, np.uint8), cv2.IMREAD_COLOR)[..., ::-1])
             ids, probs = msg_to_probabilities(msg.top_k)
             ids, probs = resize_topk(ids, self.input_size), resize_topk(probs, self.input_size)
             sample = make_sample(task, index, color, top_ids=ids[:3], top_probs=probs[:3], label_source="pseudo_label")
