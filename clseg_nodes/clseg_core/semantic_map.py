@@ -72,10 +72,15 @@ _CORNERS = np.array([[k & 1, (k >> 1) & 1, (k >> 2) & 1] for k in range(8)], np.
 _CORNERS_T = np.ascontiguousarray(_CORNERS.T)[:, :, None]       # axis x corner x 1
 
 
-def _gather(a: np.ndarray, idx: np.ndarray) -> np.ndarray:
-    """a[idx] for a 1-D array and in-range int32/int64 indices (checked): torch's index_select, about
-    3x faster than numpy's take on int32 indices (a vectorised gather; numpy converts to intp first)."""
-    return torch.index_select(torch.from_numpy(a), 0, torch.from_numpy(idx)).numpy()
+def _gather(a: np.ndarray, idx: np.ndarray, axis: int = 0, out: np.ndarray | None = None) -> np.ndarray:
+    """np.take(a, idx, axis) for in-range int32/int64 indices (checked), optionally into `out`:
+    torch's index_select, about 3x faster than numpy's take on int32 indices and 2x on float32
+    tables (a vectorised gather; numpy converts to intp first). Not faster for uint8 tables."""
+    t = torch.from_numpy(a)
+    if out is None:
+        return torch.index_select(t, axis, torch.from_numpy(idx)).numpy()
+    torch.index_select(t, axis, torch.from_numpy(idx), out=torch.from_numpy(out))
+    return out
 
 
 class FrameRejected(ValueError):
@@ -224,7 +229,6 @@ class SemanticMap:
         self._version = 0
         self._last_pose: np.ndarray | None = None
         self._jump_track: tuple[np.ndarray, int] | None = None  # (last pose of a jumped track, its length)
-        self._relocalised = False
         self._keys_cache: tuple[int, int, o3c.Tensor] | None = None
 
     @property
@@ -549,9 +553,10 @@ class SemanticMap:
     # ------------------------------------------------------------------ integration
 
     def _validate(self, frame: SensorFrame, labels: np.ndarray | None, top_k_ids: np.ndarray | None,
-                  top_k_probs: np.ndarray | None) -> np.ndarray:
-        """Depth in metres (invalid = 0) of an acceptable frame, else FrameRejected. Touches nothing
-        but the pose-jump bookkeeping (see relocalise_after)."""
+                  top_k_probs: np.ndarray | None) -> tuple[np.ndarray, bool]:
+        """(depth in metres (invalid = 0), whether a confirmed pose jump is accepted) of an
+        acceptable frame, else FrameRejected. Touches nothing but the pose-jump bookkeeping (see
+        relocalise_after)."""
         depth = np.asarray(frame.depth)
         if depth.ndim != 2:
             raise FrameRejected(f"depth must be H x W, got shape {depth.shape}", "size")
@@ -586,7 +591,7 @@ class SemanticMap:
         d[(d < self.depth_min) | (d > self.depth_max)] = 0.0
         if not (d > 0).any():
             raise FrameRejected(f"no valid depth in [{self.depth_min}, {self.depth_max}] m", "depth")
-        self._relocalised = False
+        relocalised = False
         if self._last_pose is not None:
             dt, dr = self._motion(self._last_pose, T)
             if dt > self.max_translation or dr > self.max_rotation_deg:
@@ -598,9 +603,9 @@ class SemanticMap:
                             if self.relocalise_after > 0 else "")
                     raise FrameRejected(f"pose jump of {dt:.2f} m / {dr:.1f} deg from the last accepted frame exceeds "
                                         f"{self.max_translation} m / {self.max_rotation_deg} deg{more}", "pose_jump")
-                self._relocalised = True
+                relocalised = True
             self._jump_track = None
-        return np.ascontiguousarray(d, dtype=np.float32)
+        return np.ascontiguousarray(d, dtype=np.float32), relocalised
 
     @staticmethod
     def _motion(Ta: np.ndarray, Tb: np.ndarray) -> tuple[float, float]:
@@ -637,12 +642,12 @@ class SemanticMap:
         truth) is never used implicitly. Raises FrameRejected before touching the map.
         """
         t0 = time.perf_counter()
-        depth = self._validate(frame, labels, top_k_ids, top_k_probs)
+        depth, relocalised = self._validate(frame, labels, top_k_ids, top_k_probs)
         K = np.asarray(frame.K, dtype=np.float64)
         T = np.asarray(frame.T_map_camera, dtype=np.float64)
         h, w = depth.shape
         r = self.r_sub_for(K[0, 0])
-        stats = IntegrationStats(version=self._version + 1, r_sub=r, relocalised=self._relocalised)
+        stats = IntegrationStats(version=self._version + 1, r_sub=r, relocalised=relocalised)
 
         # --- geometry (Open3D)
         Kt, Et = o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T))
@@ -820,9 +825,7 @@ class SemanticMap:
         top_ids = np.empty((TOP_K,) + hw, np.uint8)
         top_probs = np.empty((TOP_K,) + hw, np.float32)
         np.take(self._top_ids, rows, axis=1, out=top_ids.reshape(TOP_K, -1))
-        # torch's gather is ~2x numpy's take on float32 (not on uint8)
-        torch.index_select(torch.from_numpy(self._top_probs), 1, torch.from_numpy(rows),
-                           out=torch.from_numpy(top_probs).view(TOP_K, -1))
+        _gather(self._top_probs, rows, axis=1, out=top_probs.reshape(TOP_K, -1))
         res = RaycastResult(labels=top_ids[0].copy(), confidence=top_probs[0].copy(), top_k_ids=top_ids,
                             top_k_probs=top_probs, depth=depth, hit_mask=hit)
         res.raycast_ms = (t1 - t0) * 1e3
