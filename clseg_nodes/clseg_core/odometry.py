@@ -61,6 +61,7 @@ class RgbdOdometry:
                                   max_translation=np.inf, max_rotation_deg=np.inf)
         self._T = self.initial_pose.copy()
         self._started = False
+        self._blank: tuple[np.ndarray, o3d.t.geometry.Image] | None = None  # black colour of the frame size
         self.frames = 0
         self.lost = 0
 
@@ -74,13 +75,15 @@ class RgbdOdometry:
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         K = np.asarray(K, np.float64)
         h, w = depth.shape
+        if self._blank is None or self._blank[0].shape[:2] != (h, w):
+            # Tracking and fusion use depth only, but both APIs take a colour image too.
+            self._blank = (np.zeros((h, w, 3), np.uint8), o3d.t.geometry.Image(o3c.Tensor(np.zeros((h, w, 3), np.float32))))
+        blank, blank_o3d = self._blank
         tracked, fitness, rmse = True, 1.0, 0.0
         if self._started:
             model_depth = self._model.raycast(K, self._T, w, h).depth
-            source = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.zeros((h, w, 3), np.float32))),
-                                              o3d.t.geometry.Image(o3c.Tensor(depth)))
-            target = o3d.t.geometry.RGBDImage(o3d.t.geometry.Image(o3c.Tensor(np.zeros((h, w, 3), np.float32))),
-                                              o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(model_depth))))
+            source = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(depth)))
+            target = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(model_depth))))
             try:
                 res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
                     source, target, o3c.Tensor(K), o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self.criteria,
@@ -98,7 +101,7 @@ class RgbdOdometry:
         if tracked:
             T = self._T @ delta if self._started else self._T
             try:
-                self._model.integrate(SensorFrame(0, np.zeros((h, w, 3), np.uint8), depth, K, T))
+                self._model.integrate(SensorFrame(0, blank, depth, K, T))
             except FrameRejected:
                 tracked = False              # no valid depth: nothing to track against or fuse
             else:
