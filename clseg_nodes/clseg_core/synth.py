@@ -134,6 +134,12 @@ class SynthStyle:
         dresser, floor_lamp, kitchen (base cabinets + counter + sink + wall cabinets),
         refrigerator, television, picture, whiteboard, shelves, box, floormat, plant.
     curtain_prob, blinds_prob: chance that a window gets curtains / blinds.
+    pool_size: how many of the ``hard`` and ``soft`` finishes one room draws (2: a room has a
+        coherent look; domain-randomised styles draw more, so objects differ from each other).
+    extra_lights: further point lights without shadows, each (x, y, z as fractions of the room's
+        W, D, H; intensity; fall-off distance in m; linear RGB colour r, g, b).
+    jpeg_quality: 0 = none, else the colour image goes through a JPEG round trip at this quality
+        (compression artefacts of a real camera pipeline).
     """
 
     name: str
@@ -167,6 +173,9 @@ class SynthStyle:
     furniture: tuple[tuple[str, float], ...] = ()
     curtain_prob: float = 0.5
     blinds_prob: float = 0.2
+    pool_size: int = 2
+    extra_lights: tuple[tuple[float, float, float, float, float, float, float, float], ...] = ()
+    jpeg_quality: int = 0
 
 
 def _tex(kind: str, scale: float, contrast: float, color2: RGB | None = None, rotate: bool = False) -> Texture:
@@ -338,13 +347,19 @@ STYLES["target_night"] = _derive(
 
 
 def get_style(style: str | SynthStyle) -> SynthStyle:
-    """The style object for a name in :data:`STYLES` (or the style itself)."""
+    """The style object for a name in :data:`STYLES`, a domain-randomised ``random_<k>`` or a
+    held-out ``holdout_*`` style (:mod:`clseg_core.synth_random`), or the style itself."""
     if isinstance(style, SynthStyle):
         return style
-    try:
+    if style in STYLES:
         return STYLES[style]
-    except KeyError:
-        raise KeyError(f"unknown synth style {style!r}; known: {sorted(STYLES)}") from None
+    from clseg_core import synth_random   # imports this module: resolved lazily
+    if synth_random.is_random_name(style):
+        return synth_random.random_style(int(style[len(synth_random.RANDOM_PREFIX):]))
+    if style in synth_random.HOLDOUT_STYLES:
+        return synth_random.HOLDOUT_STYLES[style]
+    raise KeyError(f"unknown synth style {style!r}; known: {sorted(STYLES)}, "
+                   f"{sorted(synth_random.HOLDOUT_STYLES)} and random_<k> (k = 0, 1, ...)")
 
 
 def _style_key(style: SynthStyle) -> int:
@@ -661,8 +676,8 @@ class _RoomBuilder:
         self.shell = _Obj("shell", L_WALL)
         r = rng
         pick = lambda pal, k: [pal[i] for i in r.choice(len(pal), size=min(k, len(pal)), replace=False)]  # noqa: E731
-        self.hard_pool = pick(style.hard, 2)
-        self.soft_pool = pick(style.soft, 2)
+        self.hard_pool = pick(style.hard, style.pool_size)
+        self.soft_pool = pick(style.soft, style.pool_size)
         self.accent_pool = list(style.accent)
         w = np.asarray(style.shape_weights, dtype=np.float64)
         self.shape_p = w / w.sum()
@@ -1819,6 +1834,19 @@ def _albedo(A: np.ndarray, p: np.ndarray) -> np.ndarray:
     return alb
 
 
+def _extra_light(style: SynthStyle, size: tuple[float, float, float], p: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Linear RGB irradiance (N x 3) of ``style.extra_lights`` at hit points ``p`` with normals
+    ``n``: Lambert with the same inverse-square-like fall-off as the main point light, no shadows."""
+    out = np.zeros((len(p), 3), dtype=np.float32)
+    for fx, fy, fz, intensity, falloff, r, g, b in style.extra_lights:
+        lv = np.array([fx * size[0], fy * size[1], fz * size[2]], dtype=np.float32) - p
+        ld = np.sqrt(np.einsum("ij,ij->i", lv, lv)) + 1e-6
+        lam = np.clip(np.einsum("ij,ij->i", n, lv) / ld, 0.0, None)
+        lam *= intensity / (1.0 + (ld * (1.0 / falloff)) ** 2)
+        out += lam[:, None] * np.array([r, g, b], dtype=np.float32)
+    return out
+
+
 def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
            rng: np.random.Generator, *, nthreads: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Renders one RGB-D frame with exact labels.
@@ -1905,9 +1933,16 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     em = A[:, _P_EMIT]
     emm = np.flatnonzero(em > 0)
     shade[emm] = em[emm]                  # emitters (window views, lamp shades, screens): no shading
+    extra = _extra_light(style, room.size, p, n) if style.extra_lights else None
+    if extra is not None:
+        extra[emm] = 0.0
+        extra *= alb                      # before `rad` (an alias of alb) is shaded in place
     rad = alb
     rad *= shade[:, None]
-    rad *= np.asarray(style.light_tint, dtype=np.float32) * np.float32(style.exposure)
+    rad *= np.asarray(style.light_tint, dtype=np.float32)
+    if extra is not None:
+        rad += extra
+    rad *= np.float32(style.exposure)
     if full:
         img = rad.reshape(H, W, 3)
     else:
@@ -1926,6 +1961,9 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     img += 0.5
     np.clip(img, 0, 255, out=img)
     color = img.astype(np.uint8)
+    if style.jpeg_quality > 0:
+        ok, buf = cv2.imencode(".jpg", color[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(style.jpeg_quality)])
+        color = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
 
     # -- depth ---------------------------------------------------------------------------------
     if full:

@@ -283,8 +283,10 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
                   "val_miou": val["miou"], "lr": lr,
                   "images_per_s": n_images / epoch_time if epoch_time > 0 else math.nan}
         history.append(record)
-        log.info("epoch %d/%d: loss %.4f, val acc %.4f, val mIoU %.4f, %.2f images/s", epoch + 1, epochs,
-                 record["loss"], record["val_acc"], record["val_miou"], record["images_per_s"])
+        remaining = (epochs - epoch - 1) * (time.perf_counter() - t0)   # this epoch with its validation
+        log.info("epoch %d/%d: loss %.4f, val acc %.4f, val mIoU %.4f, %.2f images/s, ETA %s", epoch + 1, epochs,
+                 record["loss"], record["val_acc"], record["val_miou"], record["images_per_s"],
+                 time.strftime("%H:%M:%S", time.localtime(time.time() + remaining)) if remaining else "done")
 
         checkpoint = out_dir / _checkpoint_name(epoch + 1)
         # NaN (no test frames) as null: the header metrics are JSON for any reader

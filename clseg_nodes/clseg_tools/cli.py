@@ -31,7 +31,8 @@ def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
 BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools.bench_player",
               "segmentation": "clseg_tools.bench_segmentation", "segmentation_node": "clseg_tools.bench_segmentation_node",
               "mapper": "clseg_tools.bench_mapper", "trainer": "clseg_tools.bench_trainer",
-              "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale"}
+              "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale",
+              "pretrain": "clseg_tools.bench_pretrain"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:

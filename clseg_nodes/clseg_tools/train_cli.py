@@ -42,7 +42,9 @@ def _jitter(text: str) -> tuple[float, float, float, float]:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="train", description="Train Fast-SCNN on the labelled frames of clseg bags "
                                 "(split 0 trains, split 1 validates).")
-    p.add_argument("--bag", type=Path, action="append", required=True, help="a standard-layout bag (repeatable)")
+    p.add_argument("--bag", type=Path, action="append", default=[], help="a standard-layout bag (repeatable)")
+    p.add_argument("--bank", type=Path, action="append", default=[],
+                   help="a pre-training bank folder (./clseg synth --pretrain-bank): all its bags (repeatable)")
     p.add_argument("--out", type=Path, required=True, help="output folder for the epoch checkpoints")
     p.add_argument("--epochs", type=int, default=25, help="epochs (thesis: 25)")
     p.add_argument("--batch-size", type=int, default=16, help="batch size (thesis: 16)")
@@ -64,15 +66,24 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.bag and not args.bank:
+        parser.error("give at least one --bag or --bank")
     logging.basicConfig(level=logging.INFO, format="[train] %(message)s", stream=sys.stderr)
     from clseg_core.bag_io import BagError
     from clseg_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
     from clseg_core.fast_scnn import ARCHITECTURE
     from clseg_core.training import DEFAULT_NUM_CLASSES, train
 
+    from clseg_core.pretrain_bank import bank_bags
     try:
-        result = train(args.bag, args.out, epochs=args.epochs, batch_size=args.batch_size, lr_max=args.lr_max,
+        bags = list(args.bag) + [b for root in args.bank for b in bank_bags(root)]
+    except FileNotFoundError as exc:
+        print(f"[train] error: {exc}", file=sys.stderr)
+        return 1
+    try:
+        result = train(bags, args.out, epochs=args.epochs, batch_size=args.batch_size, lr_max=args.lr_max,
                        input_size=args.size, seed=args.seed, resume=args.resume, threads=args.threads,
                        lr_start=args.lr_start, augment=not args.no_augment, progress=not args.quiet,
                        keep_checkpoints=args.keep or None, init_checkpoint=args.init, jitter=args.jitter)
