@@ -88,8 +88,11 @@ def test_bank_recipe_has_per_room_split_and_report_sets_stay_out():
     rooms = bank_rooms(20, 5)
     assert [r.style for r in rooms] == [f"random_{k}" for k in range(20)]
     bank_seeds = {r.seed for r in rooms}
-    for specs in REPORT_SETS.values():
-        assert all(not s.style.startswith("random_") and s.seed not in bank_seeds for s in specs)
+    bank_styles = {r.style for r in bank_rooms(100000, 1)}
+    for name, specs in REPORT_SETS.items():
+        assert all(s.seed not in bank_seeds and s.style not in bank_styles for s in specs)
+        if name != "tune":
+            assert all(not s.style.startswith("random_") for s in specs)
     assert {s.style for s in REPORT_SETS["holdout"]} == set(HOLDOUT_STYLES)
 
 

@@ -16,7 +16,12 @@ sensor_msgs/Image label         # mono8 NYU40 class id per pixel; 0 = unlabeled 
                                 # confidence below th_repro): ignored in training
 sensor_msgs/Image confidence    # 32FC1, re-projected probability of the label's class in [0, 1];
                                 # 0 where unlabeled
-ClassProbabilities top_k        # top-3 classes and probabilities of the voxel each ray hit
+ClassProbabilities top_k        # top-3 classes and probabilities of the voxel each ray hit (after
+                                # the hindsight refinement, when it is on)
+sensor_msgs/Image segment_confidence  # 32FC1, probability of the label's class in the pooled
+                                # distribution of the geometric segment the ray hit (hindsight
+                                # refinement, clseg_core/map_segments.py); empty (0 x 0) when the
+                                # refinement is off or for online labels; 0 off any segment
 
 float32 labelled_ratio          # fraction of pixels with a label (not 0), in [0, 1]
 float32 th_repro                # confidence threshold that was applied

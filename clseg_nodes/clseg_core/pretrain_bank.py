@@ -49,8 +49,11 @@ def bank_rooms(rooms: int, frames: int) -> list[RoomSpec]:
     return [RoomSpec(f"random_{k}", ROOM_SEED0 + k, frames) for k in range(rooms)]
 
 
-#: Report-only sets (never used to choose a setting); room seeds are outside the bank's range.
+#: Evaluation rooms outside the bank (room seeds outside its range). ``tune``: unseen rooms of the
+#: randomised family, on which the map's parameters are chosen; the others are report-only (never
+#: used to choose a setting).
 REPORT_SETS: dict[str, list[RoomSpec]] = {
+    "tune": [RoomSpec(f"random_{100000 + i}", 9001 + i, 60) for i in range(4)],
     "holdout": [RoomSpec("holdout_office", 7001, 60), RoomSpec("holdout_loft", 7002, 60),
                 RoomSpec("holdout_nursery", 7003, 60)],
     "full_shift": [RoomSpec("target_warm", 7011, 60), RoomSpec("target_dark", 7012, 60)],

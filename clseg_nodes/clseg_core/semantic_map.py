@@ -124,6 +124,9 @@ class RaycastResult:
     hit_mask: np.ndarray         # H x W bool, the ray hit a surface
     raycast_ms: float = 0.0      # Open3D ray_cast
     lookup_ms: float = 0.0       # class lookup
+    columns: np.ndarray | None = None  # H x W int32 column of the top-k table each pixel read (the
+                                       # last, zero sentinel column where no label): index per-row
+                                       # arrays laid out like the table, e.g. Refinement.segment_conf
 
 
 @dataclass
@@ -757,7 +760,7 @@ class SemanticMap:
         return hit
 
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
-                stride: int = 1) -> RaycastResult:
+                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
@@ -765,20 +768,24 @@ class SemanticMap:
         the hit point is rebuilt as o + depth * ray and looked up with the nearest-labelled-voxel rule.
         stride > 1 casts one ray per stride x stride pixels (the top-left one) and repeats its result
         over the cell: ~stride^2 times cheaper, labels blockier by up to stride - 1 pixels.
+        table: (top_ids, top_probs) laid out like the map's own top-3 cache (TOP_K x rows + 1, zero
+        sentinel column last) to read instead of it, e.g. a hindsight refinement (map_segments.refine)
+        computed for this map as it is now.
         """
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
         if stride > 1:
             Ks = K.copy()
             Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
-            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride))
+            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride), table=table)
             t_up = time.perf_counter()
 
             def up(a: np.ndarray) -> np.ndarray:
                 return np.repeat(np.repeat(a, stride, -2), stride, -1)[..., :height, :width].copy()
             out = RaycastResult(labels=up(small.labels), confidence=up(small.confidence),
                                 top_k_ids=up(small.top_k_ids), top_k_probs=up(small.top_k_probs),
-                                depth=up(small.depth), hit_mask=up(small.hit_mask), raycast_ms=small.raycast_ms)
+                                depth=up(small.depth), hit_mask=up(small.hit_mask), raycast_ms=small.raycast_ms,
+                                columns=None if small.columns is None else up(small.columns))
             out.lookup_ms = small.lookup_ms + (time.perf_counter() - t_up) * 1e3
             return out
         t0 = time.perf_counter()
@@ -821,13 +828,18 @@ class SemanticMap:
             v += o[i]
             p.append(v.reshape(-1))
         rows = self._point_rows(*p, valid=hit.reshape(-1))
-        rows[rows < 0] = self._top_ids.shape[1] - 1                 # the zero sentinel column
+        t_ids, t_probs = (self._top_ids, self._top_probs) if table is None else table
+        if t_ids.shape != self._top_ids.shape or t_probs.shape != self._top_probs.shape:
+            raise ValueError(f"raycast table has shape {t_ids.shape} / {t_probs.shape}, the map's top-k cache "
+                             f"{self._top_ids.shape}: it was computed for another state of the map")
+        rows[rows < 0] = t_ids.shape[1] - 1                         # the zero sentinel column
         top_ids = np.empty((TOP_K,) + hw, np.uint8)
         top_probs = np.empty((TOP_K,) + hw, np.float32)
-        np.take(self._top_ids, rows, axis=1, out=top_ids.reshape(TOP_K, -1))
-        _gather(self._top_probs, rows, axis=1, out=top_probs.reshape(TOP_K, -1))
+        np.take(t_ids, rows, axis=1, out=top_ids.reshape(TOP_K, -1))
+        _gather(t_probs, rows, axis=1, out=top_probs.reshape(TOP_K, -1))
         res = RaycastResult(labels=top_ids[0].copy(), confidence=top_probs[0].copy(), top_k_ids=top_ids,
-                            top_k_probs=top_probs, depth=depth, hit_mask=hit)
+                            top_k_probs=top_probs, depth=depth, hit_mask=hit,
+                            columns=rows.reshape(hw))
         res.raycast_ms = (t1 - t0) * 1e3
         res.lookup_ms = (time.perf_counter() - t1) * 1e3
         return res

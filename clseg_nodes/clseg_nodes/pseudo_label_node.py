@@ -20,6 +20,13 @@ Published topics
 Parameters
   mode (string, "online", read-only)             "online", "hindsight" or "both".
   th_repro (double, 0.0)                         minimum re-projected confidence of a label.
+  refine (bool, true, read-only)                 hindsight refinement with geometric segments and the
+                                                 gravity prior (clseg_core/map_segments.py); false: plain
+                                                 ray cast of the fused voxels.
+  segment_weight (double, 0.3, read-only)        weight of the segment's pooled distribution for the voxels
+                                                 that are not of the segment's dominant class.
+  prior_strength (double, 3.0, read-only)        structural prior (floor / ceiling / wall) in nats; 0 = off.
+  up_axis (double[3], [0, 0, 1], read-only)      the map's up direction (REP 103: map z is up).
   the map parameters of the mapper (voxel_size, block_resolution, ...), which must match its own.
 """
 from __future__ import annotations
@@ -31,6 +38,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
+from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import array_to_image, camera_info_K, pose_to_T, probabilities_to_msg, stamp_ns
@@ -61,6 +69,15 @@ class PseudoLabelNode(Node):
         self.th_repro = declare(self, "th_repro", 0.0, "Minimum re-projected confidence", float_range=(0.0, 1.0))
         if self.mode not in ("online", "hindsight", "both"):
             raise ValueError(f"mode must be 'online', 'hindsight' or 'both', not '{self.mode}'")
+        ro = {"read_only": True}
+        d = RefineConfig()
+        self.refine = declare(self, "refine", True, "Hindsight refinement: geometric segments + gravity prior", **ro)
+        self.refine_config = RefineConfig(
+            segment_weight=declare(self, "segment_weight", d.segment_weight, "Weight of the segment distribution",
+                                   float_range=(0.0, 1.0), **ro),
+            prior_strength=declare(self, "prior_strength", d.prior_strength, "Structural prior [nats], 0 = off",
+                                   float_range=(0.0, 20.0), **ro),
+            up=tuple(declare(self, "up_axis", list(d.up), "Up direction of the map frame", **ro)))
         self.map = map_from_params(self)
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -134,13 +151,18 @@ class PseudoLabelNode(Node):
         if self.mode == "online" or task_id in self.done_hindsight or not views:
             return
         self.done_hindsight.add(task_id)
+        refined = refine(self.map, self.refine_config) if self.refine else None
         for view in views:
-            self._publish(view, PseudoLabel.MODE_HINDSIGHT)
+            self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined)
+        detail = "" if refined is None else (
+            f"; refined: {refined.segments} segments over {refined.points} surface points, structural prior on "
+            + ", ".join(f"{n} {k}" for k, n in refined.structural.items()) + f" segments, {refined.ms:.0f} ms")
         self.get_logger().info(f"task {task_id}: {len(views)} hindsight pseudo labels from the final map "
-                               f"(version {self.map.version})")
+                               f"(version {self.map.version}){detail}")
 
-    def _publish(self, view: View, mode: int) -> None:
-        res = self.map.raycast(view.K, view.T, view.width, view.height)
+    def _publish(self, view: View, mode: int, refined=None) -> None:
+        res = self.map.raycast(view.K, view.T, view.width, view.height,
+                               table=None if refined is None else refined.table)
         keep = res.confidence >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
         keep &= res.labels > 0
         labels = np.where(keep, res.labels, 0).astype(np.uint8)
@@ -153,6 +175,10 @@ class PseudoLabelNode(Node):
         msg.label = array_to_image(labels, "mono8", view.header)
         msg.confidence = array_to_image(conf, "32FC1", view.header)
         msg.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, view.header)
+        if refined is not None:
+            seg_conf = refined.segment_conf[res.columns]
+            msg.segment_confidence = array_to_image(np.where(keep, seg_conf, 0).astype(np.float32), "32FC1",
+                                                    view.header)
         self.pub.publish(msg)
         self.count += 1
 

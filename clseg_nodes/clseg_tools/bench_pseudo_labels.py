@@ -1,0 +1,140 @@
+"""Hindsight pseudo-label quality per map variant, same frames and same network, ROS-free.
+
+For each room (task) of the bags: the network segments every frame, the frames are fused into a
+fresh SemanticMap per (voxel size, measurement model), and every frame is ray-cast against the
+final map (hindsight) as it is, with geometric segments, with the gravity prior, and with both
+(clseg_core.map_segments). Prints one table: network Acc / mIoU, and per variant dense Acc / mIoU
+(unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
+GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
+and the cost per frame of each step.
+
+    ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
+        [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from clseg_core.allocator import retain_freed_memory
+from clseg_core.bag_io import read_frames
+from clseg_core.map_segments import RefineConfig, refine
+from clseg_core.metrics import ConfusionMatrix
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.semantic_map import SemanticMap
+
+ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+
+class Score:
+    def __init__(self) -> None:
+        self.dense = ConfusionMatrix(NUM_CLASSES)
+        self.sparse = ConfusionMatrix(NUM_CLASSES)
+        self.labelled = 0
+        self.valid = 0
+
+    def add(self, lab: np.ndarray, gt: np.ndarray) -> None:
+        self.dense.update(lab, gt)
+        self.sparse.update(lab, np.where(lab > 0, gt, 0))
+        self.labelled += int(((lab > 0) & (gt > 0)).sum())
+        self.valid += int((gt > 0).sum())
+
+    def row(self) -> str:
+        return (f"{100 * self.dense.pixel_accuracy():.1f} / {100 * self.dense.mean_iou():.1f} | "
+                f"{100 * self.sparse.pixel_accuracy():.1f} | {100 * self.labelled / max(self.valid, 1):.0f} %")
+
+
+def rooms(bags: list[Path]) -> dict[tuple[str, int], list]:
+    out: dict[tuple[str, int], list] = defaultdict(list)
+    for bag in bags:
+        for bf in read_frames(bag):
+            if bf.frame.labels is not None:
+                out[(bag.name, bf.task_id)].append(bf.frame)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", type=Path, action="append", required=True)
+    ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--voxel-sizes", default="0.05")
+    ap.add_argument("--models", default="kimera")
+    ap.add_argument("--gt-check", action="store_true", help="also push the ground truth through map + ray cast")
+    ap.add_argument("--prior-strength", type=float, default=RefineConfig.prior_strength)
+    ap.add_argument("--segment-weight", type=float, default=RefineConfig.segment_weight)
+    ap.add_argument("--temper", type=float, default=RefineConfig.temper)
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    retain_freed_memory()
+    import torch
+    torch.set_num_threads(args.threads)
+    from clseg_core.segmenter import Segmenter
+    from clseg_tools.continual_eval import load_model
+    seg = Segmenter(load_model(args.checkpoint), (240, 320), threads=args.threads)
+    base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper)
+    variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
+    print(f"checkpoint {args.checkpoint.name}; refinement {base}")
+    header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
+        f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in variants) + " |"
+    print(header)
+    print("|" + "---|" * (4 + 3 * len(variants)))
+    totals: dict[tuple, Score] = defaultdict(Score)
+    net_total = ConfusionMatrix(NUM_CLASSES)
+    cost: dict[str, list[float]] = defaultdict(list)
+    for (bag, task), frames in rooms([Path(b) for b in args.bag]).items():
+        preds = []
+        net_cm = ConfusionMatrix(NUM_CLASSES)
+        for f in frames:
+            t = time.perf_counter()
+            labels, ids, probs = seg.predict(f.color)
+            cost["network"].append((time.perf_counter() - t) * 1e3)
+            preds.append((labels, ids, probs))
+            net_cm.update(labels, f.labels)
+            net_total.update(labels, f.labels)
+        net = f"{100 * net_cm.pixel_accuracy():.1f} / {100 * net_cm.mean_iou():.1f}"
+        runs = [(v, m, False) for v in args.voxel_sizes.split(",") for m in args.models.split(",")]
+        if args.gt_check:
+            runs += [(v, "kimera", True) for v in args.voxel_sizes.split(",")]
+        for voxel, model, gt in runs:
+            smap = SemanticMap(voxel_size=float(voxel), measurement_model=model, block_count=4000)
+            for f, (labels, ids, probs) in zip(frames, preds):
+                t = time.perf_counter()
+                if gt:
+                    smap.integrate(f, labels=f.labels)
+                else:
+                    smap.integrate(f, labels=labels if model == "kimera" else None, top_k_ids=ids, top_k_probs=probs)
+                cost[f"integrate {voxel}"].append((time.perf_counter() - t) * 1e3)
+            cells = []
+            for name, cfg in variants.items():
+                table = None
+                if cfg is not None:
+                    r = refine(smap, cfg)
+                    table = None if r is None else r.table
+                    if r is not None:
+                        cost[f"refine {name} {voxel} (per map)"].append(r.ms)
+                sc = Score()
+                for f in frames:
+                    t = time.perf_counter()
+                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
+                    cost[f"raycast {voxel}"].append((time.perf_counter() - t) * 1e3)
+                    sc.add(res.labels, f.labels)
+                    totals[(voxel, "GT" if gt else model, name)].add(res.labels, f.labels)
+                cells.append(sc.row())
+            print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
+                  + " | ".join(cells) + " |", flush=True)
+    print(f"| **all** | | | {100 * net_total.pixel_accuracy():.1f} / {100 * net_total.mean_iou():.1f} | |")
+    for (voxel, model, name), sc in sorted(totals.items()):
+        print(f"  all rooms, {voxel} m, {model}, {name}: dense Acc / mIoU | sparse Acc | labelled = {sc.row()}")
+    print("cost (ms, median / p95):")
+    for k, v in cost.items():
+        print(f"  {k}: {np.median(v):.1f} / {np.percentile(v, 95):.1f} (n = {len(v)})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

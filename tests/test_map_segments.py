@@ -1,0 +1,119 @@
+"""Hindsight refinement of the semantic map: geometric segments and the gravity prior (clseg_core.map_segments)."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clseg_core.map_segments import L_CEILING, L_FLOOR, L_WALL, RefineConfig, connected_components, refine, voxel_shares
+from clseg_core.nyu40 import class_id
+from clseg_core.semantic_map import SemanticMap
+from clseg_core.synth import generate_scene
+
+L_SOFA = class_id("sofa")
+
+
+def test_connected_components_on_a_small_graph():
+    # 0-1-2 chain, 3-4 pair, 5 alone; edges given in both directions and out of order
+    lab = connected_components(6, np.array([2, 0, 4]), np.array([1, 1, 3]))
+    assert lab.tolist() == [0, 0, 0, 3, 3, 5]
+    assert connected_components(3, np.array([], np.int64), np.array([], np.int64)).tolist() == [0, 1, 2]
+    # a long path needs many propagation rounds: pointer jumping must still finish it
+    n = 5000
+    perm = np.random.default_rng(0).permutation(n)
+    lab = connected_components(n, perm[:-1], perm[1:])
+    assert (lab == lab[0]).all()
+
+
+@pytest.fixture(scope="module")
+def room_frames():
+    return list(generate_scene("source_a", 3, 40, 160, 120))
+
+
+def _raycast_acc(smap, frames, table=None, mask_class=None):
+    correct = total = 0
+    for f in frames:
+        res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
+        m = f.labels > 0 if mask_class is None else f.labels == mask_class
+        correct += int((res.labels[m] == f.labels[m]).sum())
+        total += int(m.sum())
+    return correct / max(total, 1)
+
+
+def test_kimera_shares_are_the_vote_fractions():
+    smap = SemanticMap(voxel_size=0.05)
+    f = next(iter(generate_scene("source_a", 3, 1, 80, 60)))
+    for i in range(10):
+        smap.integrate(f, labels=np.full_like(f.labels, L_SOFA if i < 7 else L_WALL))
+    sh, votes = voxel_shares(smap, smap.labeled_voxel_count, 4.0)
+    assert np.allclose(sh.sum(1), 1.0)
+    seen = sh[:, L_SOFA] > 0
+    assert seen.mean() > 0.5
+    # voxels seen by all ten views: 70 % sofa votes, 30 % wall votes
+    full = sh[:, L_SOFA] + sh[:, L_WALL] > 0.99
+    assert np.allclose(sh[full, L_SOFA], 0.7, atol=0.02)
+    assert (votes[full] >= 10 - 1e-3).all() and (votes > 0).all()   # >= one vote per view
+
+
+def test_ground_truth_survives_the_refinement(room_frames):
+    smap = SemanticMap(voxel_size=0.05)
+    for f in room_frames:
+        smap.integrate(f, labels=f.labels)
+    plain = _raycast_acc(smap, room_frames)
+    r = refine(smap, RefineConfig())
+    assert r is not None and r.segments > 10 and r.structural["floor"] >= 1 and r.structural["wall"] >= 1
+    refined = _raycast_acc(smap, room_frames, r.table)
+    assert plain > 0.9
+    assert refined >= plain - 0.01                 # segments + prior do not undo correct labels
+
+
+def test_prior_recovers_walls_the_network_calls_sofa(room_frames):
+    """A network that calls 70 % of the wall / floor / ceiling pixels "sofa" (independently per view):
+    voting keeps "sofa", the structural prior on the segments brings the structure back."""
+    rng = np.random.default_rng(1)
+    smap = SemanticMap(voxel_size=0.05)
+    for f in room_frames:
+        lab = f.labels.copy()
+        structure = np.isin(lab, [L_WALL, L_FLOOR, L_CEILING])
+        lab[structure & (rng.random(lab.shape) < 0.7)] = L_SOFA
+        smap.integrate(f, labels=lab)
+    walls_plain = _raycast_acc(smap, room_frames, mask_class=L_WALL)
+    floor_plain = _raycast_acc(smap, room_frames, mask_class=L_FLOOR)
+    assert walls_plain < 0.2 and floor_plain < 0.2          # the majority of the votes is wrong
+    no_prior = refine(smap, RefineConfig(prior_strength=0.0))
+    assert _raycast_acc(smap, room_frames, no_prior.table, mask_class=L_WALL) < 0.2   # pooling alone: no
+    r = refine(smap, RefineConfig())
+    assert _raycast_acc(smap, room_frames, r.table, mask_class=L_WALL) > 0.7
+    assert _raycast_acc(smap, room_frames, r.table, mask_class=L_FLOOR) > 0.8
+    # objects that were labelled right stay right
+    objects = [f for f in room_frames]
+    acc_obj_plain = _objects_acc(smap, objects, None)
+    assert _objects_acc(smap, objects, r.table) >= acc_obj_plain - 0.05
+
+
+def _objects_acc(smap, frames, table):
+    correct = total = 0
+    for f in frames:
+        res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
+        m = (f.labels > 0) & ~np.isin(f.labels, [L_WALL, L_FLOOR, L_CEILING])
+        correct += int((res.labels[m] == f.labels[m]).sum())
+        total += int(m.sum())
+    return correct / max(total, 1)
+
+
+def test_refine_on_an_empty_map_and_bad_config():
+    assert refine(SemanticMap(voxel_size=0.05)) is None
+    with pytest.raises(ValueError, match="segment_weight"):
+        RefineConfig(segment_weight=1.5)
+    with pytest.raises(ValueError, match="up"):
+        RefineConfig(up=(0.0, 0.0, 0.0))
+
+
+def test_raycast_refuses_a_table_of_another_map_state(room_frames):
+    smap = SemanticMap(voxel_size=0.05)
+    smap.integrate(room_frames[0], labels=room_frames[0].labels)
+    f = room_frames[0]
+    bad = (np.zeros((3, 5), np.uint8), np.zeros((3, 5), np.float32))
+    with pytest.raises(ValueError, match="another state"):
+        smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=bad)
+    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height)
+    assert res.columns is not None and res.columns.shape == f.labels.shape
