@@ -68,6 +68,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--prior-strength", type=float, default=RefineConfig.prior_strength)
     ap.add_argument("--segment-weight", type=float, default=RefineConfig.segment_weight)
     ap.add_argument("--temper", type=float, default=RefineConfig.temper)
+    ap.add_argument("--keep-share", type=float, default=RefineConfig.keep_share)
+    ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                    help="instead of the three standard variants, the refinement with every combination of "
+                         "these RefineConfig fields (repeatable), e.g. --sweep prior_strength=0,1.5,3")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -76,8 +80,15 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.segmenter import Segmenter
     from clseg_tools.continual_eval import load_model
     seg = Segmenter(load_model(args.checkpoint), (240, 320), threads=args.threads)
-    base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper)
+    base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper,
+                        keep_share=args.keep_share)
     variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
+    if args.sweep:
+        grid = [{}]
+        for item in args.sweep:
+            name, _, values = item.partition("=")
+            grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
+        variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
     header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in variants) + " |"
