@@ -5,6 +5,7 @@ import numpy as np
 import pytest
 import torch
 
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, one_cycle_lr
 from clseg_core.fast_scnn import build_model
 from clseg_core.nyu40 import NUM_CLASSES
@@ -14,7 +15,7 @@ from clseg_core.training import FrameSet, evaluate_frames
 from clseg_tools.continual_eval import load_model
 from ros_helpers import ROOT
 
-SHIPPED = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+SHIPPED = SHIPPED_CHECKPOINT
 SIZE = (120, 160)
 
 

@@ -20,7 +20,7 @@ second class table for the ray cast (:meth:`SemanticMap.raycast` ``table=``):
    posterior saturates (hundreds of nats after a few dozen views), which would make any pooling or
    prior powerless; shares say "60 % of the views said sofa". Smoothed by ``smoothing``. A segment's
    distribution is the area-weighted mean of its points' shares.
-4. Structural prior (``prior_strength`` nats; 0 = off): with the map's up axis (``up``; REP 103:
+4. Structural prior (``prior_strength`` nats; 0 = off, the default): with the map's up axis (``up``; REP 103:
    ``map`` z is up), horizontal segments facing up (TSDF normals point into the observed free space)
    at the lowest such height with at least ``floor_min_area`` m^2 support ``floor``, facing down at
    the highest such height ``ceiling``, vertical segments of at least ``wall_min_area`` m^2 and a
@@ -72,7 +72,7 @@ class RefineConfig:
     smoothing: float = 0.02
     keep_share: float = 0.9
     keep_min_votes: float = 10.0
-    prior_strength: float = 3.0
+    prior_strength: float = 0.0       # off by default: measured to help weak networks only (README)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     horizontal_tol_deg: float = 15.0
     floor_min_area: float = 0.5

@@ -168,13 +168,15 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
           *, lr_start: float = 1e-5, momentum: float = 0.9, weight_decay: float = 4e-5, pct_start: float = 0.3,
           augment: bool = True, progress: bool = True, keep_checkpoints: int | None = 3,
           init_checkpoint: Path | None = None, num_classes: int = DEFAULT_NUM_CLASSES,
-          jitter: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.05)) -> dict[str, Any]:
+          jitter: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.05), device: str = "cpu") -> dict[str, Any]:
     """Train Fast-SCNN on the training frames (split 0) of `bags`, validating on their test frames.
 
     Writes `out_dir/epoch_NNN.safetensors` (+ `.optim.safetensors`) after every epoch, keeping the
     newest `keep_checkpoints` (None: all). `resume`: such a weights checkpoint; training continues
     after its epoch with the same settings (checked). `init_checkpoint`: start from these weights
     (fine-tuning) with a fresh optimizer. `threads`: torch intra-op threads (process-wide).
+    `device`: "cpu" (the reproducible recipe) or e.g. "cuda" to go further where a GPU is at hand
+    (the same code path; results differ from the CPU's in the last bits).
 
     Returns the final metrics: epoch, training_step, loss (mean of the last epoch), val_acc,
     val_miou (NaN without test frames), train_images_per_s, checkpoint (path) and history (one
@@ -195,13 +197,14 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
     try:
         return _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum,
                       weight_decay, pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes,
-                      tuple(jitter))
+                      tuple(jitter), torch.device(device))
     finally:
         torch.set_num_threads(previous_threads)
 
 
 def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum, weight_decay,
-           pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes, jitter) -> dict[str, Any]:
+           pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes, jitter,
+           device) -> dict[str, Any]:
     frames = load_splits(bags, input_size, (SPLIT_TRAIN, SPLIT_TEST), num_classes)
     train_frames, test_frames = frames[SPLIT_TRAIN], frames[SPLIT_TEST]
     if len(train_frames) < 2:
@@ -227,6 +230,7 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
     if init_checkpoint is not None and resume is None:
         state, _ = load_checkpoint(init_checkpoint, ARCHITECTURE, num_classes, expected_shapes=shapes)
         model.load_state_dict(state)
+    model.to(device)
     optimizer = torch.optim.SGD(model.parameters(), lr=lr_start, momentum=momentum, weight_decay=weight_decay)
     scheduler = torch.optim.lr_scheduler.OneCycleLR(
         optimizer, max_lr=lr_max, total_steps=epochs * steps_per_epoch, pct_start=pct_start,
@@ -246,6 +250,7 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
             raise CheckpointError(f"{resume} and its optimizer state are from different steps "
                                   f"({meta.training_step} vs {extra.get('training_step')}); use a matching pair")
         model.load_state_dict(state)
+        model.to(device)
         optimizer.load_state_dict(opt_state)
         scheduler.load_state_dict(extra["scheduler"])
         start_epoch, step, history = int(extra["epoch"]), int(extra["training_step"]), list(extra["history"])
@@ -263,6 +268,7 @@ def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, 
         loss_sum, n_images, t0 = 0.0, 0, time.perf_counter()
         bar = tqdm(loader, desc=f"epoch {epoch + 1}/{epochs}", disable=not progress, leave=False, unit="batch")
         for images, labels in bar:
+            images, labels = images.to(device, non_blocking=True), labels.to(device, non_blocking=True)
             logits = model(normalize(images))
             loss = segmentation_loss(logits, labels)
             optimizer.zero_grad(set_to_none=True)

@@ -25,7 +25,9 @@ Parameters
                                                  ray cast of the fused voxels.
   segment_weight (double, 0.3, read-only)        weight of the segment's pooled distribution for the voxels
                                                  that are not of the segment's dominant class.
-  prior_strength (double, 3.0, read-only)        structural prior (floor / ceiling / wall) in nats; 0 = off.
+  prior_strength (double, 0.0, read-only)        structural prior (floor / ceiling / wall) in nats; 0 = off
+                                                 (the default: it helps networks that are weak on structure
+                                                 only, see README "Pseudo labels from the map").
   up_axis (double[3], [0, 0, 1], read-only)      the map's up direction (REP 103: map z is up).
   the map parameters of the mapper (voxel_size, block_resolution, ...), which must match its own.
 """

@@ -19,7 +19,7 @@ Published topics (same header as the colour image)
                                                           computed while somebody subscribes.
   frame_acks (clseg_msgs/FrameAck)                        after each frame, when ack_frames.
 Parameters
-  checkpoint (string, models/fast_scnn_synth_source.safetensors, read-only)  initial weights.
+  checkpoint (string, models/fast_scnn_synth_dr.safetensors, read-only)  initial weights.
   input_height, input_width (int, 240, 320, read-only)   network input size; 0, 0 = image size.
   device (string, "cpu", read-only)                       "cpu" or "cuda" (falls back to cpu with a warning).
   threads (int, 1, read-only)                             torch / onnxruntime intra-op threads.
@@ -49,7 +49,8 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 
-from clseg_core.checkpoint import CheckpointError, load_checkpoint_bytes, load_hmac_key, load_weights, model_shapes
+from clseg_core.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
+                                   load_weights, model_shapes)
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES, PALETTE
 from clseg_core.segmenter import OnnxSegmenter, Segmenter
@@ -58,7 +59,7 @@ from clseg_nodes.conversions import ConversionError, array_to_image, compressed_
 from clseg_nodes.node_runtime import declare, run
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
-DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 

@@ -11,6 +11,7 @@ import argparse
 from pathlib import Path
 
 from clseg_core.allocator import retain_freed_memory
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.segmenter import Segmenter
@@ -23,7 +24,7 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--scales", default="1.0,0.5,0.25,0.125")
     ap.add_argument("--bags", default="bags/sample/source,bags/sample/target")
-    ap.add_argument("--checkpoint", default=str(ROOT / "models" / "fast_scnn_synth_source.safetensors"))
+    ap.add_argument("--checkpoint", default=str(SHIPPED_CHECKPOINT))
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()

@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 
 from clseg_core.allocator import retain_freed_memory
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import CLASS_NAMES, NUM_CLASSES
 from clseg_core.training import SPLIT_TEST, load_frames
 
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 
 def _sets(bank: Path, report: Path) -> dict[str, Path]:
@@ -33,6 +34,17 @@ def _sets(bank: Path, report: Path) -> dict[str, Path]:
             "target": ROOT / "bags" / "sample" / "target"}
     sets.update(ensure_report_sets(report, log=lambda m: print(f"  [report sets] {m}", flush=True)))
     return sets
+
+
+def _room_name(set_name: str, task: int) -> str:
+    """The room of a task of a known set (the report sets number their rooms from 1)."""
+    from clseg_core.pretrain_bank import REPORT_SETS
+    from clseg_core.sample import TARGET
+    if set_name in REPORT_SETS and 1 <= task <= len(REPORT_SETS[set_name]):
+        return REPORT_SETS[set_name][task - 1].name
+    if set_name == "target":
+        return next((s.name for s in TARGET if s.task_id == task), "")
+    return ""
 
 
 def _confusions(model, frames, batch_size: int = 8) -> dict[object, ConfusionMatrix]:
@@ -93,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 support[name] = cms["all"].matrix.sum(axis=1)   # ground-truth pixels per class
         for key in ["all", *sorted(k for k in rows if k != "all")]:
             if key == "all" or len(rows) > 2:
-                label = f"all ({len(frames)} frames)" if key == "all" else f"task {key}"
+                label = f"all ({len(frames)} frames)" if key == "all" else f"task {key} {_room_name(name, key)}"
                 print(f"| {name} | {label} | " + " | ".join(rows[key]) + " |")
     for name, ious in per_class.items():
         pixels = support[name]

@@ -23,13 +23,14 @@ import numpy as np
 
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.bag_io import read_frames
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.semantic_map import SemanticMap
 
 ROOT = Path(__file__).resolve().parents[2]
-DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 class Score:
     def __init__(self) -> None:
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--voxel-sizes", default="0.05")
     ap.add_argument("--models", default="kimera")
     ap.add_argument("--gt-check", action="store_true", help="also push the ground truth through map + ray cast")
-    ap.add_argument("--prior-strength", type=float, default=RefineConfig.prior_strength)
+    ap.add_argument("--prior-strength", type=float, default=3.0, help="of the +prior variant")
     ap.add_argument("--segment-weight", type=float, default=RefineConfig.segment_weight)
     ap.add_argument("--temper", type=float, default=RefineConfig.temper)
     ap.add_argument("--keep-share", type=float, default=RefineConfig.keep_share)

@@ -28,7 +28,7 @@ from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import CheckpointMeta, load_weights, save_checkpoint
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT, CheckpointMeta, load_weights, save_checkpoint
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.segmenter import OnnxSegmenter, Segmenter, normalize
@@ -38,7 +38,7 @@ from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.spinning import BackgroundSpinner
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+SHIPPED = SHIPPED_CHECKPOINT
 
 
 def stats(ms: list[float]) -> str:

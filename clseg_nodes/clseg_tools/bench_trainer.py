@@ -16,7 +16,7 @@ from pathlib import Path
 import torch
 
 from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import load_weights
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT, load_weights
 from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
@@ -51,7 +51,7 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|---|---|")
     for crop_text in args.crops.split(","):
         crop = None if crop_text == "none" else size(crop_text)
-        load_weights(model, ROOT / "models/fast_scnn_synth_source.safetensors", ARCHITECTURE, NUM_CLASSES)
+        load_weights(model, SHIPPED_CHECKPOINT, ARCHITECTURE, NUM_CLASSES)
         buffer = ReplayBuffer(BufferConfig(), seed=0)
         buffer.add_task(0, samples[: len(samples) // 2])
         trainer = ContinualTrainer(model, buffer, TrainerConfig(batch_size=args.batch_size, input_size=args.input_size,

@@ -22,13 +22,14 @@ from pathlib import Path
 import numpy as np
 
 from clseg_core.bag_io import read_frames
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import continual_metrics
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
 from clseg_tools.evaluate import ROOT, graph_run
 
-DEFAULT_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 _STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
 
 

@@ -16,11 +16,12 @@ import sys
 import time
 from pathlib import Path
 
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.sample import ensure_sample
 from clseg_tools import evaluate
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
-CHECKPOINT = ROOT / "models" / "fast_scnn_synth_source.safetensors"
+CHECKPOINT = SHIPPED_CHECKPOINT
 
 
 def demo(argv: list[str]) -> int:

@@ -55,6 +55,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, help="an epoch_NNN.safetensors of an interrupted run")
     p.add_argument("--init", type=Path, default=None, help="start from these weights (fine-tuning)")
     p.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    p.add_argument("--device", default="cpu", help="cpu (the reproducible recipe) or cuda where a GPU is at hand")
     p.add_argument("--no-augment", action="store_true", help="train without augmentation")
     p.add_argument("--jitter", type=_jitter, default=(0.3, 0.3, 0.3, 0.05),
                    help="colour jitter brightness,contrast,saturation,hue (thesis: 0.3,0.3,0.3,0.05)")
@@ -86,7 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         result = train(bags, args.out, epochs=args.epochs, batch_size=args.batch_size, lr_max=args.lr_max,
                        input_size=args.size, seed=args.seed, resume=args.resume, threads=args.threads,
                        lr_start=args.lr_start, augment=not args.no_augment, progress=not args.quiet,
-                       keep_checkpoints=args.keep or None, init_checkpoint=args.init, jitter=args.jitter)
+                       keep_checkpoints=args.keep or None, init_checkpoint=args.init, jitter=args.jitter,
+                       device=args.device)
         if args.fp16_export is not None:
             if result["checkpoint"] is None:
                 raise CheckpointError("no checkpoint was written, nothing to export")
