@@ -100,3 +100,26 @@ def test_bad_parameters_are_refused(tmp_path):
         g.wait_for_line("label_source must be", 60)
     with launched(_graph(tmp_path, tmp_path / "t2", {"buffer_size": "10 percent"})) as g:
         g.wait_for_line("must be 'P-<percent>'", 60)
+
+
+def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
+    """The hindsight pass publishes a task's labels only seconds after its end (map refinement, ray
+    casts): with no label yet, the trainer waits up to label_timeout, not just settle_time."""
+    node = SpinningNode("trainer_late_labels")
+    n = node.node
+    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
+    try:
+        with launched(_graph(tmp_path, tmp_path / "late", {"label_timeout": 30.0})) as g:
+            g.wait_for_line("Fast-SCNN", 90)
+            wait_for(lambda: pub_frames.get_subscription_count() > 0, 30, "the trainer's subscriptions")
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            g.wait_for_line("waiting up to 30 s for its first label", 30)
+            time.sleep(2.0)                         # 4 x settle_time without a label
+            for i, f in enumerate(frames):
+                pub_frames.publish(_frame_msg(f, i, 1))
+            g.wait_for_line("task 1 trained", 120)
+            assert "training on 8 samples" in g.output and "not trained" not in g.output, g.output
+    finally:
+        node.close()

@@ -46,6 +46,9 @@ Parameters (read-only)
                                                  training frames fill the buffer as task 0.
   checkpoint_interval (int, 0)                   steps between intermediate checkpoints (0 = task end only).
   settle_time (double, 2.0)                      seconds without new labels after a task end before training.
+  label_timeout (double, 120.0)                  seconds after a task end to wait for its first label (the
+                                                 hindsight pass refines the map and ray-casts every keyframe
+                                                 first); then a task without labels is skipped (logged).
   min_samples (int, 4)                           a task with fewer samples is not trained (logged).
   threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
   hmac_key (string, "")                          key file or environment variable: sign checkpoints.
@@ -132,6 +135,8 @@ class TrainerNode(Node):
         self.interval = declare(self, "checkpoint_interval", 0, "Steps between checkpoints (0 = task end)",
                                 int_range=(0, 10**9), **ro)
         self.settle = declare(self, "settle_time", 2.0, "Quiet seconds after a task end", float_range=(0.0, 3600.0), **ro)
+        self.label_timeout = declare(self, "label_timeout", 120.0, "Seconds to wait for a task's first label",
+                                     float_range=(0.0, 36000.0), **ro)
         self.min_samples = declare(self, "min_samples", 4, "Fewest samples to train a task", int_range=(2, 10**6), **ro)
         status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge frames on frame_acks")
@@ -294,8 +299,10 @@ class TrainerNode(Node):
             state = self._task(int(msg.task_id))
             if msg.event == TaskEvent.EVENT_END and state.ended_at is None:
                 state.ended_at = time.monotonic()
+                wait = (f"training after {self.settle:.1f} s without new labels" if state.samples else
+                        f"waiting up to {self.label_timeout:.0f} s for its first label")
                 self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') ended: {len(state.samples)} samples so "
-                                       f"far; training after {self.settle:.1f} s without new labels")
+                                       f"far; {wait}")
             elif msg.event == TaskEvent.EVENT_START:
                 self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
 
@@ -307,7 +314,10 @@ class TrainerNode(Node):
                 s = self.tasks[t]
                 if t in self.trainer.tasks_done or s.ended_at is None:
                     continue
-                if now - max(s.ended_at, s.last_label_at) >= self.settle:
+                if not s.samples:           # the hindsight labels come only after the map is refined
+                    if now - s.ended_at >= self.label_timeout:
+                        return t
+                elif now - max(s.ended_at, s.last_label_at) >= self.settle:
                     return t
                 return None  # tasks are trained in order
         return None
