@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 import pytest
+import torch
 import yaml
 
 from clseg_core.checkpoint import load_checkpoint_bytes
@@ -112,8 +113,10 @@ def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
     try:
         with launched(_graph(tmp_path, tmp_path / "late", {"label_timeout": 30.0})) as g:
             g.wait_for_line("Fast-SCNN", 90)
-            wait_for(lambda: pub_frames.get_subscription_count() > 0, 30, "the trainer's subscriptions")
+            wait_for(lambda: pub_frames.get_subscription_count() > 0 and pub_task.get_subscription_count() > 0, 30,
+                     "the trainer's subscriptions")
             pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+            time.sleep(0.5)
             pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
             g.wait_for_line("waiting up to 30 s for its first label", 30)
             time.sleep(2.0)                         # 4 x settle_time without a label
@@ -123,3 +126,46 @@ def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
             assert "training on 8 samples" in g.output and "not trained" not in g.output, g.output
     finally:
         node.close()
+
+
+def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
+    """Acceptance check before a swap: training that wrecks the network (a learning rate 100x too
+    high) loses accuracy on the buffer's task-0 ground truth, so the new weights are refused, kept on
+    disk, and the previous weights are republished for the task."""
+    from clseg_core import converters as cv
+    from clseg_core.checkpoint import load_checkpoint
+    from clseg_core.sample import SceneSpec, synth_scenes
+    bag0 = cv.write_scenes(tmp_path / "task0", synth_scenes([SceneSpec("source_b", 7, 8, 0)], SIZE[1], SIZE[0]),
+                           log=lambda m: None)
+    out = tmp_path / "guard"
+    extra = {"pretrain_bag": str(bag0), "lr_max": 5.0, "budget_steps": 4, "accept_max_drop": 0.02}
+    node = SpinningNode("trainer_guard")
+    n = node.node
+    got: list[Checkpoint] = []
+    n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
+    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
+    try:
+        with launched(_graph(tmp_path, out, extra)) as g:
+            g.wait_for_line("pre-training task 0:", 90)
+            g.wait_for_line("Fast-SCNN", 90)
+            wait_for(lambda: pub_frames.get_subscription_count() > 0 and pub_task.get_subscription_count() > 0, 30,
+                     "the trainer's subscriptions")
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+            time.sleep(0.5)
+            for i, f in enumerate(frames):
+                pub_frames.publish(_frame_msg(f, i, 1))
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            g.wait_for_line("task 1 trained", 120)
+            assert "new weights refused" in g.output and "REFUSED, previous weights republished" in g.output, g.output
+            wait_for(lambda: got and got[-1].task_id == 1, 30, "the republished checkpoint")
+    finally:
+        node.close()
+    refused, _ = load_checkpoint(out / "task_01.refused.safetensors", ARCHITECTURE, NUM_CLASSES)
+    kept, meta = load_checkpoint(out / "task_01.safetensors", ARCHITECTURE, NUM_CLASSES)
+    assert meta.metrics["accepted"] == 0.0 and meta.metrics["guard_acc_after"] < meta.metrics["guard_acc_before"]
+    from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+    shipped, _ = load_checkpoint(SHIPPED_CHECKPOINT, ARCHITECTURE, NUM_CLASSES)
+    name = next(k for k, v in kept.items() if v.is_floating_point() and v.numel() > 100)
+    assert torch.allclose(kept[name].float(), shipped[name].float(), atol=1e-2)      # the previous weights
+    assert not torch.allclose(refused[name].float(), shipped[name].float(), atol=1e-2)

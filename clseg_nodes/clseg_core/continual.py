@@ -304,11 +304,12 @@ class ContinualTrainer:
 
     @torch.inference_mode()
     def score(self, samples: Sequence[Sample], batch_size: int = 8) -> dict[str, np.ndarray]:
-        """Per sample: mean cross-entropy over its labelled pixels ("loss") and mean softmax
-        entropy ("entropy") of the current network, without augmentation."""
+        """Per sample: mean cross-entropy over its labelled pixels ("loss"), mean softmax entropy
+        ("entropy"), and correctly predicted / labelled pixels ("correct", "pixels"; argmax over
+        classes 1..) of the current network, without augmentation."""
         was = self.model.training
         self.model.eval()
-        losses, entropies = [], []
+        losses, entropies, correct, pixels = [], [], [], []
         for start in range(0, len(samples), batch_size):
             pairs = [s.decode(self.config.min_confidence if s.label_source == "pseudo_label" else 0.0)
                      for s in samples[start:start + batch_size]]
@@ -321,8 +322,19 @@ class ContinualTrainer:
             losses += ((ce * valid).sum((1, 2)) / valid.sum((1, 2)).clamp(min=1)).tolist()
             p = torch.softmax(logits, 1)
             entropies += (-(p * torch.log(p.clamp(min=1e-12))).sum(1).mean((1, 2))).tolist()
+            pred = logits[:, 1:].argmax(1) + 1
+            correct += ((pred == y) & (y != IGNORE_INDEX)).sum((1, 2)).tolist()
+            pixels += valid.sum((1, 2)).tolist()
         self.model.train(was)
-        return {"loss": np.asarray(losses), "entropy": np.asarray(entropies)}
+        return {"loss": np.asarray(losses), "entropy": np.asarray(entropies), "correct": np.asarray(correct, np.float64),
+                "pixels": np.asarray(pixels, np.float64)}
+
+    def accuracy(self, samples: Sequence[Sample]) -> float:
+        """Pixel accuracy of the current network on the samples' stored labels (NaN without any)."""
+        if not samples:
+            return math.nan
+        sc = self.score(samples)
+        return float(sc["correct"].sum() / max(sc["pixels"].sum(), 1.0))
 
     # --- checkpoints ---------------------------------------------------------------------------
     def meta(self, metrics: dict[str, Any] | None = None) -> CheckpointMeta:

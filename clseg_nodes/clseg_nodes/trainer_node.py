@@ -50,12 +50,19 @@ Parameters (read-only)
                                                  hindsight pass refines the map and ray-casts every keyframe
                                                  first); then a task without labels is skipped (logged).
   min_samples (int, 4)                           a task with fewer samples is not trained (logged).
+  accept_max_drop (double, 0.02)                 acceptance check before a swap: the new weights of a task are
+                                                 published only if their pixel accuracy on the replay buffer's
+                                                 stored labels of the earlier tasks (task 0 ground truth included)
+                                                 is at most this much below the previous weights'; else they are
+                                                 kept on disk as task_NN.refused.safetensors, the previous weights
+                                                 are restored and published again (logged). 1.0 = always accept.
   threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
   hmac_key (string, "")                          key file or environment variable: sign checkpoints.
 """
 from __future__ import annotations
 
 import array
+import copy
 import threading
 import time
 from dataclasses import dataclass, field
@@ -138,6 +145,9 @@ class TrainerNode(Node):
         self.label_timeout = declare(self, "label_timeout", 120.0, "Seconds to wait for a task's first label",
                                      float_range=(0.0, 36000.0), **ro)
         self.min_samples = declare(self, "min_samples", 4, "Fewest samples to train a task", int_range=(2, 10**6), **ro)
+        self.accept_max_drop = declare(self, "accept_max_drop", 0.02, "Largest accuracy drop on earlier tasks' stored "
+                                       "labels at which a task's new weights are still swapped in (1 = always)",
+                                       float_range=(0.0, 1.0), **ro)
         status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge frames on frame_acks")
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable: sign checkpoints", **ro)
@@ -378,6 +388,13 @@ class TrainerNode(Node):
                                f" budget {self.budget}")
 
         planned = self.trainer.planned_steps(self.budget)
+        guard = [smp for smp in self.trainer.buffer.samples if smp.task_id != task]
+        check = bool(guard) and self.accept_max_drop < 1.0
+        if check:
+            with self.lock:
+                before = self.trainer.accuracy(guard)
+                snapshot = (copy.deepcopy(self.trainer.model.state_dict()),
+                            copy.deepcopy(self.trainer.optimizer.state_dict()))
 
         def on_step(rec: dict) -> None:
             self.recent.append(rec)
@@ -391,6 +408,27 @@ class TrainerNode(Node):
             return
         self.phase = "publishing"
         metrics = {"train_loss": result.loss, "images_per_s": result.images_per_s}
+        verdict = ""
+        if check:
+            with self.lock:
+                after = self.trainer.accuracy(guard)
+            metrics.update(guard_acc_before=before, guard_acc_after=after)
+            if after < before - self.accept_max_drop:
+                refused = self._checkpoint(self.out / f"task_{task:02d}.refused.safetensors", metrics, publish=False,
+                                           bump=False, with_optimizer=False)
+                with self.lock:
+                    self.trainer.model.load_state_dict(snapshot[0])
+                    self.trainer.optimizer.load_state_dict(snapshot[1])
+                metrics["accepted"] = 0.0
+                self.get_logger().warning(
+                    f"task {task}: new weights refused: accuracy on {len(guard)} stored labels of earlier tasks "
+                    f"{100 * before:.1f} -> {100 * after:.1f} % (more than accept_max_drop "
+                    f"{100 * self.accept_max_drop:.1f} points lower); kept as {refused.name if refused else '-'}, "
+                    "the previous weights stay in use")
+                verdict = "; REFUSED, previous weights republished"
+            else:
+                metrics["accepted"] = 1.0
+                verdict = f"; accepted (earlier tasks {100 * before:.1f} -> {100 * after:.1f} %)"
         path = self._checkpoint(self.out / f"task_{task:02d}.safetensors", metrics)
         self.trainer.end_task()
         self._save_buffer()
@@ -404,7 +442,7 @@ class TrainerNode(Node):
             f"task {task} trained: {result.steps} steps, {result.images} images ({result.replayed} replayed), loss "
             f"{result.loss:.4f}, {result.images_per_s:.2f} images/s; checkpoint version {self.trainer.version} "
             f"published ({path.name}) {latency:.1f} s after the task's last label ({latency_first:.1f} s after its first); "
-            f"buffer {summary(self.trainer.buffer)}")
+            f"buffer {summary(self.trainer.buffer)}{verdict}")
         self._publish_status()
 
     def _save_buffer(self) -> None:
