@@ -176,7 +176,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     v = pts * np.float32(1.0 / smap.voxel_size)
     rows = smap._point_rows(v[:, 0], v[:, 1], v[:, 2])
     keep = rows >= 0
-    pts, nrm, rows = pts[keep], nrm[keep], rows[keep].astype(np.int64)
+    pts, nrm, v, rows = pts[keep], nrm[keep], v[keep], rows[keep].astype(np.int64)
     n = len(pts)
     if n == 0:
         return None
@@ -223,9 +223,8 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         big = counts >= config.min_segment_points
         # the rows a ray cast reads on this surface: the nearest labelled voxel of each surface point
         # and of the points one voxel off along its normal (the label band on both sides)
-        vp = pts * np.float32(1.0 / smap.voxel_size)
         for k in (-1.0, 1.0):
-            q = vp + np.float32(k) * nrm
+            q = v + np.float32(k) * nrm
             rk = smap._point_rows(q[:, 0], q[:, 1], q[:, 2]).astype(np.int64)
             hit = rk >= 0
             seg_of_row[rk[hit]] = seg[hit]
@@ -285,7 +284,6 @@ def _structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts:
     down_face = (nz <= -cos_h) & (area >= config.floor_min_area)
     if up_face.any():
         h_floor = med[up_face].min()
-
         floor = (nz >= cos_h) & (np.abs(med - h_floor) <= config.level_band_m)
         prior[floor, L_FLOOR] = 1.0
         found["floor"] = int(floor.sum())

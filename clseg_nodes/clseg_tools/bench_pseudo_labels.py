@@ -28,26 +28,15 @@ from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.semantic_map import SemanticMap
+from clseg_tools.evaluate import Scores
 
 ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
-class Score:
-    def __init__(self) -> None:
-        self.dense = ConfusionMatrix(NUM_CLASSES)
-        self.sparse = ConfusionMatrix(NUM_CLASSES)
-        self.labelled = 0
-        self.valid = 0
-
-    def add(self, lab: np.ndarray, gt: np.ndarray) -> None:
-        self.dense.update(lab, gt)
-        self.sparse.update(lab, np.where(lab > 0, gt, 0))
-        self.labelled += int(((lab > 0) & (gt > 0)).sum())
-        self.valid += int((gt > 0).sum())
-
-    def row(self) -> str:
-        return (f"{100 * self.dense.pixel_accuracy():.1f} / {100 * self.dense.mean_iou():.1f} | "
-                f"{100 * self.sparse.pixel_accuracy():.1f} | {100 * self.labelled / max(self.valid, 1):.0f} %")
+def _row(sc: Scores) -> str:
+    r = sc.summary()["pseudo_hindsight"]
+    return (f"{100 * r['dense_acc']:.1f} / {100 * r['dense_miou']:.1f} | {100 * r['sparse_acc']:.1f} | "
+            f"{100 * r['labelled_ratio']:.0f} %")
 
 
 def rooms(bags: list[Path]) -> dict[tuple[str, int], list]:
@@ -95,7 +84,7 @@ def main(argv: list[str] | None = None) -> int:
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in variants) + " |"
     print(header)
     print("|" + "---|" * (4 + 3 * len(variants)))
-    totals: dict[tuple, Score] = defaultdict(Score)
+    totals: dict[tuple, Scores] = defaultdict(Scores)
     net_total = ConfusionMatrix(NUM_CLASSES)
     cost: dict[str, list[float]] = defaultdict(list)
     for (bag, task), frames in rooms([Path(b) for b in args.bag]).items():
@@ -129,19 +118,20 @@ def main(argv: list[str] | None = None) -> int:
                     table = None if r is None else r.table
                     if r is not None:
                         cost[f"refine {name} {voxel} (per map)"].append(r.ms)
-                sc = Score()
+                sc = Scores()
                 for f in frames:
                     t = time.perf_counter()
                     res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
                     cost[f"raycast {voxel}"].append((time.perf_counter() - t) * 1e3)
-                    sc.add(res.labels, f.labels)
-                    totals[(voxel, "GT" if gt else model, name)].add(res.labels, f.labels)
-                cells.append(sc.row())
+                    pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
+                    sc.add(f.labels, None, pseudo)
+                    totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
+                cells.append(_row(sc))
             print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
                   + " | ".join(cells) + " |", flush=True)
     print(f"| **all** | | | {100 * net_total.pixel_accuracy():.1f} / {100 * net_total.mean_iou():.1f} | |")
     for (voxel, model, name), sc in sorted(totals.items()):
-        print(f"  all rooms, {voxel} m, {model}, {name}: dense Acc / mIoU | sparse Acc | labelled = {sc.row()}")
+        print(f"  all rooms, {voxel} m, {model}, {name}: dense Acc / mIoU | sparse Acc | labelled = {_row(sc)}")
     print("cost (ms, median / p95):")
     for k, v in cost.items():
         print(f"  {k}: {np.median(v):.1f} / {np.percentile(v, 95):.1f} (n = {len(v)})")
