@@ -5,7 +5,7 @@ Every frame allocates and frees the same few large buffers (network activations,
 to the top of a thread's heap and trimmed back to the kernel; either way the next frame page-faults
 the memory in again. Measured in the segmentation node at 320x240 (one thread): about 2,500 minor
 page faults and 4 to 8 ms of kernel time per frame, a third of the forward pass; with the settings
-below, none (see README, "Segmentation node speed").
+below, none (see docs/benchmarks.md, "Segmentation node speed").
 
 `retain_freed_memory()` sets a fixed mmap threshold (blocks below it come from the heap and are
 reused) and a large trim threshold (freed heap memory stays mapped). Every node process calls it
