@@ -147,3 +147,87 @@ def test_budgets_and_schedule():
     assert trainer.planned_steps(Budget(seconds=5)) is None
     with pytest.raises(ValueError, match="crop_size"):
         TrainerConfig(input_size=(24, 32), crop_size=(48, 32))
+
+
+def _bn_stats(model) -> list[torch.Tensor]:
+    return [m.running_mean.clone() for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+
+
+@pytest.mark.parametrize("freeze", [False, True])
+def test_frozen_batch_norm_keeps_the_running_statistics(freeze, one_torch_thread):
+    torch.manual_seed(0)
+    model = build_model(NUM_CLASSES)
+    before = _bn_stats(model)
+    trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")),
+                               TrainerConfig(batch_size=2, input_size=(24, 32), freeze_bn=freeze))
+    trainer.begin_task(1)
+    for s in _tiny_samples(1, 4):
+        trainer.add(s)
+    trainer.train(Budget(steps=2))
+    moved = [not torch.equal(a, b) for a, b in zip(before, _bn_stats(model))]
+    assert (not any(moved)) if freeze else all(moved)
+    assert any(p.grad is not None for p in model.parameters())  # the weights still train
+
+
+def test_distillation_holds_the_network_near_its_start(one_torch_thread):
+    """Same data, same seed: with distill_lambda the trained network's outputs stay closer to the
+    network the task began with than without."""
+    def drift(lam: float) -> float:
+        torch.manual_seed(0)
+        model = build_model(NUM_CLASSES)
+        x = torch.from_numpy(np.random.default_rng(5).standard_normal((2, 3, 24, 32)).astype(np.float32))
+        start = torch.softmax(model.eval()(x), 1).detach()
+        trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")),
+                                   TrainerConfig(batch_size=2, input_size=(24, 32), lr_max=0.05, distill_lambda=lam,
+                                                 freeze_bn=True))
+        trainer.begin_task(1)
+        assert (trainer.teacher is not None) == (lam > 0)
+        for s in _tiny_samples(1, 4):
+            trainer.add(s)
+        trainer.train(Budget(steps=6))
+        with torch.no_grad():
+            return float((torch.softmax(model.eval()(x), 1) - start).abs().mean())
+    assert drift(20.0) < 0.5 * drift(0.0)
+
+
+def test_acceptance_check_refuses_forgetting_and_rolls_back(one_torch_thread):
+    from clseg_core.continual import AcceptanceCheck
+    # no replay draws (ratio 0), so that training on task 1 alone forgets task 0
+    buffer = ReplayBuffer(BufferConfig(size="F-4", sampling="fixed_total", replay_ratio=0.0), seed=0)
+    trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer,
+                               TrainerConfig(batch_size=2, input_size=(24, 32), lr_max=0.2, freeze_bn=True))
+    trainer.begin_task(0)
+    for s in _tiny_samples(0, 4):                     # task 0 labels everything class 1
+        trainer.add(s)
+    assert AcceptanceCheck(trainer, 0.02).judge() is None     # nothing stored yet: nothing to check
+    trainer.train(Budget(steps=10))
+    trainer.end_task()
+    trainer.begin_task(1)
+    for s in _tiny_samples(3, 8):                     # task 1 labels everything class 4
+        trainer.add(s)
+    check = AcceptanceCheck(trainer, 0.02)
+    assert check.before > 0.9
+    weights = {k: v.clone() for k, v in trainer.model.state_dict().items()}
+    trainer.train(Budget(steps=15))
+    verdict = check.judge()
+    assert verdict is not None and not verdict.accepted and verdict.after < verdict.before - 0.02, verdict
+    check.rollback()
+    assert all(torch.equal(v, trainer.model.state_dict()[k]) for k, v in weights.items())
+    assert AcceptanceCheck(trainer, 1.0).judge() is None      # 1.0 switches it off
+
+
+def test_seeds_summary_gives_mean_and_sd():
+    from clseg_tools.continual_run import seeds_md, seeds_summary
+
+    def report(seed, r11):
+        return {"tasks": [0, 1], "bag": "b", "checkpoint": "c.safetensors", "budget": "150 steps", "wall_s": 60.0,
+                "trainer_params": {"seed": seed},
+                "runs": [{"name": "self_supervised_replay", "R": [[80.0, 70.0], [79.0, r11]],
+                          "metrics": {"ACC": 75.0, "BWT": -1.0, "FWT": 70.0}}]}
+    s = seeds_summary([report(0, 72.0), report(1, 76.0), report(2, 74.0)])
+    rows = {r["figure"]: r for r in s["rows"]}
+    assert s["seeds"] == [0, 1, 2]
+    assert rows["task 1 gain (test)"]["mean"] == pytest.approx(4.0)
+    assert rows["task 1 gain (test)"]["sd"] == pytest.approx(2.0)
+    assert rows["task 0 forgetting (test)"]["mean"] == pytest.approx(-1.0)
+    assert "| self_supervised_replay | task 1 adapted (test) | 74.0 +- 2.0 | 72.0 / 76.0 / 74.0 |" in seeds_md(s)

@@ -73,6 +73,8 @@ class TrainerConfig:
     min_confidence: float = 0.0                       # pseudo-label pixels below are ignored
     jitter: tuple[float, float, float, float] = (0.3, 0.3, 0.3, 0.05)
     augment_current: bool = True
+    freeze_bn: bool = False                           # keep BatchNorm running statistics (eval mode) while training
+    distill_lambda: float = 0.0                       # weight of KL(previous network || network) on all pixels
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -155,7 +157,8 @@ class ContinualTrainer:
         self.task_id = int(task_id)
         self.current = []
         self._order = []
-        if self.buffer.config.label_type != "stored" and len(self.buffer):
+        self.teacher = None
+        if (self.buffer.config.label_type != "stored" and len(self.buffer)) or self.config.distill_lambda > 0:
             self.teacher = copy.deepcopy(self.model).eval()
             for p in self.teacher.parameters():
                 p.requires_grad_(False)
@@ -218,13 +221,16 @@ class ContinualTrainer:
         label_type = self.buffer.config.label_type
         y = y.long()
         soft = torch.zeros_like(replayed)
-        if self.teacher is not None and replayed.any():
+        distill = self.config.distill_lambda
+        t_all = None
+        if self.teacher is not None and (distill > 0 or (label_type != "stored" and replayed.any())):
             with torch.no_grad():
-                t_logits = self.teacher(x[replayed])
-            if label_type == "hard_teacher":
+                t_all = self.teacher(x)
+            t_logits = t_all[replayed]
+            if label_type == "hard_teacher" and replayed.any():
                 y = y.clone()
                 y[replayed] = t_logits[:, 1:].argmax(1) + 1
-            else:
+            elif label_type == "soft_teacher":
                 soft = replayed
         hard = ~soft
         terms, pixels = [], 0
@@ -237,7 +243,14 @@ class ContinualTrainer:
             mse = ((torch.softmax(logits[soft], 1) - target) ** 2).sum(1)
             terms.append(self.buffer.config.teacher_lambda * mse.sum())
             pixels += mse.numel()
-        return sum(terms) / max(pixels, 1)
+        loss = sum(terms) / max(pixels, 1)
+        if distill > 0 and t_all is not None:
+            # Knowledge distillation from the network as it was when the task began, on every pixel of
+            # every image (current and replayed): it holds the function where the pseudo labels say
+            # nothing or are the network's own errors (Li & Hoiem's LwF, thesis eq. 3.5's teacher term).
+            kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(t_all, 1), log_target=True, reduction="none").sum(1)
+            loss = loss + distill * kl.mean()
+        return loss
 
     # --- training ------------------------------------------------------------------------------
     def planned_steps(self, budget: Budget) -> int | None:
@@ -262,6 +275,10 @@ class ContinualTrainer:
         c = self.config
         total = self.planned_steps(budget)
         self.model.train()
+        if c.freeze_bn:   # one room's statistics would replace those of the whole pre-training set
+            for m in self.model.modules():
+                if isinstance(m, nn.modules.batchnorm._BatchNorm):
+                    m.eval()
         t0 = time.perf_counter()
         task_step, images, replayed_total, loss_sum, stopped, outside = 0, 0, 0, 0.0, False, 0.0
         while True:
@@ -367,3 +384,57 @@ class ContinualTrainer:
             opt_state, extra = load_optimizer_state(opt_path)
             self.optimizer.load_state_dict(opt_state)
             self.tasks_done = [int(t) for t in extra.get("tasks_done", [])]
+
+
+@dataclass
+class Verdict:
+    """Outcome of an acceptance check: the accuracy on the guard samples before and after training."""
+
+    accepted: bool
+    before: float
+    after: float
+    samples: int
+
+    def __str__(self) -> str:
+        word = "accepted" if self.accepted else "REFUSED"
+        return f"{word} (earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} stored labels)"
+
+
+class AcceptanceCheck:
+    """Refuse a task's new weights when they lose more than ``max_drop`` pixel accuracy on the replay
+    buffer's stored labels of earlier tasks (task 0's ground truth and earlier pseudo labels) against
+    the weights the task began with; ``rollback`` restores those (optimizer included).
+
+        check = AcceptanceCheck(trainer, 0.02)   # after begin_task/add, before train
+        trainer.train(budget)
+        verdict = check.judge()
+        if verdict is not None and not verdict.accepted:
+            check.rollback()                     # after keeping the refused weights, if wanted
+    """
+
+    def __init__(self, trainer: ContinualTrainer, max_drop: float, lock: AbstractContextManager | None = None) -> None:
+        self.trainer = trainer
+        self.max_drop = float(max_drop)
+        self.lock = lock if lock is not None else nullcontext()
+        self.guard = [s for s in trainer.buffer.samples if s.task_id != trainer.task_id]
+        self.active = bool(self.guard) and self.max_drop < 1.0
+        self.before = math.nan
+        self._snapshot: tuple[dict, dict] | None = None
+        if self.active:
+            with self.lock:
+                self.before = trainer.accuracy(self.guard)
+                self._snapshot = (copy.deepcopy(trainer.model.state_dict()), copy.deepcopy(trainer.optimizer.state_dict()))
+
+    def judge(self) -> Verdict | None:
+        """The verdict on the weights trained since construction (None when there was nothing to check)."""
+        if not self.active or self._snapshot is None:
+            return None
+        with self.lock:
+            after = self.trainer.accuracy(self.guard)
+        return Verdict(not after < self.before - self.max_drop, self.before, after, len(self.guard))
+
+    def rollback(self) -> None:
+        if self._snapshot is not None:
+            with self.lock:
+                self.trainer.model.load_state_dict(self._snapshot[0])
+                self.trainer.optimizer.load_state_dict(self._snapshot[1])

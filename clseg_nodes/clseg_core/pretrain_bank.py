@@ -38,6 +38,7 @@ class RoomSpec:
     style: str
     seed: int
     frames: int
+    stride: int = STRIDE     # every stride-th pose of the 30 Hz trajectory
 
     @property
     def name(self) -> str:
@@ -59,15 +60,29 @@ REPORT_SETS: dict[str, list[RoomSpec]] = {
     "full_shift": [RoomSpec("target_warm", 7011, 60), RoomSpec("target_dark", 7012, 60)],
 }
 
+#: Rooms for the adaptation loop, recorded like the bundled sample's targets (200 consecutive 30 Hz
+#: frames, the first 80 % trained on, the last 20 % test frames). ``tune`` (unseen randomised rooms) is
+#: where the trainer's forgetting controls are chosen (`./clseg bench adapt`); ``holdout`` (the
+#: report-only styles) and ``full_shift`` (rooms where the network starts badly wrong) are for
+#: reporting only.
+ADAPT_SETS: dict[str, list[RoomSpec]] = {
+    "tune": [RoomSpec(f"random_{100100 + i}", 9101 + i, 200, 1) for i in range(4)],
+    "holdout": [RoomSpec("holdout_office", 7101, 200, 1), RoomSpec("holdout_loft", 7102, 200, 1),
+                RoomSpec("holdout_nursery", 7103, 200, 1)],
+    "full_shift": [RoomSpec("target_warm", 7111, 200, 1), RoomSpec("target_dark", 7112, 200, 1)],
+}
+ADAPT_TRAIN_FRACTION = 0.8
 
-def strided_frames(spec: RoomSpec, width: int, height: int, stride: int = STRIDE) -> Iterator[SensorFrame]:
-    """Frames of room ``spec`` at every ``stride``-th pose of its 30 Hz trajectory (stamps at
-    30 / stride Hz); deterministic for (spec, size, stride)."""
+
+def strided_frames(spec: RoomSpec, width: int, height: int, stride: int | None = None) -> Iterator[SensorFrame]:
+    """Frames of room ``spec`` at every ``stride``-th pose (default: the spec's) of its 30 Hz
+    trajectory (stamps at 30 / stride Hz); deterministic for (spec, size, stride)."""
     import numpy as np
 
     from clseg_core.synth import _style_key, get_style, make_K, make_room, render, trajectory
     st = get_style(spec.style)
     room = make_room(st, spec.seed)
+    stride = spec.stride if stride is None else stride
     poses = trajectory(room, spec.frames * stride, spec.seed, FPS)[::stride]
     K = make_K(width, height)
     rng = np.random.default_rng([int(spec.seed) & 0xFFFFFFFF, _style_key(st), 0xBA4C])
@@ -82,11 +97,13 @@ def _scenes(specs: list[RoomSpec], width: int, height: int, first_task: int | No
                   frames=lambda s=s: strided_frames(s, width, height)) for i, s in enumerate(specs)]
 
 
-def write_rooms(out: Path, specs: list[RoomSpec], train: bool, log: Callable[[str], None] = print,
+def write_rooms(out: Path, specs: list[RoomSpec], train: bool | float, log: Callable[[str], None] = print,
                 first_task: int | None = None) -> Path:
-    """One bag of whole rooms: every frame a training frame (train) or a test frame. Every room is
-    task 0 (pre-training), or with ``first_task`` room i is task first_task + i (per-room reports)."""
-    return write_scenes(Path(out), _scenes(specs, *SIZE, first_task), train_fraction=1.0 if train else 0.0, log=log)
+    """One bag of whole rooms: every frame a training frame (train True) or a test frame (False), or
+    the first ``train`` share of each room's frames (a float). Every room is task 0 (pre-training), or
+    with ``first_task`` room i is task first_task + i (per-room reports)."""
+    fraction = float(train) if not isinstance(train, bool) else (1.0 if train else 0.0)
+    return write_scenes(Path(out), _scenes(specs, *SIZE, first_task), train_fraction=fraction, log=log)
 
 
 def _job(args: tuple[str, list[RoomSpec], bool]) -> str:
@@ -143,11 +160,21 @@ def ensure_bank(root: Path, rooms: int = 60, frames: int = 60, val_rooms: int = 
 
 def ensure_report_sets(root: Path, log: Callable[[str], None] = print) -> dict[str, Path]:
     """The report-only bags (:data:`REPORT_SETS`) under ``root``, generated once."""
+    return _ensure_sets(root, REPORT_SETS, False, log)
+
+
+def ensure_adapt_sets(root: Path, log: Callable[[str], None] = print) -> dict[str, Path]:
+    """The adaptation rooms (:data:`ADAPT_SETS`) under ``root``, generated once."""
+    return _ensure_sets(root, ADAPT_SETS, ADAPT_TRAIN_FRACTION, log)
+
+
+def _ensure_sets(root: Path, sets: dict[str, list[RoomSpec]], train: bool | float,
+                 log: Callable[[str], None]) -> dict[str, Path]:
     out = {}
-    for name, specs in REPORT_SETS.items():
+    for name, specs in sets.items():
         path = Path(root) / name
         if not path.is_dir():
-            log(f"generating report set {name}: {', '.join(s.name for s in specs)}")
-            write_rooms(path, specs, train=False, log=log, first_task=1)
+            log(f"generating {name}: {', '.join(s.name for s in specs)}")
+            write_rooms(path, specs, train=train, log=log, first_task=1)
         out[name] = path
     return out

@@ -34,6 +34,11 @@ Parameters
                                                           carry a valid HMAC-SHA256 signature.
   ack_frames (bool, false)                                acknowledge every frame (lockstep replay).
   report_period (double, 10.0)                            seconds between timing / skip reports.
+  swap_policy (string, "interval", read-only)             which checkpoints are swapped in: "interval" every one
+                                                          the trainer publishes (its checkpoint_interval ones during
+                                                          training too: live use); "task_end" only a task's final
+                                                          weights and manual saves (metric task_end = 1), so that
+                                                          no training-thread timing reaches an evaluation.
 """
 from __future__ import annotations
 
@@ -78,6 +83,9 @@ class SegmentationNode(Node):
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge every frame on frame_acks")
         period = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
+        self.swap_policy = declare(self, "swap_policy", "interval", "'interval' or 'task_end'", read_only=True)
+        if self.swap_policy not in ("interval", "task_end"):
+            raise ValueError(f"swap_policy must be 'interval' or 'task_end', not '{self.swap_policy}'")
         if backend not in ("torch", "onnxruntime"):
             raise ValueError(f"backend must be 'torch' or 'onnxruntime', not '{backend}'")
         if device == "cuda" and not torch.cuda.is_available():
@@ -165,6 +173,13 @@ class SegmentationNode(Node):
     def _on_checkpoint(self, msg: Checkpoint) -> None:
         """Verify and load new weights here (the executor thread); the worker keeps running on the
         old ones and picks the new ones up at its next frame."""
+        if self.swap_policy == "task_end":
+            metrics = dict(zip(msg.metric_names, msg.metric_values))
+            if metrics.get("task_end", 1.0) != 1.0:   # checkpoints of other publishers carry no such metric
+                self.get_logger().info(f"checkpoint version {msg.version} (task {msg.task_id}, step "
+                                       f"{msg.training_step}) is an intermediate one; not swapped in (swap_policy "
+                                       "task_end)", throttle_duration_sec=30.0)
+                return
         try:
             if msg.format != "safetensors":
                 raise CheckpointError(f"format '{msg.format}' refused: only safetensors checkpoints are accepted")

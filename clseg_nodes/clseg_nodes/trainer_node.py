@@ -36,6 +36,12 @@ Parameters (read-only)
                                                  steps, seconds, epochs is used (thesis: 25 epochs).
   batch_size (int, 8), lr_max (double, 0.05), lr_start (double, 1e-5), pct_start (double, 0.3),
   momentum (double, 0.9), weight_decay (double, 4e-5)   SGD with one OneCycle cycle per task.
+  freeze_bn (bool, false)                        BatchNorm layers keep their running statistics (eval mode)
+                                                 while training: one room's statistics do not replace those
+                                                 of the pre-training set.
+  distill_lambda (double, 0.0)                   weight of KL(network at the task's start || network) over every
+                                                 pixel of every trained image (current and replayed): holds the
+                                                 network where the pseudo labels are silent or repeat its errors.
   input_height / input_width (int, 240 / 320)    training resolution; crop_height / crop_width (int, 0 =
                                                  no crop) train on random crops of that size (faster).
   buffer_task_dependent (bool, true), buffer_size (string, "P-10"), buffer_fill (string, "random"),
@@ -62,7 +68,6 @@ Parameters (read-only)
 from __future__ import annotations
 
 import array
-import copy
 import threading
 import time
 from dataclasses import dataclass, field
@@ -78,7 +83,7 @@ from std_msgs.msg import Header
 
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
 from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
+from clseg_core.continual import AcceptanceCheck, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
@@ -128,7 +133,11 @@ class TrainerNode(Node):
             pct_start=declare(self, "pct_start", 0.3, "Warm-up fraction", float_range=(0.01, 0.99), **ro),
             momentum=declare(self, "momentum", 0.9, "SGD momentum", float_range=(0.0, 1.0), **ro),
             weight_decay=declare(self, "weight_decay", 4e-5, "SGD weight decay", float_range=(0.0, 1.0), **ro),
-            input_size=(h, w), crop_size=(ch, cw) if ch and cw else None, min_confidence=min_conf, seed=seed)
+            input_size=(h, w), crop_size=(ch, cw) if ch and cw else None, min_confidence=min_conf,
+            freeze_bn=declare(self, "freeze_bn", False, "Keep BatchNorm statistics while training", **ro),
+            distill_lambda=declare(self, "distill_lambda", 0.0, "Weight of distillation from the task's initial "
+                                   "network", float_range=(0.0, 1e3), **ro),
+            seed=seed)
         buffer_config = BufferConfig(
             task_dependent=declare(self, "buffer_task_dependent", True, "One memory per task", **ro),
             size=declare(self, "buffer_size", "P-10", "'P-<percent>' or 'F-<count>'", **ro),
@@ -388,18 +397,13 @@ class TrainerNode(Node):
                                f" budget {self.budget}")
 
         planned = self.trainer.planned_steps(self.budget)
-        guard = [smp for smp in self.trainer.buffer.samples if smp.task_id != task]
-        check = bool(guard) and self.accept_max_drop < 1.0
-        if check:
-            with self.lock:
-                before = self.trainer.accuracy(guard)
-                snapshot = (copy.deepcopy(self.trainer.model.state_dict()),
-                            copy.deepcopy(self.trainer.optimizer.state_dict()))
+        check = AcceptanceCheck(self.trainer, self.accept_max_drop, lock=self.lock)
 
         def on_step(rec: dict) -> None:
             self.recent.append(rec)
             if self.interval and rec["step"] % self.interval == 0 and rec["task_step"] != planned:
-                self._checkpoint(self.out / "steps" / f"step_{rec['step']:07d}.safetensors", {"train_loss": rec["loss"]},
+                self._checkpoint(self.out / "steps" / f"step_{rec['step']:07d}.safetensors",
+                                 {"train_loss": rec["loss"], "task_end": 0.0},
                                  with_optimizer=False)
 
         result = self.trainer.train(self.budget, should_stop=self._stop.is_set, on_step=on_step, lock=self.lock)
@@ -407,28 +411,24 @@ class TrainerNode(Node):
             self.get_logger().warning(f"task {task}: training interrupted after {result.steps} steps")
             return
         self.phase = "publishing"
-        metrics = {"train_loss": result.loss, "images_per_s": result.images_per_s}
+        # task_end: the segmentation node's swap_policy 'task_end' swaps in only these (and manual saves)
+        metrics = {"train_loss": result.loss, "images_per_s": result.images_per_s, "task_end": 1.0}
         verdict = ""
-        if check:
-            with self.lock:
-                after = self.trainer.accuracy(guard)
-            metrics.update(guard_acc_before=before, guard_acc_after=after)
-            if after < before - self.accept_max_drop:
+        judged = check.judge()
+        if judged is not None:
+            metrics.update(guard_acc_before=judged.before, guard_acc_after=judged.after, accepted=float(judged.accepted))
+            if not judged.accepted:
                 refused = self._checkpoint(self.out / f"task_{task:02d}.refused.safetensors", metrics, publish=False,
                                            bump=False, with_optimizer=False)
-                with self.lock:
-                    self.trainer.model.load_state_dict(snapshot[0])
-                    self.trainer.optimizer.load_state_dict(snapshot[1])
-                metrics["accepted"] = 0.0
+                check.rollback()
                 self.get_logger().warning(
-                    f"task {task}: new weights refused: accuracy on {len(guard)} stored labels of earlier tasks "
-                    f"{100 * before:.1f} -> {100 * after:.1f} % (more than accept_max_drop "
+                    f"task {task}: new weights refused: accuracy on {judged.samples} stored labels of earlier tasks "
+                    f"{100 * judged.before:.1f} -> {100 * judged.after:.1f} % (more than accept_max_drop "
                     f"{100 * self.accept_max_drop:.1f} points lower); kept as {refused.name if refused else '-'}, "
                     "the previous weights stay in use")
                 verdict = "; REFUSED, previous weights republished"
             else:
-                metrics["accepted"] = 1.0
-                verdict = f"; accepted (earlier tasks {100 * before:.1f} -> {100 * after:.1f} %)"
+                verdict = f"; {judged}"
         path = self._checkpoint(self.out / f"task_{task:02d}.safetensors", metrics)
         self.trainer.end_task()
         self._save_buffer()
@@ -500,7 +500,7 @@ class TrainerNode(Node):
 
     def _srv_save(self, req: SaveCheckpoint.Request, res: SaveCheckpoint.Response) -> SaveCheckpoint.Response:
         path = Path(req.path) if req.path else self.out / f"manual_step_{self.trainer.step:07d}.safetensors"
-        written = self._checkpoint(path, {})
+        written = self._checkpoint(path, {"task_end": 1.0})  # asked for: every swap policy takes it
         res.success = written is not None
         res.path, res.version = (str(path), self.trainer.version) if written else ("", 0)
         res.message = f"saved version {self.trainer.version} to {path}" if written else f"could not write {path}"

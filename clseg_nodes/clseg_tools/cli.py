@@ -32,7 +32,8 @@ BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools
               "segmentation": "clseg_tools.bench_segmentation", "segmentation_node": "clseg_tools.bench_segmentation_node",
               "mapper": "clseg_tools.bench_mapper", "trainer": "clseg_tools.bench_trainer",
               "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale",
-              "pretrain": "clseg_tools.bench_pretrain", "pseudo_labels": "clseg_tools.bench_pseudo_labels"}
+              "pretrain": "clseg_tools.bench_pretrain", "pseudo_labels": "clseg_tools.bench_pseudo_labels",
+              "adapt": "clseg_tools.bench_adapt"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:

@@ -82,7 +82,8 @@ def configs_from_settings(p: dict[str, Any], no_replay: bool = False) -> tuple[T
                             lr_start=float(p.get("lr_start", 1e-5)), pct_start=float(p.get("pct_start", 0.3)),
                             momentum=float(p.get("momentum", 0.9)), weight_decay=float(p.get("weight_decay", 4e-5)),
                             input_size=(int(p.get("input_height", 240)), int(p.get("input_width", 320))), crop_size=crop,
-                            min_confidence=float(p.get("min_confidence", 0.0)), seed=int(p.get("seed", 0)))
+                            min_confidence=float(p.get("min_confidence", 0.0)), freeze_bn=bool(p.get("freeze_bn", False)),
+                            distill_lambda=float(p.get("distill_lambda", 0.0)), seed=int(p.get("seed", 0)))
     buffer = BufferConfig(task_dependent=bool(p.get("buffer_task_dependent", True)),
                           size="F-0" if no_replay else str(p.get("buffer_size", "P-10")),
                           fill=str(p.get("buffer_fill", "random")), sampling=str(p.get("buffer_sampling", "adaptive")),

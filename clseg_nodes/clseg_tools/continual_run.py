@@ -67,7 +67,8 @@ def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int]
         d = args.out / name
         trainer = {"params_file": str(args.trainer_params), "output_dir": str((d / "trainer").resolve()), "resume": False,
                    "pretrain_bag": str(args.pretrain_bag.resolve()), "checkpoint": str(ckpt),
-                   **({"buffer_size": "F-0"} if no_replay else {})}
+                   **({"buffer_size": "F-0"} if no_replay else {}),
+                   **({"seed": int(args.seed)} if getattr(args, "seed", None) is not None else {})}
         log(f"[eval] {name}: closed loop on {args.bag} from {ckpt.name} (log {d / 'graph.log'})")
         t0 = time.monotonic()
         graph, _ = graph_run(args.bag, d, ckpt, args.params, args.map_params, True, bag_tasks, trainer)
@@ -90,9 +91,41 @@ def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int]
 
 
 def run(args: argparse.Namespace, tracks: list[str]) -> int:
+    """One continual evaluation into args.out, or with args.seeds > 1 one per seed (trainer seed
+    s0 .. s0 + N - 1, s0 the parameter file's) into args.out/seed_<s>/ and the mean +- sd over seeds
+    into args.out/report.md."""
+    n = int(getattr(args, "seeds", 1) or 1)
+    if n <= 1:
+        md = report_md(run_once(args, tracks))
+        (args.out / "report.md").write_text(md)
+        print(md)
+        return 0
+    s0 = int(trainer_settings(args.trainer_params).get("seed", 0))
+    reports = []
+    for s in range(s0, s0 + n):
+        sub = argparse.Namespace(**vars(args))
+        sub.out, sub.seed = args.out / f"seed_{s}", s
+        sub.out.mkdir(parents=True)
+        print(f"[eval] seed {s} ({s - s0 + 1} of {n}) into {sub.out}", flush=True)
+        rep = run_once(sub, tracks)
+        (sub.out / "report.md").write_text(report_md(rep))
+        reports.append(rep)
+    summary = seeds_summary(reports)
+    (args.out / "report.json").write_text(json.dumps(summary, indent=2, default=float))
+    md = seeds_md(summary)
+    (args.out / "report.md").write_text(md)
+    print(md)
+    return 0
+
+
+def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
+    """One continual evaluation (args.seed, when set, overrides the trainer's seed); writes
+    report.json and the figures into args.out and returns the report."""
     log = print
     t_start = time.monotonic()
     settings = trainer_settings(args.trainer_params)
+    if getattr(args, "seed", None) is not None:
+        settings["seed"] = int(args.seed)
     trainer_config, _, budget = configs_from_settings(settings)
     bag_tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
     pre_tasks = sorted({bf.task_id for bf in read_frames(args.pretrain_bag)})
@@ -136,10 +169,63 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
               "budget": str(budget), "trainer_params": settings, "tasks": list(tasks), "runs": results,
               "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start}
     (args.out / "report.json").write_text(json.dumps(report, indent=2, default=float))
-    md = report_md(report)
-    (args.out / "report.md").write_text(md)
-    print(md)
-    return 0
+    return report
+
+
+def _cells(rep: dict) -> dict[tuple[str, str], float]:
+    """The figures of one report by (run, key): per target task on trajectory and test frames the
+    pre-trained / pseudo label / adapted / final accuracy, task 0's forgetting, ACC / BWT / FWT."""
+    tasks, out = rep["tasks"], {}
+    for r in rep["runs"]:
+        R = r["R"]
+        for k in ("ACC", "BWT", "FWT"):
+            out[(r["name"], k)] = r.get("metrics", {}).get(k, math.nan)
+        out[(r["name"], "task 0 final (test)")] = R[-1][0]
+        out[(r["name"], "task 0 forgetting (test)")] = R[-1][0] - R[0][0]
+        for i, t in enumerate(tasks[1:], start=1):
+            if i < len(R):
+                out[(r["name"], f"task {t} pre-trained (test)")] = R[0][i]
+                out[(r["name"], f"task {t} adapted (test)")] = R[i][i]
+                out[(r["name"], f"task {t} final (test)")] = R[-1][i]
+                out[(r["name"], f"task {t} gain (test)")] = R[i][i] - R[0][i]
+            tr = (r.get("trajectory") or {})
+            tr = tr.get(t) or tr.get(str(t))
+            if tr:
+                out[(r["name"], f"task {t} pre-trained (trajectory)")] = 100 * tr["pretrained"]["acc"]
+                out[(r["name"], f"task {t} adapted (trajectory)")] = 100 * tr["adapted"]["acc"]
+                out[(r["name"], f"task {t} final (trajectory)")] = 100 * tr["final"]["acc"]
+            g = (r.get("graph") or {}).get("tasks", {}).get(str(t), {})
+            if g.get("pseudo_hindsight"):
+                out[(r["name"], f"task {t} pseudo label (trajectory, dense)")] = 100 * g["pseudo_hindsight"]["dense_acc"]
+    return out
+
+
+def seeds_summary(reports: list[dict]) -> dict:
+    """Mean, sd (n - 1) and the values over seeds of every figure of _cells."""
+    cells = [_cells(r) for r in reports]
+    keys = list(dict.fromkeys(k for c in cells for k in c))
+    rows = []
+    for run, key in keys:
+        vals = [c.get((run, key), math.nan) for c in cells]
+        arr = np.asarray(vals, dtype=float)
+        ok = arr[~np.isnan(arr)]
+        rows.append({"run": run, "figure": key, "values": vals, "mean": float(ok.mean()) if len(ok) else math.nan,
+                     "sd": float(ok.std(ddof=1)) if len(ok) > 1 else math.nan})
+    return {"seeds": [r["trainer_params"].get("seed") for r in reports], "bag": reports[0]["bag"],
+            "checkpoint": reports[0]["checkpoint"], "budget": reports[0]["budget"], "rows": rows,
+            "wall_s": sum(r["wall_s"] for r in reports)}
+
+
+def seeds_md(summary: dict) -> str:
+    L = [f"# clseg continual evaluation of {Path(summary['bag']).name} over seeds {summary['seeds']}", "",
+         f"Start weights {Path(summary['checkpoint']).name}; budget {summary['budget']} per task; "
+         f"{summary['wall_s'] / 60:.1f} min in all. Pixel accuracy %, mean +- sd over the seeds (sd with n - 1), "
+         "then every seed's value; each seed's own report is in seed_<s>/report.md.", "",
+         "| run | figure | mean +- sd | per seed |", "|---|---|---|---|"]
+    for r in summary["rows"]:
+        L.append(f"| {r['run']} | {r['figure']} | {_f(r['mean'])} +- {_f(r['sd'])} | "
+                 + " / ".join(_f(v) for v in r["values"]) + " |")
+    return "\n".join(L) + "\n"
 
 
 def _f(v: float) -> str:

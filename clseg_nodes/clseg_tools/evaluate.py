@@ -44,6 +44,8 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
     """The graph of an evaluation run, as a graph file would write it. `trainer`: parameters of a
     replay trainer node that closes the loop (the player then waits for it after every task)."""
     seg = {"checkpoint": str(checkpoint)} if checkpoint else {}
+    if trainer is not None:   # only a task's final weights: no training-thread timing reaches the scores
+        seg["swap_policy"] = "task_end"
     topics = [LABELS, "/segmentation/probabilities"] + ([PSEUDO] if with_map else [])
     acker = "pseudo_labels" if with_map else "recorder"
     nodes = [
@@ -276,6 +278,9 @@ def main(argv: list[str]) -> int:
                     help="self-supervised: map -> pseudo labels -> retrain rounds (thesis 5.1.2); round r starts "
                          "from round r-1's final network")
     ap.add_argument("--trainer-params", type=Path, default=PARAMS / "trainer.yaml", help="trainer parameter file")
+    ap.add_argument("--seeds", type=int, default=1,
+                    help="with --tracks: run N times with trainer seeds s0 .. s0+N-1 (s0 from the trainer parameter "
+                         "file) and report the mean +- sd of every figure (each run in OUT/seed_<s>/)")
     args = ap.parse_args(argv)
     tracks = [t for t in args.tracks.split(",") if t and t != "none"]
     bad = sorted(set(tracks) - {"self_supervised", "supervised"})
@@ -288,6 +293,8 @@ def main(argv: list[str]) -> int:
         errors.append("the self_supervised track needs the map (drop --no-map)")
     if args.rounds < 1:
         errors.append("--rounds must be at least 1")
+    if args.seeds < 1 or (args.seeds > 1 and not tracks):
+        errors.append("--seeds must be at least 1 and needs --tracks")
     if args.out.exists():
         errors.append(f"{args.out} exists already; choose a new output folder")
     if errors:

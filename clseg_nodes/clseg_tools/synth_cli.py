@@ -2,7 +2,8 @@
 NYU40 labels, rendered on the CPU, written as a standard bag; each --scene is one task.
 `./clseg synth --sample` generates the bundled sample under bags/sample/.
 `./clseg synth --pretrain-bank OUT` generates the domain-randomised pre-training bank
-(clseg_core.pretrain_bank) and `./clseg synth --report-sets OUT` the report-only held-out rooms.
+(clseg_core.pretrain_bank), `./clseg synth --report-sets OUT` the report-only held-out rooms and
+`./clseg synth --adapt-sets OUT` the rooms the adaptation loop is tuned and reported on.
 Styles: the named ones, random_<k> (domain-randomised) and holdout_* (report only)."""
 from __future__ import annotations
 
@@ -50,9 +51,12 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--workers", type=int, default=2, help="bank: render processes (default 2)")
     ap.add_argument("--report-sets", type=Path, metavar="OUT",
                     help="generate the report-only held-out and full-shift rooms in OUT")
+    ap.add_argument("--adapt-sets", type=Path, metavar="OUT",
+                    help="generate the adaptation rooms (tune / holdout / full_shift, 200 frames each, 80 %% "
+                         "trained on) in OUT, for `./clseg bench adapt` and `./clseg eval`")
     args = ap.parse_args(argv)
-    if args.pretrain_bank or args.report_sets:
-        from clseg_core.pretrain_bank import ensure_bank, ensure_report_sets
+    if args.pretrain_bank or args.report_sets or args.adapt_sets:
+        from clseg_core.pretrain_bank import ensure_adapt_sets, ensure_bank, ensure_report_sets
         say = lambda m: print(f"[synth] {m}", flush=True)  # noqa: E731
         try:
             if args.pretrain_bank:
@@ -62,6 +66,9 @@ def main(argv: list[str]) -> int:
             if args.report_sets:
                 for name, bag in ensure_report_sets(args.report_sets, log=say).items():
                     print(f"[synth] report set {name}: {bag}")
+            if args.adapt_sets:
+                for name, bag in ensure_adapt_sets(args.adapt_sets, log=say).items():
+                    print(f"[synth] adaptation set {name}: {bag}")
         except (BagError, ConversionError, ValueError) as exc:
             print(f"[synth] error: {exc}", file=sys.stderr)
             return 1

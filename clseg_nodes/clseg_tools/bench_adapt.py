@@ -1,0 +1,198 @@
+"""The adaptation step on its own, ROS-free: which forgetting controls make one room better without
+making anything else worse. This is where the trainer's parameters are chosen (on the `tune` rooms of
+`./clseg synth --adapt-sets`), before the closed loop (`./clseg eval`) confirms them over DDS.
+
+Per room (task) of the bags, once: the pre-trained network segments the room's training frames, the
+frames are fused into a SemanticMap (params/mapper.yaml's 5 cm Kimera map), refined with geometric
+segments (clseg_core.map_segments, the pseudo-label node's default) and every training frame is
+ray-cast into a hindsight pseudo label (top-3), as the pseudo-label node publishes them. Then per
+variant (trainer parameters over params/trainer.yaml) and seed: from the pre-trained weights, task 0's
+ground truth (the replay bag's training frames) fills the replay buffer, the room is trained as task 1
+for the budget, and the acceptance check (accept_max_drop) judges the result.
+
+Prints per variant and room: test-frame accuracy pre-trained -> adapted, the other rooms' test frames
+(does adapting to one room hurt the next?) and task 0's test frames; then per variant the mean gain,
+the worst room, the spread over seeds and how often the acceptance check refused.
+
+    ./clseg bench adapt --bag bags/adapt/tune [--bag ...] [--variant NAME:key=value,key=value ...]
+        [--seeds 0,1,2] [--replay-bag bags/sample/source] [--checkpoint C]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from clseg_core.allocator import retain_freed_memory
+from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.map_segments import RefineConfig, refine
+from clseg_core.metrics import ConfusionMatrix
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.replay_buffer import Sample, make_sample
+from clseg_core.semantic_map import SemanticMap
+from clseg_core.training import FrameSet, evaluate_frames, load_splits
+
+ROOT = Path(__file__).resolve().parents[2]
+INPUT = (240, 320)
+
+
+def parse_variant(text: str) -> tuple[str, dict[str, str]]:
+    """'name:key=value,key=value' (or 'name' alone: the parameter file as it is)."""
+    name, _, rest = text.partition(":")
+    kv = dict(item.split("=", 1) for item in rest.split(",") if item)
+    return name, kv
+
+
+def _typed(value: str):
+    low = value.lower()
+    if low in ("true", "false"):
+        return low == "true"
+    try:
+        return int(value)
+    except ValueError:
+        return float(value) if value.replace(".", "", 1).replace("e-", "", 1).lstrip("-").isdigit() else value
+
+
+def room_data(bags: list[Path]) -> dict[str, dict]:
+    """Per room: decoded training frames (SensorFrames) and test frames (FrameSet)."""
+    rooms: dict[str, dict] = {}
+    for bag in bags:
+        per: dict[int, dict] = defaultdict(lambda: {"train": [], "test": []})
+        for bf in read_frames(bag):
+            if bf.frame.labels is None:
+                continue
+            per[bf.task_id]["train" if bf.split == SPLIT_TRAIN else "test"].append(bf.frame)
+        for task, d in sorted(per.items()):
+            test = d["test"]
+            rooms[f"{bag.name}/{task}"] = {
+                "train": d["train"],
+                "test": FrameSet(np.stack([f.color for f in test]), np.stack([f.labels for f in test]),
+                                 np.zeros(len(test), np.int64))}
+    return rooms
+
+
+def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[Sample], dict[str, float]]:
+    """Hindsight pseudo-label samples of a room's training frames and their accuracy against the
+    ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong)."""
+    smap = SemanticMap(voxel_size=0.05, measurement_model="kimera", block_count=4000)
+    net_cm = ConfusionMatrix(NUM_CLASSES)
+    for f in frames:
+        labels, ids, probs = seg.predict(f.color)
+        net_cm.update(labels, f.labels)
+        smap.integrate(f, labels=labels, top_k_ids=ids, top_k_probs=probs)
+    refined = refine(smap, refine_config)
+    samples, correct, labelled, pixels = [], 0, 0, 0
+    for i, f in enumerate(frames):
+        res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=None if refined is None else refined.table)
+        keep = res.labels > 0
+        ids = np.where(keep[None], res.top_k_ids, 0)[:3]
+        probs = np.where(keep[None], res.top_k_probs, 0)[:3].astype(np.float32)
+        samples.append(make_sample(1, i, f.color, top_ids=ids, top_probs=probs, label_source="pseudo_label"))
+        gt = f.labels > 0
+        correct += int(((res.labels == f.labels) & keep & gt).sum())
+        labelled += int((keep & gt).sum())
+        pixels += int(gt.sum())
+    return samples, {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
+                     "dense": 100 * correct / max(pixels, 1)}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", type=Path, action="append", required=True)
+    ap.add_argument("--replay-bag", type=Path, default=ROOT / "bags" / "sample" / "source",
+                    help="task 0: its training frames fill the buffer, its test frames measure forgetting")
+    ap.add_argument("--checkpoint", type=Path, default=SHIPPED_CHECKPOINT)
+    ap.add_argument("--params", type=Path, default=ROOT / "params" / "trainer.yaml")
+    ap.add_argument("--variant", action="append", default=[], metavar="NAME:key=value,...",
+                    help="trainer parameters over --params (repeatable); default: the file as it is")
+    ap.add_argument("--seeds", default="0")
+    ap.add_argument("--accept-max-drop", type=float, default=None, help="default: the params file's (0.02)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--json", type=Path, help="also write every figure to this file")
+    args = ap.parse_args(argv)
+    retain_freed_memory()
+    import torch
+    torch.set_num_threads(args.threads)
+    from clseg_core.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples
+    from clseg_core.replay_buffer import ReplayBuffer
+    from clseg_core.segmenter import Segmenter
+    from clseg_tools.continual_eval import configs_from_settings, load_model, trainer_settings
+
+    base = trainer_settings(args.params)
+    variants = [parse_variant(v) for v in args.variant] or [("params", {})]
+    seeds = [int(s) for s in args.seeds.split(",")]
+    seg = Segmenter(load_model(args.checkpoint), INPUT, threads=args.threads)
+    rooms = room_data([Path(b) for b in args.bag])
+    task0_train = ground_truth_samples(args.replay_bag, INPUT, task_id=0)
+    t0s = load_splits([args.replay_bag], INPUT, (SPLIT_TEST,))[SPLIT_TEST]
+    pre_model = load_model(args.checkpoint)
+    pre = {name: 100 * evaluate_frames(pre_model, r["test"])["acc"] for name, r in rooms.items()}
+    pre0 = 100 * evaluate_frames(pre_model, t0s)["acc"]
+    print(f"checkpoint {args.checkpoint.name}; task 0 test {pre0:.1f}; rooms: "
+          + ", ".join(f"{n} {v:.1f}" for n, v in pre.items()), flush=True)
+    labels: dict[str, list[Sample]] = {}
+    for name, r in rooms.items():
+        t = time.perf_counter()
+        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig())
+        print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
+              f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
+
+    results: dict[str, list[dict]] = defaultdict(list)
+    print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for vname, kv in variants:
+        p = dict(base, **{k: _typed(v) for k, v in kv.items()})
+        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p.get("accept_max_drop", 0.02))
+        for seed in seeds:
+            p["seed"] = seed
+            tcfg, bcfg, budget = configs_from_settings(p)
+            for name in rooms:
+                t = time.perf_counter()
+                model = load_model(args.checkpoint)
+                trainer = ContinualTrainer(model, ReplayBuffer(bcfg, seed), tcfg)
+                trainer.begin_task(0)
+                for s in task0_train:
+                    trainer.add(s)
+                trainer.end_task()
+                trainer.begin_task(1)
+                for s in labels[name]:
+                    trainer.add(s)
+                check = AcceptanceCheck(trainer, max_drop)
+                trainer.train(budget)
+                verdict = check.judge()
+                if verdict is not None and not verdict.accepted:
+                    check.rollback()
+                acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
+                acc0 = 100 * evaluate_frames(model, t0s)["acc"]
+                others = [acc[n] - pre[n] for n in rooms if n != name]
+                row = {"variant": vname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
+                       "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
+                       "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
+                       "seconds": time.perf_counter() - t}
+                results[vname].append(row)
+                print(f"| {vname} | {seed} | {name} | {row['pre']:.1f} | {row['adapted']:.1f} | {row['gain']:+.1f} | "
+                      f"{row['others']:+.1f} | {row['task0']:+.1f} | {'ok' if row['accepted'] else 'refused'} | "
+                      f"{row['seconds']:.0f} |", flush=True)
+    print("\n| variant | mean gain | worst room | other rooms | task 0 | sd over seeds (mean per room) | refused |")
+    print("|---|---|---|---|---|---|---|")
+    for vname, rows in results.items():
+        per_room = defaultdict(list)
+        for r in rows:
+            per_room[r["room"]].append(r["gain"])
+        sd = np.mean([np.std(v, ddof=1) for v in per_room.values()]) if len(seeds) > 1 else math.nan
+        print(f"| {vname} | {np.mean([r['gain'] for r in rows]):+.1f} | {min(r['gain'] for r in rows):+.1f} | "
+              f"{np.mean([r['others'] for r in rows]):+.1f} | {np.mean([r['task0'] for r in rows]):+.1f} | "
+              f"{sd:.1f} | {sum(not r['accepted'] for r in rows)} / {len(rows)} |")
+    if args.json:
+        args.json.write_text(json.dumps(results, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
