@@ -3,6 +3,7 @@ swaps in; status, persistence and restart; test-split frames are never trained o
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ SIZE = (60, 80)
 def _graph(tmp_path, out, extra=None):
     trainer = {"output_dir": str(out), "label_source": "ground_truth", "budget_steps": 3, "budget_epochs": 0.0,
                "batch_size": 2, "input_height": SIZE[0], "input_width": SIZE[1], "threads": 1, "settle_time": 0.5,
-               "status_period": 0.3, "min_samples": 2, **(extra or {})}
+               "status_period": 0.3, "min_samples": 2, "guard_size": 0, **(extra or {})}
     nodes = [{"name": "segmentation", "executable": "segmentation",
               "parameters": {"input_height": SIZE[0], "input_width": SIZE[1]}},
              {"name": "trainer", "executable": "trainer", "parameters": trainer}]
@@ -130,15 +131,15 @@ def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
 
 def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     """Acceptance check before a swap: training that wrecks the network (a learning rate 100x too
-    high) loses accuracy on the buffer's task-0 ground truth, so the new weights are refused, kept on
-    disk, and the previous weights are republished for the task."""
+    high, labels of one class) loses accuracy on task 0's guard frames (ground truth never trained on), so the new weights
+    are refused, kept on disk, and the previous weights are republished for the task."""
     from clseg_core import converters as cv
     from clseg_core.checkpoint import load_checkpoint
     from clseg_core.sample import SceneSpec, synth_scenes
     bag0 = cv.write_scenes(tmp_path / "task0", synth_scenes([SceneSpec("source_b", 7, 8, 0)], SIZE[1], SIZE[0]),
                            log=lambda m: None)
     out = tmp_path / "guard"
-    extra = {"pretrain_bag": str(bag0), "lr_max": 5.0, "budget_steps": 4, "accept_max_drop": 0.02}
+    extra = {"pretrain_bag": str(bag0), "lr_max": 5.0, "budget_steps": 12, "accept_max_drop": 0.02, "guard_size": 2}
     node = SpinningNode("trainer_guard")
     n = node.node
     got: list[Checkpoint] = []
@@ -153,19 +154,26 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
                      "the trainer's subscriptions")
             pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
             time.sleep(0.5)
-            for i, f in enumerate(frames):
-                pub_frames.publish(_frame_msg(f, i, 1))
+            for i, f in enumerate(frames):   # labels that teach one class everywhere: forgetting for sure
+                pub_frames.publish(_frame_msg(replace(f, labels=np.full_like(f.labels, 5)), i, 1))
             pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
             g.wait_for_line("task 1 trained", 120)
             assert "new weights refused" in g.output and "REFUSED, previous weights republished" in g.output, g.output
+            # judged on task-0 frames never trained on (not the buffer's replayed ones); task 1 sets 2 aside
+            assert "2 guard samples of earlier tasks" in g.output and "training on 6 samples" in g.output, g.output
+            assert "2 set aside to judge later tasks' weights" in g.output, g.output
             wait_for(lambda: got and got[-1].task_id == 1, 30, "the republished checkpoint")
     finally:
         node.close()
+    guard = ReplayBuffer.load(out / "guard")
+    assert guard.task_sizes() == {0: 2, 1: 2}
+    buffered = {s.frame_index for s in ReplayBuffer.load(out / "buffer").samples if s.task_id == 0}
+    assert not buffered & {s.frame_index for s in guard.samples if s.task_id == 0}   # never a replayed frame
     refused, _ = load_checkpoint(out / "task_01.refused.safetensors", ARCHITECTURE, NUM_CLASSES)
     kept, meta = load_checkpoint(out / "task_01.safetensors", ARCHITECTURE, NUM_CLASSES)
     assert meta.metrics["accepted"] == 0.0 and meta.metrics["guard_acc_after"] < meta.metrics["guard_acc_before"]
     from clseg_core.checkpoint import SHIPPED_CHECKPOINT
     shipped, _ = load_checkpoint(SHIPPED_CHECKPOINT, ARCHITECTURE, NUM_CLASSES)
-    name = next(k for k, v in kept.items() if v.is_floating_point() and v.numel() > 100)
-    assert torch.allclose(kept[name].float(), shipped[name].float(), atol=1e-2)      # the previous weights
-    assert not torch.allclose(refused[name].float(), shipped[name].float(), atol=1e-2)
+    floats = [k for k, v in kept.items() if v.is_floating_point() and v.numel() > 100]
+    assert all(torch.allclose(kept[k].float(), shipped[k].float(), atol=1e-2) for k in floats)  # the previous weights
+    assert not all(torch.allclose(refused[k].float(), shipped[k].float(), atol=1e-2) for k in floats)

@@ -397,13 +397,26 @@ class Verdict:
 
     def __str__(self) -> str:
         word = "accepted" if self.accepted else "REFUSED"
-        return f"{word} (earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} stored labels)"
+        return f"{word} (earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} guard samples)"
+
+
+def split_guard(samples: Sequence[Sample], n: int) -> tuple[list[Sample], list[Sample]]:
+    """(to train on, to guard with): ``n`` samples spread evenly over the sequence (every k-th, so
+    that they cover the whole trajectory) are set aside, never trained on; n <= 0 sets none aside."""
+    samples = list(samples)
+    n = min(max(int(n), 0), len(samples) // 2)
+    if n == 0:
+        return samples, []
+    picked = set(np.linspace(0, len(samples) - 1, n + 2)[1:-1].round().astype(int).tolist())
+    return ([s for i, s in enumerate(samples) if i not in picked], [s for i, s in enumerate(samples) if i in picked])
 
 
 class AcceptanceCheck:
-    """Refuse a task's new weights when they lose more than ``max_drop`` pixel accuracy on the replay
-    buffer's stored labels of earlier tasks (task 0's ground truth and earlier pseudo labels) against
-    the weights the task began with; ``rollback`` restores those (optimizer included).
+    """Refuse a task's new weights when they lose more than ``max_drop`` pixel accuracy on labelled
+    samples of earlier tasks against the weights the task began with; ``rollback`` restores those
+    (optimizer included). The samples are ``guard`` (best: samples never trained on, see
+    split_guard; the replayed ones are learnt by heart and hide forgetting), or by default the replay
+    buffer's stored samples of earlier tasks (task 0's ground truth and earlier pseudo labels).
 
         check = AcceptanceCheck(trainer, 0.02)   # after begin_task/add, before train
         trainer.train(budget)
@@ -412,11 +425,13 @@ class AcceptanceCheck:
             check.rollback()                     # after keeping the refused weights, if wanted
     """
 
-    def __init__(self, trainer: ContinualTrainer, max_drop: float, lock: AbstractContextManager | None = None) -> None:
+    def __init__(self, trainer: ContinualTrainer, max_drop: float, lock: AbstractContextManager | None = None,
+                 guard: Sequence[Sample] | None = None) -> None:
         self.trainer = trainer
         self.max_drop = float(max_drop)
         self.lock = lock if lock is not None else nullcontext()
-        self.guard = [s for s in trainer.buffer.samples if s.task_id != trainer.task_id]
+        pool = trainer.buffer.samples if guard is None else guard
+        self.guard = [s for s in pool if s.task_id != trainer.task_id]
         self.active = bool(self.guard) and self.max_drop < 1.0
         self.before = math.nan
         self._snapshot: tuple[dict, dict] | None = None

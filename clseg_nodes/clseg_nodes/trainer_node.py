@@ -57,11 +57,16 @@ Parameters (read-only)
                                                  first); then a task without labels is skipped (logged).
   min_samples (int, 4)                           a task with fewer samples is not trained (logged).
   accept_max_drop (double, 0.02)                 acceptance check before a swap: the new weights of a task are
-                                                 published only if their pixel accuracy on the replay buffer's
-                                                 stored labels of the earlier tasks (task 0 ground truth included)
-                                                 is at most this much below the previous weights'; else they are
-                                                 kept on disk as task_NN.refused.safetensors, the previous weights
-                                                 are restored and published again (logged). 1.0 = always accept.
+                                                 published only if their pixel accuracy on the guard samples of
+                                                 the earlier tasks (task 0 ground truth included) is at most this
+                                                 much below the previous weights'; else they are kept on disk as
+                                                 task_NN.refused.safetensors, the previous weights are restored and
+                                                 published again (logged). 1.0 = always accept.
+  guard_size (int, 16)                           per task, this many labelled frames (spread over the trajectory;
+                                                 for task 0 from the pretrain_bag frames the buffer did not keep)
+                                                 are set aside, never trained on, and judge the later tasks' new
+                                                 weights (output_dir/guard). 0 = judge on the replay buffer's
+                                                 stored samples, which replay has taught the network by heart.
   threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
   hmac_key (string, "")                          key file or environment variable: sign checkpoints.
 """
@@ -83,7 +88,7 @@ from std_msgs.msg import Header
 
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
 from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
-from clseg_core.continual import AcceptanceCheck, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
+from clseg_core.continual import AcceptanceCheck, split_guard, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
@@ -157,6 +162,8 @@ class TrainerNode(Node):
         self.accept_max_drop = declare(self, "accept_max_drop", 0.02, "Largest accuracy drop on earlier tasks' stored "
                                        "labels at which a task's new weights are still swapped in (1 = always)",
                                        float_range=(0.0, 1.0), **ro)
+        self.guard_size = declare(self, "guard_size", 16, "Per task, labelled frames set aside (never trained on) "
+                                  "to judge later tasks' weights; 0 = judge on the replay buffer", int_range=(0, 10**5), **ro)
         status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge frames on frame_acks")
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable: sign checkpoints", **ro)
@@ -173,6 +180,10 @@ class TrainerNode(Node):
         self.out.mkdir(parents=True, exist_ok=True)
         latest = self.out / "latest.safetensors"
         buffer_dir = self.out / "buffer"
+        guard_config = BufferConfig(size=f"F-{max(self.guard_size, 1)}", fill="random")
+        self.guard = ReplayBuffer(guard_config, seed)
+        if resume and latest.exists() and (self.out / "guard" / "index.json").exists():
+            self.guard = ReplayBuffer.load(self.out / "guard", guard_config, seed)
         if resume and latest.exists():
             buffer = ReplayBuffer.load(buffer_dir, buffer_config, seed) if (buffer_dir / "index.json").exists() \
                 else ReplayBuffer(buffer_config, seed)
@@ -367,6 +378,8 @@ class TrainerNode(Node):
         for s in samples:
             self.trainer.add(s)
         kept = self.trainer.end_task()
+        stored = {id(s) for s in kept}
+        self._add_guard(0, split_guard([s for s in samples if id(s) not in stored], self.guard_size)[1])
         self._save_buffer()
         self.phase = "idle"
         self.get_logger().info(f"pre-training task 0: {len(kept)} of {len(samples)} ground-truth frames of {bag} in the "
@@ -388,16 +401,19 @@ class TrainerNode(Node):
             self.trainer.tasks_done.append(task)
             self.last_task_done = task
             return
+        samples, held = split_guard(samples, self.guard_size)
         self.phase = "training"
         self.training_state = state
         self.trainer.begin_task(task)
         for s in samples:
             self.trainer.add(s)
+        aside = f"; {len(held)} set aside to judge later tasks' weights" if held else ""
         self.get_logger().info(f"task {task}: training on {len(samples)} samples + replay ({summary(self.trainer.buffer)}),"
-                               f" budget {self.budget}")
+                               f" budget {self.budget}{aside}")
 
         planned = self.trainer.planned_steps(self.budget)
-        check = AcceptanceCheck(self.trainer, self.accept_max_drop, lock=self.lock)
+        check = AcceptanceCheck(self.trainer, self.accept_max_drop, lock=self.lock,
+                                guard=self.guard.samples if self.guard_size > 0 else None)
 
         def on_step(rec: dict) -> None:
             self.recent.append(rec)
@@ -422,7 +438,7 @@ class TrainerNode(Node):
                                            bump=False, with_optimizer=False)
                 check.rollback()
                 self.get_logger().warning(
-                    f"task {task}: new weights refused: accuracy on {judged.samples} stored labels of earlier tasks "
+                    f"task {task}: new weights refused: accuracy on {judged.samples} guard samples of earlier tasks "
                     f"{100 * judged.before:.1f} -> {100 * judged.after:.1f} % (more than accept_max_drop "
                     f"{100 * self.accept_max_drop:.1f} points lower); kept as {refused.name if refused else '-'}, "
                     "the previous weights stay in use")
@@ -431,6 +447,7 @@ class TrainerNode(Node):
                 verdict = f"; {judged}"
         path = self._checkpoint(self.out / f"task_{task:02d}.safetensors", metrics)
         self.trainer.end_task()
+        self._add_guard(task, held)
         self._save_buffer()
         self._checkpoint(self.out / "latest.safetensors", metrics, publish=False, bump=False)
         self.last_task_done = task
@@ -445,9 +462,14 @@ class TrainerNode(Node):
             f"buffer {summary(self.trainer.buffer)}{verdict}")
         self._publish_status()
 
+    def _add_guard(self, task: int, held: list) -> None:
+        if held and task not in self.guard.tasks:
+            self.guard.add_task(task, held)
+
     def _save_buffer(self) -> None:
         try:
             self.trainer.buffer.save(self.out / "buffer")
+            self.guard.save(self.out / "guard")
         except OSError as exc:
             self.get_logger().error(f"could not write the replay buffer to {self.out / 'buffer'} ({exc}); it stays "
                                     "in memory, the previous copy on disk is intact. Free disk space to persist it")

@@ -40,6 +40,7 @@ from clseg_core.training import FrameSet, evaluate_frames, load_splits
 
 ROOT = Path(__file__).resolve().parents[2]
 INPUT = (240, 320)
+CONF_BINS = (0.5, 0.7, 0.9)
 
 
 def parse_variant(text: str) -> tuple[str, dict[str, str]]:
@@ -88,6 +89,7 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[
         smap.integrate(f, labels=labels, top_k_ids=ids, top_k_probs=probs)
     refined = refine(smap, refine_config)
     samples, correct, labelled, pixels = [], 0, 0, 0
+    bins = np.zeros((len(CONF_BINS), 2))          # per confidence threshold: labelled, correct
     for i, f in enumerate(frames):
         res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=None if refined is None else refined.table)
         keep = res.labels > 0
@@ -95,11 +97,18 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[
         probs = np.where(keep[None], res.top_k_probs, 0)[:3].astype(np.float32)
         samples.append(make_sample(1, i, f.color, top_ids=ids, top_probs=probs, label_source="pseudo_label"))
         gt = f.labels > 0
-        correct += int(((res.labels == f.labels) & keep & gt).sum())
+        right = (res.labels == f.labels) & keep & gt
+        correct += int(right.sum())
         labelled += int((keep & gt).sum())
         pixels += int(gt.sum())
-    return samples, {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
-                     "dense": 100 * correct / max(pixels, 1)}
+        for b, th in enumerate(CONF_BINS):
+            sel = keep & gt & (res.confidence >= th)
+            bins[b] += (int(sel.sum()), int((right & sel).sum()))
+    out = {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
+           "dense": 100 * correct / max(pixels, 1)}
+    for th, (n, c) in zip(CONF_BINS, bins):   # how far min_confidence selects what is right
+        out[f"conf>={th:g}"] = (100 * n / max(pixels, 1), 100 * c / max(n, 1))
+    return samples, out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -119,7 +128,7 @@ def main(argv: list[str] | None = None) -> int:
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
-    from clseg_core.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples
+    from clseg_core.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples, split_guard
     from clseg_core.replay_buffer import ReplayBuffer
     from clseg_core.segmenter import Segmenter
     from clseg_tools.continual_eval import configs_from_settings, load_model, trainer_settings
@@ -141,7 +150,9 @@ def main(argv: list[str] | None = None) -> int:
         t = time.perf_counter()
         labels[name], q = pseudo_labels(seg, r["train"], RefineConfig())
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
-              f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f} ({time.perf_counter() - t:.0f} s)", flush=True)
+              f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
+              "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
+                                           for th in CONF_BINS) + f" ({time.perf_counter() - t:.0f} s)", flush=True)
 
     results: dict[str, list[dict]] = defaultdict(list)
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
@@ -159,15 +170,18 @@ def main(argv: list[str] | None = None) -> int:
                 trainer.begin_task(0)
                 for s in task0_train:
                     trainer.add(s)
-                trainer.end_task()
+                stored = {id(s) for s in trainer.end_task()}
+                # as the trainer node does: task 0's guard is frames the buffer did not keep (never trained on),
+                # and the room's own guard frames are set aside from its training
+                guard_size = int(p.get("guard_size", 16))
+                guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
                 trainer.begin_task(1)
-                for s in labels[name]:
+                for s in split_guard(labels[name], guard_size)[0]:
                     trainer.add(s)
-                check = AcceptanceCheck(trainer, max_drop)
+                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None)
                 trainer.train(budget)
                 verdict = check.judge()
-                if verdict is not None and not verdict.accepted:
-                    check.rollback()
+                # the trained weights' figures, also when the check refuses them (they would be rolled back)
                 acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
                 acc0 = 100 * evaluate_frames(model, t0s)["acc"]
                 others = [acc[n] - pre[n] for n in rooms if n != name]
@@ -179,16 +193,22 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"| {vname} | {seed} | {name} | {row['pre']:.1f} | {row['adapted']:.1f} | {row['gain']:+.1f} | "
                       f"{row['others']:+.1f} | {row['task0']:+.1f} | {'ok' if row['accepted'] else 'refused'} | "
                       f"{row['seconds']:.0f} |", flush=True)
-    print("\n| variant | mean gain | worst room | other rooms | task 0 | sd over seeds (mean per room) | refused |")
-    print("|---|---|---|---|---|---|---|")
+    print("\nTrained weights (before the acceptance check), and with the check (a refused task keeps the "
+          "pre-trained weights: gain 0):")
+    print("| variant | mean gain | worst room | other rooms | task 0 | sd over seeds (mean per room) | refused | "
+          "with the check: mean gain / worst / task 0 |")
+    print("|---|---|---|---|---|---|---|---|")
     for vname, rows in results.items():
         per_room = defaultdict(list)
         for r in rows:
             per_room[r["room"]].append(r["gain"])
         sd = np.mean([np.std(v, ddof=1) for v in per_room.values()]) if len(seeds) > 1 else math.nan
+        kept = [(r["gain"], r["task0"]) if r["accepted"] else (0.0, 0.0) for r in rows]
         print(f"| {vname} | {np.mean([r['gain'] for r in rows]):+.1f} | {min(r['gain'] for r in rows):+.1f} | "
               f"{np.mean([r['others'] for r in rows]):+.1f} | {np.mean([r['task0'] for r in rows]):+.1f} | "
-              f"{sd:.1f} | {sum(not r['accepted'] for r in rows)} / {len(rows)} |")
+              f"{sd:.1f} | {sum(not r['accepted'] for r in rows)} / {len(rows)} | "
+              f"{np.mean([g for g, _ in kept]):+.1f} / {min(g for g, _ in kept):+.1f} / "
+              f"{np.mean([t for _, t in kept]):+.1f} |")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0
