@@ -231,3 +231,26 @@ def test_seeds_summary_gives_mean_and_sd():
     assert rows["task 1 gain (test)"]["sd"] == pytest.approx(2.0)
     assert rows["task 0 forgetting (test)"]["mean"] == pytest.approx(-1.0)
     assert "| self_supervised_replay | task 1 adapted (test) | 74.0 +- 2.0 | 72.0 / 76.0 / 74.0 |" in seeds_md(s)
+
+
+def test_acceptance_check_on_the_tasks_own_set_aside_labels(one_torch_thread):
+    """Weights that learnt the task agree more with its set-aside frames (accepted); set-aside frames
+    that training does not carry over to (here: labelled another class) refuse them, naming why."""
+    from clseg_core.continual import AcceptanceCheck, split_guard
+    for other_labels, accepted in ((False, True), (True, False)):
+        torch.manual_seed(0)
+        trainer = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-0")),
+                                   TrainerConfig(batch_size=2, input_size=(24, 32), lr_max=0.1, freeze_bn=True))
+        train, held = split_guard(_tiny_samples(3, 10), 3)
+        assert len(train) == 7 and len(held) == 3 and not {id(s) for s in held} & {id(s) for s in train}
+        if other_labels:
+            held = _tiny_samples(5, 3)
+        trainer.begin_task(1)
+        for s in train:
+            trainer.add(s)
+        check = AcceptanceCheck(trainer, 0.02, current=held, min_gain=0.01)
+        trainer.train(Budget(steps=10))
+        verdict = check.judge()
+        assert verdict.samples == 0 and verdict.current_samples == 3
+        assert verdict.accepted is accepted, verdict
+        assert accepted or "own set-aside labels rose by less than 1.0 points" in str(verdict)

@@ -160,7 +160,7 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
             g.wait_for_line("task 1 trained", 120)
             assert "new weights refused" in g.output and "REFUSED, previous weights republished" in g.output, g.output
             # judged on task-0 frames never trained on (not the buffer's replayed ones); task 1 sets 2 aside
-            assert "2 guard samples of earlier tasks" in g.output and "training on 6 samples" in g.output, g.output
+            assert "% on 2 guard samples" in g.output and "training on 6 samples" in g.output, g.output
             assert "2 set aside to judge later tasks' weights" in g.output, g.output
             wait_for(lambda: got and got[-1].task_id == 1, 30, "the republished checkpoint")
     finally:

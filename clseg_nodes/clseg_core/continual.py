@@ -388,16 +388,29 @@ class ContinualTrainer:
 
 @dataclass
 class Verdict:
-    """Outcome of an acceptance check: the accuracy on the guard samples before and after training."""
+    """Outcome of an acceptance check: accuracy on the earlier tasks' guard samples, and agreement
+    with the current task's own set-aside pseudo labels, before and after training (NaN: not checked)."""
 
     accepted: bool
     before: float
     after: float
     samples: int
+    current_before: float = math.nan
+    current_after: float = math.nan
+    current_samples: int = 0
+    reason: str = ""
 
     def __str__(self) -> str:
-        word = "accepted" if self.accepted else "REFUSED"
-        return f"{word} (earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} guard samples)"
+        return f"{'accepted' if self.accepted else f'REFUSED: {self.reason}'} ({self.figures()})"
+
+    def figures(self) -> str:
+        parts = []
+        if self.samples:
+            parts.append(f"earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} guard samples")
+        if self.current_samples:
+            parts.append(f"own set-aside pseudo labels {100 * self.current_before:.1f} -> {100 * self.current_after:.1f} % "
+                         f"on {self.current_samples}")
+        return "; ".join(parts)
 
 
 def split_guard(samples: Sequence[Sample], n: int) -> tuple[list[Sample], list[Sample]]:
@@ -412,11 +425,15 @@ def split_guard(samples: Sequence[Sample], n: int) -> tuple[list[Sample], list[S
 
 
 class AcceptanceCheck:
-    """Refuse a task's new weights when they lose more than ``max_drop`` pixel accuracy on labelled
-    samples of earlier tasks against the weights the task began with; ``rollback`` restores those
-    (optimizer included). The samples are ``guard`` (best: samples never trained on, see
-    split_guard; the replayed ones are learnt by heart and hide forgetting), or by default the replay
-    buffer's stored samples of earlier tasks (task 0's ground truth and earlier pseudo labels).
+    """Judge a task's new weights against the weights the task began with; ``rollback`` restores
+    those (optimizer included). Refused when
+
+    - they lose more than ``max_drop`` pixel accuracy on labelled samples of earlier tasks: ``guard``
+      (best: samples never trained on, see split_guard; replayed ones are learnt by heart and hide
+      forgetting), by default the replay buffer's stored samples of earlier tasks;
+    - or, with ``current`` samples of this task set aside from its training and ``min_gain`` not
+      None, their agreement with those (pseudo) labels rises by less than ``min_gain``: training
+      did not even generalise to the task's own other views, so it cannot have helped.
 
         check = AcceptanceCheck(trainer, 0.02)   # after begin_task/add, before train
         trainer.train(budget)
@@ -426,18 +443,22 @@ class AcceptanceCheck:
     """
 
     def __init__(self, trainer: ContinualTrainer, max_drop: float, lock: AbstractContextManager | None = None,
-                 guard: Sequence[Sample] | None = None) -> None:
+                 guard: Sequence[Sample] | None = None, current: Sequence[Sample] = (),
+                 min_gain: float | None = None) -> None:
         self.trainer = trainer
         self.max_drop = float(max_drop)
+        self.min_gain = min_gain
         self.lock = lock if lock is not None else nullcontext()
         pool = trainer.buffer.samples if guard is None else guard
-        self.guard = [s for s in pool if s.task_id != trainer.task_id]
-        self.active = bool(self.guard) and self.max_drop < 1.0
-        self.before = math.nan
+        self.guard = [s for s in pool if s.task_id != trainer.task_id] if self.max_drop < 1.0 else []
+        self.current = list(current) if min_gain is not None else []
+        self.active = bool(self.guard) or bool(self.current)
+        self.before = self.current_before = math.nan
         self._snapshot: tuple[dict, dict] | None = None
         if self.active:
             with self.lock:
                 self.before = trainer.accuracy(self.guard)
+                self.current_before = trainer.accuracy(self.current)
                 self._snapshot = (copy.deepcopy(trainer.model.state_dict()), copy.deepcopy(trainer.optimizer.state_dict()))
 
     def judge(self) -> Verdict | None:
@@ -446,7 +467,15 @@ class AcceptanceCheck:
             return None
         with self.lock:
             after = self.trainer.accuracy(self.guard)
-        return Verdict(not after < self.before - self.max_drop, self.before, after, len(self.guard))
+            current_after = self.trainer.accuracy(self.current)
+        reasons = []
+        if self.guard and after < self.before - self.max_drop:
+            reasons.append(f"earlier tasks lost more than {100 * self.max_drop:.1f} points")
+        if self.current and current_after < self.current_before + self.min_gain:
+            reasons.append(f"agreement with the task's own set-aside labels rose by less than {100 * self.min_gain:.1f} "
+                           "points")
+        return Verdict(not reasons, self.before, after, len(self.guard), self.current_before, current_after,
+                       len(self.current), "; ".join(reasons))
 
     def rollback(self) -> None:
         if self._snapshot is not None:

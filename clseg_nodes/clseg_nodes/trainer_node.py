@@ -62,6 +62,11 @@ Parameters (read-only)
                                                  much below the previous weights'; else they are kept on disk as
                                                  task_NN.refused.safetensors, the previous weights are restored and
                                                  published again (logged). 1.0 = always accept.
+  accept_min_gain (double, 0.0)                  the task's own guard frames (its pseudo labels, set aside from its
+                                                 training): the new weights must agree with them at least this much
+                                                 more than the previous weights did, else they are refused the same
+                                                 way: training that does not carry over to the room's other views
+                                                 has not helped. < 0 = off.
   guard_size (int, 16)                           per task, this many labelled frames (spread over the trajectory;
                                                  for task 0 from the pretrain_bag frames the buffer did not keep)
                                                  are set aside, never trained on, and judge the later tasks' new
@@ -162,6 +167,9 @@ class TrainerNode(Node):
         self.accept_max_drop = declare(self, "accept_max_drop", 0.02, "Largest accuracy drop on earlier tasks' stored "
                                        "labels at which a task's new weights are still swapped in (1 = always)",
                                        float_range=(0.0, 1.0), **ro)
+        self.accept_min_gain = declare(self, "accept_min_gain", 0.0, "Least rise of agreement with the task's own "
+                                       "set-aside pseudo labels at which its weights are swapped in (< 0 = off)",
+                                       float_range=(-1.0, 1.0), **ro)
         self.guard_size = declare(self, "guard_size", 16, "Per task, labelled frames set aside (never trained on) "
                                   "to judge later tasks' weights; 0 = judge on the replay buffer", int_range=(0, 10**5), **ro)
         status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
@@ -413,7 +421,8 @@ class TrainerNode(Node):
 
         planned = self.trainer.planned_steps(self.budget)
         check = AcceptanceCheck(self.trainer, self.accept_max_drop, lock=self.lock,
-                                guard=self.guard.samples if self.guard_size > 0 else None)
+                                guard=self.guard.samples if self.guard_size > 0 else None, current=held,
+                                min_gain=self.accept_min_gain if self.accept_min_gain >= 0 else None)
 
         def on_step(rec: dict) -> None:
             self.recent.append(rec)
@@ -432,16 +441,15 @@ class TrainerNode(Node):
         verdict = ""
         judged = check.judge()
         if judged is not None:
-            metrics.update(guard_acc_before=judged.before, guard_acc_after=judged.after, accepted=float(judged.accepted))
+            metrics.update(guard_acc_before=judged.before, guard_acc_after=judged.after, accepted=float(judged.accepted),
+                           own_agreement_before=judged.current_before, own_agreement_after=judged.current_after)
             if not judged.accepted:
                 refused = self._checkpoint(self.out / f"task_{task:02d}.refused.safetensors", metrics, publish=False,
                                            bump=False, with_optimizer=False)
                 check.rollback()
                 self.get_logger().warning(
-                    f"task {task}: new weights refused: accuracy on {judged.samples} guard samples of earlier tasks "
-                    f"{100 * judged.before:.1f} -> {100 * judged.after:.1f} % (more than accept_max_drop "
-                    f"{100 * self.accept_max_drop:.1f} points lower); kept as {refused.name if refused else '-'}, "
-                    "the previous weights stay in use")
+                    f"task {task}: new weights refused ({judged.reason}): {judged.figures()}; kept as "
+                    f"{refused.name if refused else '-'}, the previous weights stay in use")
                 verdict = "; REFUSED, previous weights republished"
             else:
                 verdict = f"; {judged}"

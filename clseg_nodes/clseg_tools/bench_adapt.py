@@ -176,9 +176,12 @@ def main(argv: list[str] | None = None) -> int:
                 guard_size = int(p.get("guard_size", 16))
                 guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
                 trainer.begin_task(1)
-                for s in split_guard(labels[name], guard_size)[0]:
+                train_part, held = split_guard(labels[name], guard_size)
+                for s in train_part:
                     trainer.add(s)
-                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None)
+                min_gain = float(p.get("accept_min_gain", 0.0))
+                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
+                                        min_gain=min_gain if min_gain >= 0 else None)
                 trainer.train(budget)
                 verdict = check.judge()
                 # the trained weights' figures, also when the check refuses them (they would be rolled back)
@@ -188,10 +191,11 @@ def main(argv: list[str] | None = None) -> int:
                 row = {"variant": vname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
                        "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
                        "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
+                       "verdict": str(verdict),
                        "seconds": time.perf_counter() - t}
                 results[vname].append(row)
                 print(f"| {vname} | {seed} | {name} | {row['pre']:.1f} | {row['adapted']:.1f} | {row['gain']:+.1f} | "
-                      f"{row['others']:+.1f} | {row['task0']:+.1f} | {'ok' if row['accepted'] else 'refused'} | "
+                      f"{row['others']:+.1f} | {row['task0']:+.1f} | {verdict if verdict is not None else '-'} | "
                       f"{row['seconds']:.0f} |", flush=True)
     print("\nTrained weights (before the acceptance check), and with the check (a refused task keeps the "
           "pre-trained weights: gain 0):")
