@@ -5,16 +5,18 @@
   ros__parameters:
     label_source: pseudo_label
     pseudo_label_mode: hindsight
-    min_confidence: 0.0
+    min_confidence: 0.7         # train only on map labels at least 70 % of the views agree on (bench adapt)
     budget_epochs: 0.0
     budget_steps: 150          # optimizer steps per task (batch 8: 1200 images)
     budget_seconds: 0.0
     batch_size: 8
-    lr_max: 0.05
+    lr_max: 0.003              # a fine-tuning step: 0.05 (the pre-training peak) wrecks the network (bench adapt)
     lr_start: 1.0e-5
     pct_start: 0.3
     momentum: 0.9
     weight_decay: 4.0e-5
+    freeze_bn: true            # keep the pre-training BatchNorm statistics
+    distill_lambda: 1.0        # KL to the network the task began with, on every pixel
     input_height: 240
     input_width: 320
     crop_height: 160           # random 160x224 crops: twice the images/s of full 240x320 frames
@@ -30,6 +32,9 @@
     checkpoint_interval: 50
     settle_time: 2.0
     min_samples: 4
+    guard_size: 16             # frames per task never trained on; they judge the new weights
+    accept_max_drop: 0.02      # earlier tasks' guard frames may lose at most 2 points
+    accept_min_gain: 0.0       # the task's own guard frames must not agree less with its labels
     threads: 2
     seed: 0
     status_period: 2.0
