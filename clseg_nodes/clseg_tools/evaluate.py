@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
 import re
 import sys
 import threading
@@ -302,6 +303,7 @@ def main(argv: list[str]) -> int:
             print(f"[eval] error: {e}", file=sys.stderr)
         return 1
     args.out.mkdir(parents=True)
+    _private_domain()
     try:
         if not tracks:
             return _single_pass(args)
@@ -310,6 +312,18 @@ def main(argv: list[str]) -> int:
     except (BagError, RuntimeError, ValueError) as exc:
         print(f"[eval] error: {exc}", file=sys.stderr)
         return 1
+
+
+def _private_domain() -> None:
+    """An evaluation graph is a closed world: unless ROS_DOMAIN_ID is set, it gets a random domain of
+    its own, so that two evaluations (or an evaluation and a live graph) on one machine never
+    exchange messages. Measured: a second `./clseg eval` started beside a running one fed its frames
+    into the first one's nodes."""
+    if os.environ.get("ROS_DOMAIN_ID", "").strip():
+        return
+    os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid() ^ time.time_ns()).randint(1, 100))
+    print(f"[eval] ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (a domain of its own; set ROS_DOMAIN_ID to choose one, "
+          "e.g. to watch the graph)", flush=True)
 
 
 def _single_pass(args: argparse.Namespace) -> int:
