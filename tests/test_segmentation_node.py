@@ -184,3 +184,34 @@ def test_bad_checkpoints_are_refused(running_node, case):
 def test_a_signed_checkpoint_is_accepted(running_node):
     g, pub, key = running_node
     _publish_and_expect(g, pub, checkpoint_msg(model(2), 20, key), "swapped in checkpoint version 20")
+
+
+def test_swap_policy_task_end_takes_only_a_tasks_final_weights(tmp_path):
+    """swap_policy task_end (evaluations): an intermediate checkpoint (metric task_end 0) is not swapped
+    in, a task's final one (task_end 1) is; interval (live) takes both."""
+    ckpt = tmp_path / "a.safetensors"
+    save_checkpoint(ckpt, model(0).state_dict(), CheckpointMeta(ARCHITECTURE, NUM_CLASSES, version=1))
+    for policy in ("task_end", "interval"):
+        nodes = [{"name": "segmentation", "executable": "segmentation",
+                  "parameters": {"checkpoint": str(ckpt), "input_height": SIZE[0], "input_width": SIZE[1],
+                                 "swap_policy": policy}}]
+        path = tmp_path / f"{policy}_graph.yaml"
+        path.write_text(yaml.safe_dump({"graph": {"name": "swap_policy", "nodes": nodes}}))
+        node = SpinningNode(f"swap_policy_{policy}")
+        pub = node.node.create_publisher(Checkpoint, "/checkpoints", LATCHED)
+        try:
+            with launched(path) as g:
+                g.wait_for_line("Fast-SCNN", 60)
+                wait_for(lambda: pub.get_subscription_count() > 0, 30, "the node's checkpoint subscription")
+                step = checkpoint_msg(model(1), 2)
+                step.metric_names, step.metric_values = ["train_loss", "task_end"], [0.5, 0.0]
+                final = checkpoint_msg(model(2), 3)
+                final.metric_names, final.metric_values = ["train_loss", "task_end"], [0.4, 1.0]
+                if policy == "task_end":
+                    _publish_and_expect(g, pub, step, "is an intermediate one; not swapped in")
+                    assert "swapped in checkpoint version 2" not in g.output
+                else:
+                    _publish_and_expect(g, pub, step, "swapped in checkpoint version 2")
+                _publish_and_expect(g, pub, final, "swapped in checkpoint version 3")
+        finally:
+            node.close()
