@@ -83,6 +83,9 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
             msg = got[-1]
             state, meta = load_checkpoint_bytes(bytes(msg.weights), ARCHITECTURE, NUM_CLASSES, sha256=msg.sha256)
             assert (msg.version, msg.task_id, msg.training_step, meta.training_step) == (1, 1, 3, 3)
+            # the message carries the metrics (task_end: what the segmentation node's swap_policy reads)
+            metrics = dict(zip(msg.metric_names, msg.metric_values))
+            assert metrics["task_end"] == 1.0 and metrics["train_loss"] > 0, metrics
             assert "training on 6 samples" in g.output and "2 test-split frames left out" in g.output, g.output
             assert status[-1].buffer_size >= 1 and status[-1].buffer_bytes > 0
         assert (out / "task_01.safetensors").exists() and (out / "latest.safetensors").exists()

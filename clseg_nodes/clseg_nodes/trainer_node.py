@@ -492,17 +492,22 @@ class TrainerNode(Node):
                                         "Free disk space or change output_dir")
                 return None
         if publish:
-            self._publish_checkpoint(path)
+            self._publish_checkpoint(path, metrics)
         return path
 
-    def _publish_checkpoint(self, path: Path) -> None:
+    def _publish_checkpoint(self, path: Path, metrics: dict | None = None) -> None:
+        """Publish the weights of `path` with `metrics` (default: a task's final weights, task_end 1,
+        which the segmentation node's swap_policy task_end relies on)."""
         data = path.read_bytes()
+        metrics = {"task_end": 1.0} if metrics is None else metrics
         meta = self.trainer.meta()
         msg = Checkpoint(architecture=meta.architecture, num_classes=meta.num_classes, version=self.trainer.version,
                          task_id=meta.task_id, training_step=self.trainer.step, format="safetensors",
                          sha256=sha256_hex(data), signature=sign(data, self.hmac_key) if self.hmac_key else "")
         msg.header.stamp = self.get_clock().now().to_msg()
         msg.weights = array.array("B", data)
+        msg.metric_names = [str(k) for k in metrics]
+        msg.metric_values = [float(v) for v in metrics.values()]
         self.pub_ckpt.publish(msg)
         self.published_version = self.trainer.version
         st = self.training_state
