@@ -194,11 +194,13 @@ def test_swap_policy_task_end_takes_only_a_tasks_final_weights(tmp_path):
     for policy in ("task_end", "interval"):
         nodes = [{"name": "segmentation", "executable": "segmentation",
                   "parameters": {"checkpoint": str(ckpt), "input_height": SIZE[0], "input_width": SIZE[1],
-                                 "swap_policy": policy}}]
+                                 "swap_policy": policy},
+                  # a topic of its own: the module's other tests leave latched checkpoints on /checkpoints
+                  "remappings": {"checkpoints": "/swap_policy_checkpoints"}}]
         path = tmp_path / f"{policy}_graph.yaml"
         path.write_text(yaml.safe_dump({"graph": {"name": "swap_policy", "nodes": nodes}}))
         node = SpinningNode(f"swap_policy_{policy}")
-        pub = node.node.create_publisher(Checkpoint, "/checkpoints", LATCHED)
+        pub = node.node.create_publisher(Checkpoint, "/swap_policy_checkpoints", LATCHED)
         try:
             with launched(path) as g:
                 g.wait_for_line("Fast-SCNN", 60)
@@ -209,9 +211,9 @@ def test_swap_policy_task_end_takes_only_a_tasks_final_weights(tmp_path):
                 final.metric_names, final.metric_values = ["train_loss", "task_end"], [0.4, 1.0]
                 if policy == "task_end":
                     _publish_and_expect(g, pub, step, "is an intermediate one; not swapped in")
-                    assert "swapped in checkpoint version 2" not in g.output
+                    assert "swapped in checkpoint version 2 (" not in g.output
                 else:
-                    _publish_and_expect(g, pub, step, "swapped in checkpoint version 2")
-                _publish_and_expect(g, pub, final, "swapped in checkpoint version 3")
+                    _publish_and_expect(g, pub, step, "swapped in checkpoint version 2 (")
+                _publish_and_expect(g, pub, final, "swapped in checkpoint version 3 (")
         finally:
             node.close()
