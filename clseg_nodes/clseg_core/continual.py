@@ -224,9 +224,9 @@ class ContinualTrainer:
         distill = self.config.distill_lambda
         t_all = None
         if self.teacher is not None and (distill > 0 or (label_type != "stored" and replayed.any())):
-            with torch.no_grad():
-                t_all = self.teacher(x)
-            t_logits = t_all[replayed]
+            with torch.no_grad():   # the current samples need the teacher only for distillation
+                t_all = self.teacher(x) if distill > 0 else None
+                t_logits = t_all[replayed] if t_all is not None else self.teacher(x[replayed])
             if label_type == "hard_teacher" and replayed.any():
                 y = y.clone()
                 y[replayed] = t_logits[:, 1:].argmax(1) + 1

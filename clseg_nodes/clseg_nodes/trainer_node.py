@@ -93,7 +93,8 @@ from std_msgs.msg import Header
 
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
 from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
-from clseg_core.continual import AcceptanceCheck, split_guard, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
+from clseg_core.continual import (AcceptanceCheck, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples,
+                                  split_guard)
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary

@@ -27,6 +27,7 @@ from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
+import yaml
 
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
@@ -48,16 +49,6 @@ def parse_variant(text: str) -> tuple[str, dict[str, str]]:
     name, _, rest = text.partition(":")
     kv = dict(item.split("=", 1) for item in rest.split(",") if item)
     return name, kv
-
-
-def _typed(value: str):
-    low = value.lower()
-    if low in ("true", "false"):
-        return low == "true"
-    try:
-        return int(value)
-    except ValueError:
-        return float(value) if value.replace(".", "", 1).replace("e-", "", 1).lstrip("-").isdigit() else value
 
 
 def room_data(bags: list[Path]) -> dict[str, dict]:
@@ -158,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for vname, kv in variants:
-        p = dict(base, **{k: _typed(v) for k, v in kv.items()})
+        p = dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()})  # as the parameter file would type them
         max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p.get("accept_max_drop", 0.02))
         for seed in seeds:
             p["seed"] = seed

@@ -96,9 +96,8 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
     into args.out/report.md."""
     n = int(getattr(args, "seeds", 1) or 1)
     if n <= 1:
-        md = report_md(run_once(args, tracks))
-        (args.out / "report.md").write_text(md)
-        print(md)
+        run_once(args, tracks)
+        print((args.out / "report.md").read_text())
         return 0
     s0 = int(trainer_settings(args.trainer_params).get("seed", 0))
     reports = []
@@ -107,9 +106,7 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
         sub.out, sub.seed = args.out / f"seed_{s}", s
         sub.out.mkdir(parents=True)
         print(f"[eval] seed {s} ({s - s0 + 1} of {n}) into {sub.out}", flush=True)
-        rep = run_once(sub, tracks)
-        (sub.out / "report.md").write_text(report_md(rep))
-        reports.append(rep)
+        reports.append(run_once(sub, tracks))
     summary = seeds_summary(reports)
     (args.out / "report.json").write_text(json.dumps(summary, indent=2, default=float))
     md = seeds_md(summary)
@@ -120,7 +117,7 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
 
 def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
     """One continual evaluation (args.seed, when set, overrides the trainer's seed); writes
-    report.json and the figures into args.out and returns the report."""
+    report.json, report.md and the figures into args.out and returns the report."""
     log = print
     t_start = time.monotonic()
     settings = trainer_settings(args.trainer_params)
@@ -169,6 +166,7 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
               "budget": str(budget), "trainer_params": settings, "tasks": list(tasks), "runs": results,
               "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start}
     (args.out / "report.json").write_text(json.dumps(report, indent=2, default=float))
+    (args.out / "report.md").write_text(report_md(report))
     return report
 
 
