@@ -27,7 +27,7 @@ def bags(tmp_path_factory):
     # default recipe is tuned to hold the strong shipped network (small steps, distillation towards
     # the network the task began with): in 40 steps it does not lift the weak one (measured: refused
     # by the check, own set-aside labels 92.8 -> 92.3 %), so this test uses the plain fine-tuning
-    # step of the thesis (README "Choosing the adaptation recipe"), without the own-labels check: its
+    # step of the thesis (docs/benchmarks.md "Choosing the adaptation recipe"), without the own-labels check: its
     # proxy (agreement with the room's own set-aside pseudo labels, made by the weak network) falls when
     # large steps change the network (84.5 -> 79.6 % here) and would refuse the weights.
     params["/**"]["ros__parameters"].update(budget_steps=40, batch_size=4, checkpoint_interval=20, lr_max=0.05,
