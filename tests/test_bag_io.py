@@ -29,7 +29,7 @@ def test_frames_round_trip(tmp_path, storage):
 
 def test_jpeg_color_is_close(tmp_path):
     bag = write_random_bag(tmp_path / "j", n=3, color_format="jpeg")
-    assert "/camera/color/image_raw/compressed" in info(bag)
+    assert "/camera/color/image_raw/compressed" in info(bag).topics
     frames = list(read_frames(bag))
     assert len(frames) == 3 and frames[0].frame.color.shape == (48, 64, 3)
 

@@ -36,7 +36,7 @@ def test_seven_scenes_two_sequences_become_two_tasks(tmp_path):
     # 7-Scenes rotations are orthonormal only to ~1e-4; the bag stores a unit quaternion.
     np.testing.assert_allclose(f0.T_map_camera, np.loadtxt(SEVEN_SCENES / "seq-a" / "frame-000150.pose.txt"),
                                atol=5e-4)
-    assert info(bag)["/task_events"][1] == 4
+    assert info(bag).topics["/task_events"].readable == 4
 
 
 @needs_7scenes

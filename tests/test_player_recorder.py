@@ -63,7 +63,7 @@ def test_seven_scenes_round_trip(tmp_path, seven_scenes_bag, lockstep, rate):
     diff = compare(seven_scenes_bag, out)
     assert diff.identical, diff.summary()
     assert diff.topics[COLOR].source == 50
-    assert "/clock" in info(out)
+    assert "/clock" in info(out).topics
     assert "0 ack timeouts" in log
 
 

@@ -86,7 +86,7 @@ def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):
     depth_i = 0
     for c, t, raw in r.messages():
         if c.topic not in conns:
-            conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts, offered_qos_profiles=c.ext.offered_qos_profiles)
+            conns[c.topic] = w.add_connection(c.topic, c.msgtype, typestore=ts, offered_qos_profiles=c.qos)
         if c.topic == "/camera/depth/image_raw":
             if depth_i == 2:
                 raw = ts.serialize_cdr(image_msg(np.zeros((24, 32), np.uint16), "16UC1", t), c.msgtype)
@@ -113,7 +113,7 @@ def test_a_recording_without_poses_gets_estimated_odometry_poses(tmp_path):
     with FrameBagWriter(bag) as w:
         for f in src:
             w.write_frame(f, with_pose=False)
-    assert "/tf" not in info(bag) and "/camera/pose" not in info(bag)
+    assert "/tf" not in info(bag).topics and "/camera/pose" not in info(bag).topics
     out, log = run_graph(tmp_path, bag)
     frames = sorted(recorded_frames(out), key=lambda m: m.frame_index)
     assert "ESTIMATED by RGB-D odometry" in log

@@ -16,10 +16,11 @@ from typing import Iterator
 import cv2
 import numpy as np
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from clseg_core.bag_source import BagError, BagSource
 from clseg_core.frames import SensorFrame
 from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix, rigid_error
 from clseg_core.images import ImageError, decode_image
@@ -62,10 +63,6 @@ SENSOR_QOS = Qos(QosHistory.KEEP_LAST, 10, QosReliability.RELIABLE, QosDurabilit
                  QosLiveliness.AUTOMATIC, _ZERO, False)
 LATCHED_QOS = Qos(QosHistory.KEEP_LAST, 1, QosReliability.RELIABLE, QosDurability.TRANSIENT_LOCAL, _ZERO,
                   _ZERO, QosLiveliness.AUTOMATIC, _ZERO, False)
-
-
-class BagError(RuntimeError):
-    """A bag cannot be read or written; the message names the bag and the problem."""
 
 
 @functools.cache
@@ -246,17 +243,9 @@ class BagFrame:
     split: int
 
 
-def open_reader(path: Path) -> Reader:
-    path = Path(path)
-    if not path.exists():
-        raise BagError(f"bag {path} does not exist")
-    try:
-        reader = Reader(path)
-        reader.open()
-    except Exception as exc:  # rosbags raises several types for unreadable bags
-        raise BagError(f"bag {path} cannot be opened: {exc}. If a recording was interrupted, "
-                       f"run `./clseg bag repair {path}`") from exc
-    return reader
+def open_reader(path: Path) -> BagSource:
+    """Open a recording (directory, split files, bare .mcap / .db3 folder or file); BagError if it cannot be."""
+    return BagSource(path)
 
 
 def read_frames(path: Path) -> Iterator[BagFrame]:
@@ -270,15 +259,15 @@ def read_frames(path: Path) -> Iterator[BagFrame]:
               TOPICS.labels, TOPICS.frame_meta}
     reader = open_reader(path)
     try:
-        conns = [c for c in reader.connections if c.topic in wanted]
-        missing = {TOPICS.depth, TOPICS.camera_info, TOPICS.pose} - {c.topic for c in conns}
-        if missing or not {TOPICS.color, TOPICS.color_compressed} & {c.topic for c in conns}:
+        present = wanted & set(reader.topics)
+        missing = {TOPICS.depth, TOPICS.camera_info, TOPICS.pose} - present
+        if missing or not {TOPICS.color, TOPICS.color_compressed} & present:
             raise BagError(f"bag {path} is not in the standard clseg layout (bags/README.md): missing topics "
                            f"{sorted(missing) or [TOPICS.color]}; convert it with `./clseg convert`")
         group: dict[str, object] = {}
         group_time = None
         index = 0
-        for conn, t, raw in reader.messages(connections=conns):
+        for conn, t, raw in reader.messages(present):
             if group_time is not None and t != group_time:
                 bf = _assemble(group, index, path)
                 if bf:

@@ -15,17 +15,62 @@ from rosbags.rosbag2.metadata import parse_qos
 from clseg_core.bag_io import BagError, open_reader, typestore
 
 
-def info(path: Path) -> dict[str, tuple[str, int]]:
-    """topic -> (type, message count)."""
-    reader = open_reader(path)
-    try:
-        out: dict[str, tuple[str, int]] = {}
-        for c in reader.connections:
-            t, n = out.get(c.topic, (c.msgtype, 0))
-            out[c.topic] = (t, n + c.msgcount)
+@dataclass
+class TopicSummary:
+    msgtype: str
+    expected: int  # what the recording claims (metadata.yaml, else the storage summaries)
+    readable: int  # what can be read
+    qos: str
+
+    @property
+    def shortfall(self) -> int:
+        return max(0, self.expected - self.readable)
+
+
+@dataclass
+class BagSummary:
+    path: Path
+    storage_files: list[str]
+    compression: str | None
+    duration_s: float
+    topics: dict[str, TopicSummary]
+    notes: list[str]
+    error: str | None = None  # reading stopped here (messages before it are counted)
+
+    def lines(self) -> list[str]:
+        out = [f"bag {self.path}: {len(self.storage_files)} storage file(s), {self.duration_s:.1f} s"
+               + (f", compression {self.compression}" if self.compression else "")]
+        out += [f"note: {n}" for n in self.notes]
+        out.append(f"{'readable':>9} {'claimed':>8}  topic [type] qos")
+        for topic, t in sorted(self.topics.items()):
+            flag = f"  <- {t.shortfall} claimed messages cannot be read" if t.shortfall else ""
+            out.append(f"{t.readable:9d} {t.expected:8d}  {topic} [{t.msgtype}] {t.qos}{flag}")
+        if self.error:
+            out.append(f"error: {self.error}")
         return out
-    finally:
-        reader.close()
+
+
+def _qos_text(profiles: list) -> str:
+    if not profiles:
+        return "(qos unknown)"
+    p = profiles[0]
+    return f"{p.reliability.name.lower()}/{p.durability.name.lower()}/depth {p.depth}"
+
+
+def info(path: Path) -> BagSummary:
+    """What a recording claims and what can be read of it, per topic (a full read pass)."""
+    with open_reader(path) as reader:
+        readable = dict.fromkeys(reader.topics, 0)
+        error = None
+        try:
+            for t, _stamp, _raw in reader.messages():
+                readable[t.topic] += 1
+        except BagError as exc:
+            error = str(exc)
+        topics = {name: TopicSummary(t.msgtype, t.expected, readable[name], _qos_text(t.qos))
+                  for name, t in reader.topics.items()}
+        return BagSummary(Path(path), reader.storage_files, reader.compression, reader.duration / 1e9, topics,
+                          list(reader.notes), error)
 
 
 def same_payload(a: bytes, b: bytes) -> bool:
@@ -61,15 +106,11 @@ class BagDiff:
 
 
 def _payloads(path: Path, topics: set[str] | None) -> dict[str, list[bytes]]:
-    reader = open_reader(path)
-    try:
-        conns = [c for c in reader.connections if topics is None or c.topic in topics]
-        out: dict[str, list[bytes]] = {c.topic: [] for c in conns}
-        for conn, _t, raw in reader.messages(connections=conns):
-            out[conn.topic].append(bytes(raw))
+    with open_reader(path) as reader:
+        out: dict[str, list[bytes]] = {t: [] for t in reader.topics if topics is None or t in topics}
+        for info_, _t, raw in reader.messages(list(out)):
+            out[info_.topic].append(bytes(raw))
         return out
-    finally:
-        reader.close()
 
 
 def compare(source: Path, copy: Path, topics: list[str] | None = None) -> BagDiff:

@@ -338,25 +338,24 @@ def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats 
     ts = typestore()
     reader = open_reader(bag)
     try:
-        topics = {c.topic: c for c in reader.connections}
+        topics = reader.topics
         for key in ("color_topic", "depth_topic", "camera_info_topic"):
             if profile[key] not in topics:
                 raise ConversionError(f"bag {bag}: no {key.replace('_topic', '')} topic {profile[key]}; "
                                       f"topics in the bag: {sorted(topics)}")
         tf = TfBuffer()
-        tf_conns = [c for c in reader.connections if c.topic in ("/tf", "/tf_static")]
-        for conn, _t, raw in reader.messages(connections=tf_conns):
+        for conn, _t, raw in reader.messages(["/tf", "/tf_static"]):
             for tr in ts.deserialize_cdr(raw, conn.msgtype).transforms:
                 q, v = tr.transform.rotation, tr.transform.translation
                 T = pose_to_matrix(np.array([v.x, v.y, v.z]), np.array([q.x, q.y, q.z, q.w]))
                 tf.add(tr.header.frame_id, tr.child_frame_id, stamp_of(tr.header), T, static=conn.topic == "/tf_static")
-        wanted = [topics[profile[k]] for k in ("color_topic", "depth_topic", "camera_info_topic", "labels_topic")
+        wanted = [profile[k] for k in ("color_topic", "depth_topic", "camera_info_topic", "labels_topic")
                   if profile[k] and profile[k] in topics]
         depths: list[tuple[int, np.ndarray]] = []
         labels: dict[int, np.ndarray] = {}
         colors: list[tuple[int, np.ndarray, str]] = []
         info = None
-        for conn, _t, raw in reader.messages(connections=wanted):
+        for conn, _t, raw in reader.messages(wanted):
             msg = ts.deserialize_cdr(raw, conn.msgtype)
             try:
                 if conn.topic == profile["camera_info_topic"]:

@@ -1,6 +1,8 @@
 """player: replays a rosbag2 bag (MCAP or sqlite3) with `rosbags`; no rosbag2 installation needed.
 
-It publishes the raw CDR bytes it reads, on the recorded topic names (remap them with the usual
+It reads every message rosbags can read (clseg_core.bag_source: split recordings, bare .mcap /
+.db3 files or folders holding only them, messages matched by topic and type, not by recorded QoS)
+and publishes the raw CDR bytes it reads, on the recorded topic names (remap them with the usual
 `-r from:=to` rules), with the recorded QoS (latched topics such as /tf_static and /task_events stay
 latched), and publishes /clock with the bag time before each message, so that the graph runs with
 `use_sim_time`. The node exits when the bag is done (unless `loop`), which ends a launched graph.
@@ -20,6 +22,9 @@ Parameters
   rate (double, 1.0)                           playback speed factor; 0 = as fast as possible.
   loop (bool, false)                           start again at the end.
   topics (string[], [] = all)                  topics to play.
+  strict (bool, false)                         exit 1 when a topic plays fewer messages than the recording
+                                               claims (unknown type, unreadable storage); otherwise a
+                                               warning names each such topic and the reason.
   start_offset (double, 0.0)                   seconds of the bag to skip.
   start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
   wait_for_subscribers (bool, false)           before playing, wait until every played topic has a
@@ -110,6 +115,8 @@ class PlayerNode(Node):
                                   read_only=True)
         self.gate_timeout = declare(self, "task_gate_timeout", 7200.0, "Seconds to wait for the trainer",
                                     float_range=(0.0, 1e6))
+        self.strict = declare(self, "strict", False, "Fail (exit 1) when any recorded message cannot be played",
+                              read_only=True)
         self.topics = [t for t in self.topics if t]
         if not str(self.bag) or str(self.bag) == ".":
             raise ValueError("parameter 'bag' is required: the bag directory or .mcap/.db3 file to play")
@@ -117,24 +124,25 @@ class PlayerNode(Node):
             raise ValueError("lockstep is on but 'lockstep_nodes' is empty: name the nodes that acknowledge frames")
 
         self.reader = open_reader(self.bag)  # BagError with a clear message for missing/corrupt bags
-        self.connections = [c for c in self.reader.connections if not self.topics or c.topic in self.topics]
-        missing = sorted(set(self.topics) - {c.topic for c in self.connections})
+        for note in self.reader.notes:
+            self.get_logger().info(f"{self.bag}: {note}")
+        missing = sorted(set(self.topics) - set(self.reader.topics))
         if missing:
-            raise BagError(f"bag {self.bag} has no topics {missing}; it has {sorted({c.topic for c in self.reader.connections})}")
-        self.publishers_by_conn: dict[int, object] = {}
-        by_topic: dict[str, object] = {}
-        for c in self.connections:
+            raise BagError(f"bag {self.bag} has no topics {missing}; it has {sorted(self.reader.topics)}")
+        played = [t for name, t in self.reader.topics.items() if not self.topics or name in self.topics]
+        self.topic_pubs: dict[str, object] = {}
+        self.skipped: dict[str, str] = {}  # topic -> why it is not played
+        for t in played:
             try:
-                msg_type = message_class(c.msgtype)
+                msg_type = message_class(t.msgtype)
             except ValueError as exc:
-                self.get_logger().warning(f"skipping {c.topic}: {exc}")
+                self.skipped[t.topic] = str(exc)
+                self.get_logger().warning(f"not playing {t.topic} ({t.expected} messages): {exc}")
                 continue
-            if c.topic not in by_topic:
-                by_topic[c.topic] = self.create_publisher(msg_type, c.topic, qos_from_bag(c.ext.offered_qos_profiles))
-            self.publishers_by_conn[c.id] = by_topic[c.topic]
-        if not self.publishers_by_conn:
+            self.topic_pubs[t.topic] = self.create_publisher(msg_type, t.topic, qos_from_bag(t.qos))
+        if not self.topic_pubs:
             raise BagError(f"bag {self.bag}: nothing to play (no topic with a known message type)")
-        self.has_task_events = any(c.msgtype == "clseg_msgs/msg/TaskEvent" for c in self.connections)
+        self.has_task_events = any(self.reader.topics[n].msgtype == "clseg_msgs/msg/TaskEvent" for n in self.topic_pubs)
         self.task_pub = None if self.has_task_events else self.create_publisher(TaskEvent, "task_events", LATCHED)
         self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10)) if self.publish_clock else None
 
@@ -147,10 +155,12 @@ class PlayerNode(Node):
             self.create_subscription(TrainerStatus, self.gate_topic, self._on_trainer, LATCHED)
         self.finished = Future()
         self.stats = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
+        self.published: dict[str, int] = dict.fromkeys(self.topic_pubs, 0)  # this pass
         self._thread = threading.Thread(target=self._play_guarded, daemon=True)
         self._thread.start()
         self.get_logger().info(
-            f"playing {self.bag}: {len(by_topic)} topics, {self.reader.message_count} messages, "
+            f"playing {self.bag}: {len(self.topic_pubs)} topics, {sum(self.reader.expected[n] for n in self.topic_pubs)} "
+            "messages, "
             f"{self.reader.duration / 1e9:.1f} s, rate {self.rate or 'max'}"
             f"{', lockstep with ' + ', '.join(self.lockstep_nodes) if self.lockstep else ''}")
 
@@ -213,7 +223,7 @@ class PlayerNode(Node):
         raise BagError(f"nodes {missing} did not come up within {timeout:.0f} s; not playing")
 
     def _wait_for_subscribers(self, timeout: float) -> None:
-        pubs = {p.topic_name: p for p in self.publishers_by_conn.values()
+        pubs = {p.topic_name: p for p in self.topic_pubs.values()
                 if self.wait_for_subscribers or p.topic_name in self.wait_for_topics}
         unknown = sorted(set(self.wait_for_topics) - set(pubs))
         if unknown:
@@ -229,7 +239,7 @@ class PlayerNode(Node):
     def _drain(self) -> None:
         """Before exiting (which stops a launched graph), let every reliable subscriber get and
         process the last messages."""
-        for pub in {id(p): p for p in self.publishers_by_conn.values()}.values():
+        for pub in self.topic_pubs.values():
             if pub.qos_profile.reliability == ReliabilityPolicy.RELIABLE:
                 pub.wait_for_all_acked(Duration(seconds=5))
         time.sleep(self.end_delay)
@@ -260,12 +270,11 @@ class PlayerNode(Node):
         bag0 = start
         pending_frame: int | None = None
         t_first = time.monotonic()
-        for conn, t, raw in self.reader.messages(connections=self.connections, start=start):
+        self.published = dict.fromkeys(self.topic_pubs, 0)
+        for conn, t, raw in self.reader.messages(list(self.topic_pubs), start=start):
             if not rclpy.ok():
                 return
-            pub = self.publishers_by_conn.get(conn.id)
-            if pub is None:
-                continue
+            pub = self.topic_pubs[conn.topic]
             is_frame = self.lockstep and conn.topic == self.lockstep_topic
             # A task event (e.g. the end of a task) must not overtake the frame before it either.
             if (is_frame or (self.lockstep and conn.msgtype == "clseg_msgs/msg/TaskEvent")) and pending_frame is not None:
@@ -281,6 +290,7 @@ class PlayerNode(Node):
                 self.clock_pub.publish(Clock(clock=Time(nanoseconds=t).to_msg()))
             data = bytes(raw)
             pub.publish(data)
+            self.published[conn.topic] += 1
             self.stats["messages"] += 1
             self.stats["bytes"] += len(data)
             if conn.topic == self.lockstep_topic:
@@ -306,6 +316,27 @@ class PlayerNode(Node):
             f"done: {self.stats['messages']} messages, {self.stats['frames']} frames in {wall:.2f} s "
             f"({self.stats['frames'] / max(wall, 1e-9):.1f} frames/s, {span / max(wall, 1e-9):.2f}x real time, "
             f"{self.stats['bytes'] / max(wall, 1e-9) / 1e6:.0f} MB/s), {self.stats['ack_timeouts']} ack timeouts")
+        self._report_shortfall(from_start=start == self.reader.start_time)
+
+    def _report_shortfall(self, from_start: bool) -> None:
+        """Per topic, what the recording claims vs what was published: a warning for each shortfall
+        (an error with `strict`), so that a recording that plays only in part never passes unnoticed."""
+        short = {}
+        for name in sorted(set(self.reader.topics) if not self.topics else set(self.topics)):
+            claimed = self.reader.expected[name]
+            if name in self.skipped:
+                short[name] = f"{claimed} messages not played: {self.skipped[name]}"
+            elif from_start and self.published.get(name, 0) < claimed:
+                short[name] = (f"{self.published[name]} of {claimed} claimed messages published: the storage holds "
+                               "fewer than the recording's metadata lists (interrupted or edited recording; "
+                               f"`./clseg bag info {self.bag}` shows what is readable)")
+        self.stats["published"] = dict(self.published)
+        self.stats["shortfall"] = short
+        for name, why in short.items():
+            self.get_logger().warning(f"{name}: {why}")
+        if short and self.strict:
+            raise BagError(f"bag {self.bag}: {len(short)} topic(s) not played in full ({', '.join(short)}); "
+                           "strict is on")
 
     def _task_event(self, event: int, stamp_ns: int) -> None:
         msg = TaskEvent(task_id=self.task_id, task_name=self.task_name or self.bag.name, event=event)

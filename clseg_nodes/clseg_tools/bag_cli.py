@@ -12,7 +12,9 @@ from clseg_core.bag_io import BagError
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="clseg bag", description=__doc__)
     sub = ap.add_subparsers(dest="verb", required=True)
-    sub.add_parser("info", help="topics, types and message counts").add_argument("bag", type=Path)
+    p = sub.add_parser("info", help="topics, types, QoS, and message counts claimed vs readable")
+    p.add_argument("bag", type=Path)
+    p.add_argument("--strict", action="store_true", help="exit 1 when any claimed message cannot be read")
     p = sub.add_parser("compare", help="are the source's messages in the copy, byte for byte?")
     p.add_argument("source", type=Path)
     p.add_argument("copy", type=Path)
@@ -23,9 +25,10 @@ def main(argv: list[str]) -> int:
     args = ap.parse_args(argv)
     try:
         if args.verb == "info":
-            for topic, (msgtype, n) in sorted(bag_tools.info(args.bag).items()):
-                print(f"{n:8d}  {topic}  [{msgtype}]")
-            return 0
+            summary = bag_tools.info(args.bag)
+            print("\n".join(summary.lines()))
+            lost = sum(t.shortfall for t in summary.topics.values())
+            return 1 if summary.error or (args.strict and lost) else 0
         if args.verb == "compare":
             diff = bag_tools.compare(args.source, args.copy, args.topics)
             print(diff.summary())

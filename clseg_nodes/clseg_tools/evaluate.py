@@ -126,19 +126,16 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
 def recorded(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, dict[int, tuple[np.ndarray, np.ndarray]]]]:
     """Network labels by stamp, and pseudo labels by mode and stamp (label, confidence)."""
     ts = typestore()
-    reader = open_reader(bag)
     net: dict[int, np.ndarray] = {}
     pseudo: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {0: {}, 1: {}}
-    try:
-        for c, _t, raw in reader.messages():
+    with open_reader(bag) as reader:
+        for c, _t, raw in reader.messages([LABELS, PSEUDO]):
             msg = ts.deserialize_cdr(raw, c.msgtype)
             if c.topic == LABELS:
                 net[stamp_of(msg.header)] = image_array(msg)
-            elif c.topic == PSEUDO:
+            else:
                 pseudo[int(msg.mode)][stamp_of(msg.header)] = (image_array(msg.label), image_array(msg.confidence))
-        return net, pseudo
-    finally:
-        reader.close()
+    return net, pseudo
 
 
 class Scores:

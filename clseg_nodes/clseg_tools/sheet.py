@@ -10,8 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from clseg_core.bag_io import BagError, read_frames
-from clseg_core.bag_tools import info
+from clseg_core.bag_io import BagError, open_reader, read_frames
 from clseg_core.nyu40 import colorize
 
 CELL_W, CELL_H, HEAD = 256, 192, 22
@@ -35,7 +34,8 @@ def _cell(img: np.ndarray, text: str) -> np.ndarray:
 def contact_sheet(bags: list[Path], frames_per_bag: int = 4) -> np.ndarray:
     rows = []
     for bag in bags:
-        n = info(bag).get("/camera/color/camera_info", ("", 0))[1]
+        with open_reader(bag) as reader:
+            n = reader.expected.get("/camera/color/camera_info", 0)
         if n == 0:
             raise BagError(f"bag {bag} has no frames in the standard layout")
         picks = set(np.linspace(0, n - 1, min(frames_per_bag, n)).round().astype(int).tolist())
