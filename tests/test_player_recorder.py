@@ -146,3 +146,46 @@ def test_synthetic_scene_round_trip(tmp_path):
     diff = compare(bag, out)
     assert diff.identical, diff.summary()
     assert diff.topics["/ground_truth/labels"].copy == 30
+
+
+def test_recorder_counts_the_messages_it_lost(tmp_path):
+    """A publisher that outruns a recorder with a one-message queue: every message is either in the
+    bag or counted as lost (sequence gaps), in the bag's metadata and in a warning."""
+    from rosbags.rosbag2 import Reader
+    from std_msgs.msg import UInt8MultiArray
+
+    out = tmp_path / "rec"
+    nodes = [{"name": "recorder", "executable": "recorder", "params": [str(ROOT / "params" / "recorder.yaml")],
+              "parameters": {"output": str(out), "topics": ["/burst"], "queue_depth": 1, "discovery_period": 0.1,
+                             "compression": "zstd"}}]
+    path = tmp_path / "rec_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": "rec", "nodes": nodes}}))
+    node = SpinningNode("burst_publisher")
+    sent = 3000
+    try:
+        pub = node.node.create_publisher(UInt8MultiArray, "/burst", QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE))
+        with launched(path) as g:
+            g.wait_for_line("recording ['/burst']", 60)
+            deadline = time.monotonic() + 30
+            while pub.get_subscription_count() == 0:
+                assert time.monotonic() < deadline, g.output
+                time.sleep(0.05)
+            time.sleep(0.5)
+            payload = bytes(200_000)
+            for _ in range(sent):
+                pub.publish(UInt8MultiArray(data=payload))
+            time.sleep(3.0)  # the last message arrives (reliable); trailing loss would not be a gap
+            assert g.stop() == 0, g.output
+    finally:
+        node.close()
+    reader = Reader(out)
+    reader.open()
+    received = sum(1 for _ in reader.messages())
+    custom = reader.storage.metadata.custom or {}
+    reader.close()
+    lost = int(custom["clseg.lost./burst"])
+    assert int(custom["clseg.received./burst"]) == received
+    assert lost > 0, f"no loss provoked ({received} of {sent} received); the test needs a faster burst\n{g.output}"
+    before_first = int(custom["clseg.first_sequence./burst"]) - 1  # sent before the first one that arrived
+    assert received + lost + before_first == sent, (received, lost, before_first, g.output)
+    assert "messages lost so far" in g.output and "LOST" in g.output

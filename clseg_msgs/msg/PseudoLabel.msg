@@ -25,3 +25,9 @@ sensor_msgs/Image segment_confidence  # 32FC1, probability of the label's class 
 
 float32 labelled_ratio          # fraction of pixels with a label (not 0), in [0, 1]
 float32 th_repro                # confidence threshold that was applied
+
+# How well the map explains the frame's own measured depth (a label-free quality figure; online
+# labels only, NaN for hindsight labels and where no pixel has both depths):
+float32 depth_error_median      # median |ray-cast depth - measured depth| [m] over pixels with both
+float32 depth_inlier_ratio      # share of those pixels within 5 cm
+float32 raycast_ms              # time of the ray cast + class lookup for this label

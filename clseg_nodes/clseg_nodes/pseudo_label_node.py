@@ -15,7 +15,9 @@ Subscribed topics
   frame_acks (clseg_msgs/FrameAck)               frames the mapper rejected (dropped) are not labelled.
   task_events (clseg_msgs/TaskEvent, latched)    a task's end triggers the hindsight pass.
 Published topics
-  pseudo_labels (clseg_msgs/PseudoLabel)         one per labelled frame (and mode).
+  pseudo_labels (clseg_msgs/PseudoLabel)         one per labelled frame (and mode); online labels also
+                                                 carry how well the ray-cast depth matches the frame's
+                                                 measured depth (a label-free quality figure).
   frame_acks (clseg_msgs/FrameAck)               every frame once it is done here (lockstep replay).
 Parameters
   mode (string, "online", read-only)             "online", "hindsight" or "both".
@@ -40,10 +42,12 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
+from clseg_core.label_quality import depth_agreement
 from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
-from clseg_nodes.conversions import array_to_image, camera_info_K, pose_to_T, probabilities_to_msg, stamp_ns
+from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
+                                     probabilities_to_msg, stamp_ns)
 from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
 from clseg_nodes.node_runtime import declare, run
 
@@ -62,6 +66,7 @@ class View:
     width: int
     height: int
     keyframe: bool
+    depth: np.ndarray | None = None  # measured depth [m] until the online label is out (then dropped)
 
 
 class PseudoLabelNode(Node):
@@ -102,7 +107,8 @@ class PseudoLabelNode(Node):
         s = stamp_ns(msg.header.stamp)
         view = View(header=msg.color.header, frame_index=msg.frame_index, task_id=msg.task_id,
                     K=camera_info_K(msg.camera_info), T=pose_to_T(msg.camera_to_map), width=msg.color.width,
-                    height=msg.color.height, keyframe=msg.is_keyframe)
+                    height=msg.color.height, keyframe=msg.is_keyframe,
+                    depth=self._measured_depth(msg) if self.mode in ("online", "both") else None)
         if s in self.dropped:
             self.dropped.discard(s)
             return
@@ -111,6 +117,16 @@ class PseudoLabelNode(Node):
             self._frame_ready(view)
         else:
             self.pending[s] = view
+
+    @staticmethod
+    def _measured_depth(msg: RGBDFrame) -> np.ndarray | None:
+        """The frame's depth in metres for the label-free depth check; None when it cannot be read
+        (the mapper rejects such a frame and says why)."""
+        try:
+            d = depth_to_metres(image_to_array(msg.depth), msg.depth.encoding)
+        except Exception:  # noqa: BLE001 - the mapper reports the bad frame
+            return None
+        return d if d.shape == (msg.color.height, msg.color.width) else None
 
     def _on_ack(self, msg: FrameAck) -> None:
         if not msg.dropped or msg.node_name == self.get_fully_qualified_name():
@@ -143,6 +159,7 @@ class PseudoLabelNode(Node):
         """The frame is in the replica: label it online and/or keep it for hindsight, then ack."""
         if self.mode in ("online", "both"):
             self._publish(view, PseudoLabel.MODE_ONLINE)
+        view.depth = None
         if self.mode in ("hindsight", "both") and view.keyframe:
             self.keyframes.setdefault(view.task_id, []).append(view)
         self.pub_ack.publish(FrameAck(header=view.header, frame_index=view.frame_index,
@@ -173,7 +190,9 @@ class PseudoLabelNode(Node):
         probs = np.where(keep[None], res.top_k_probs, 0).astype(np.float32)
         msg = PseudoLabel(header=view.header, frame_index=view.frame_index, task_id=view.task_id,
                           map_version=self.map.version, mode=mode, labelled_ratio=float(keep.mean()),
-                          th_repro=float(self.th_repro))
+                          th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
+        msg.depth_error_median, msg.depth_inlier_ratio = (
+            depth_agreement(res.depth, view.depth) if view.depth is not None else (float("nan"), float("nan")))
         msg.label = array_to_image(labels, "mono8", view.header)
         msg.confidence = array_to_image(conf, "32FC1", view.header)
         msg.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, view.header)

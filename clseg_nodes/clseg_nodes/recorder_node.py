@@ -5,6 +5,15 @@ Messages are stored as the raw CDR bytes received, with the receive time of the 
 and flushed to disk, so a crash loses at most that much; `./clseg bag repair BAG` turns such an
 interrupted recording into a complete bag. On Ctrl-C / SIGTERM the bag is closed properly.
 
+Loss is counted, not guessed: every received message carries its publisher's sequence number (DDS
+publication sequence number); a gap in it on a topic with one publisher is a message that publisher
+sent and the recorder never got (its queue overflowed, or the network dropped it). Loss is warned
+about as it happens (at most every 5 s per topic) and summarised per topic when the bag is closed;
+the counts are also stored in the bag's metadata.yaml (custom_data `clseg.received.<topic>`,
+`clseg.lost.<topic>`, `clseg.first_sequence.<topic>`), so a tool reads them without parsing logs.
+Messages before the first one received are not counted as lost (a recorder that joins late cannot
+tell them from messages never meant for it); `first_sequence` says how many there were.
+
 Subscribed topics
   the `topics` parameter, or every topic in the graph (discovered on a period) when it is empty.
 Parameters
@@ -13,6 +22,10 @@ Parameters
   exclude (string[], [/rosout, /parameter_events], read-only)  topics never recorded.
   flush_period (double, 1.0)             seconds between flushes to disk.
   discovery_period (double, 1.0)         seconds between looks for new topics.
+  compression (string, "none", read-only) "zstd": MCAP chunks compressed with zstd (rosbag2's
+                                         `zstd_fast` storage preset does the same); "none". (lz4 is
+                                         read, not written, by the `rosbags` writer.)
+  queue_depth (int, 100, read-only)      subscription queue per topic (latched topics keep 1).
   ack_topic (string, "")                 when set, acknowledge every message recorded on this topic
                                          on frame_acks, so that a lockstep player waits for the
                                          recorder (bag-in / bag-out runs that must drop nothing).
@@ -28,13 +41,53 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
 from clseg_core.bag_io import header_stamp_ns, typestore
 from clseg_msgs.msg import FrameAck
 from clseg_nodes.node_runtime import declare, message_class, run
 
 _ZERO = QosTime(0, 0)
+
+
+class LossCounter:
+    """Messages a topic's publisher sent that never arrived, from gaps in its sequence numbers.
+
+    Sequence numbers are per publisher and the message info does not say which publisher sent a
+    message, so gaps are counted only while the topic has one publisher; messages received while it
+    has several are counted as `untracked`. A sequence number that goes back is a new publisher
+    (a restarted node, a looping player): counting starts again from it.
+    """
+
+    def __init__(self) -> None:
+        self.last: int | None = None
+        self.first: int | None = None  # the first sequence number seen: what came before was never counted
+        self.lost = 0
+        self.untracked = 0
+        self.publishers = 1
+        self.warned_at = -1e9
+        self._checked_at = -1e9
+
+    def needs_publisher_count(self) -> bool:
+        now = time.monotonic()
+        if now - self._checked_at >= 1.0:  # the graph query is not free: once a second
+            self._checked_at = now
+            return True
+        return False
+
+    def add(self, seq: int | None, publishers: int) -> bool:
+        """Count one received message; True when it revealed new loss."""
+        self.publishers = publishers
+        if seq is None or publishers != 1:
+            self.untracked += 1
+            self.last = None
+            return False
+        if self.first is None:
+            self.first = seq
+        gap = 0 if self.last is None or seq <= self.last else seq - self.last - 1
+        self.last = seq
+        self.lost += gap
+        return gap > 0
 
 
 class RecorderNode(Node):
@@ -49,6 +102,13 @@ class RecorderNode(Node):
                             float_range=(0.05, 60.0))
         self.ack_topic = declare(self, "ack_topic", "", "Acknowledge messages of this topic on frame_acks",
                                  read_only=True)
+        self.compression = declare(self, "compression", "none", "MCAP chunk compression: none or zstd",
+                                   read_only=True)
+        self.queue_depth = declare(self, "queue_depth", 100, "Subscription queue per topic", int_range=(1, 100000),
+                                   read_only=True)
+        if self.compression not in ("none", "zstd"):
+            raise ValueError(f"compression must be 'none' or 'zstd', not '{self.compression}' (the rosbags writer "
+                             "compresses MCAP chunks with zstd only)")
         self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100)) if self.ack_topic else None
         if not out:
             raise ValueError("parameter 'output' is required: the bag directory to create")
@@ -56,10 +116,13 @@ class RecorderNode(Node):
         if self.path.exists():
             raise ValueError(f"output {self.path} exists already; choose a new directory")
         self.writer = Writer(self.path, version=9, storage_plugin=StoragePlugin.MCAP)
+        if self.compression == "zstd":
+            self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.subs: dict[str, object] = {}
         self.conns: dict[str, object] = {}
         self.counts: dict[str, int] = {}
+        self.loss: dict[str, LossCounter] = {}
         self._dirty = False
         self._closed = False
         # Wall-clock timers: under use_sim_time the ROS clock stands still until /clock arrives.
@@ -87,7 +150,7 @@ class RecorderNode(Node):
                 continue
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
             latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-            qos = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            qos = QoSProfile(depth=1 if latched else self.queue_depth, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
             offered = Qos(QosHistory.KEEP_LAST, 1 if latched else 10,
                           QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
@@ -96,13 +159,26 @@ class RecorderNode(Node):
             self.conns[topic] = self.writer.add_connection(topic, msgtype, typestore=typestore(),
                                                            offered_qos_profiles=[offered])
             self.counts[topic] = 0
-            self.subs[topic] = self.create_subscription(msg_cls, topic, lambda raw, t=topic: self._on_msg(t, raw),
+            self.loss[topic] = LossCounter()
+            self.subs[topic] = self.create_subscription(msg_cls, topic,
+                                                        lambda raw, info, t=topic: self._on_msg(t, raw, info),
                                                         qos, raw=True)
             self.get_logger().info(f"recording {topic} ({msgtype}{', latched' if latched else ''})")
 
-    def _on_msg(self, topic: str, raw: bytes) -> None:
+    def _on_msg(self, topic: str, raw: bytes, info: dict | None = None) -> None:
         if self._closed:
             return
+        if info is not None:
+            loss = self.loss[topic]
+            publishers = self.count_publishers(topic) if loss.needs_publisher_count() else loss.publishers
+            if loss.add(info.get("publication_sequence_number"), publishers):
+                now = time.monotonic()
+                if now - loss.warned_at >= 5.0:
+                    loss.warned_at = now
+                    self.get_logger().warning(
+                        f"{topic}: {loss.lost} messages lost so far (gaps in the publisher's sequence numbers; "
+                        f"{self.counts[topic] + 1} received): the recorder is not keeping up or the link drops "
+                        "messages; raise queue_depth, record fewer topics, or slow the source")
         # Before the first /clock message a sim-time clock reads 0; fall back to wall time then.
         stamp = self.get_clock().now().nanoseconds or time.time_ns()
         self.writer.write(self.conns[topic], stamp, raw)
@@ -132,6 +208,13 @@ class RecorderNode(Node):
         if not self._closed:
             self._closed = True
             t0 = time.monotonic()
+            for t, n in self.counts.items():
+                self.writer.set_custom_data(f"clseg.received.{t}", str(n))
+                self.writer.set_custom_data(f"clseg.lost.{t}", str(self.loss[t].lost))
+                if self.loss[t].first is not None:
+                    self.writer.set_custom_data(f"clseg.first_sequence.{t}", str(self.loss[t].first))
+                if self.loss[t].untracked:
+                    self.writer.set_custom_data(f"clseg.loss_untracked.{t}", str(self.loss[t].untracked))
             try:
                 self.writer.close()
             except OSError as exc:
@@ -139,8 +222,12 @@ class RecorderNode(Node):
                                         f"run `./clseg bag repair {self.path}` once there is space")
                 return
             total = sum(self.counts.values())
+            lost = {t: c.lost for t, c in self.loss.items() if c.lost}
             self.get_logger().info(f"closed {self.path}: {total} messages on {len(self.counts)} topics "
-                                   f"({time.monotonic() - t0:.2f} s to finish)")
+                                   f"({time.monotonic() - t0:.2f} s to finish)"
+                                   + (f"; LOST {sum(lost.values())} messages" if lost else "; no loss detected"))
+            for t, n in sorted(lost.items()):
+                self.get_logger().warning(f"{t}: {n} of {n + self.counts[t]} messages sent were not recorded")
 
 
 def main(args: list[str] | None = None) -> int:

@@ -3,7 +3,10 @@
 The player replays IN in lockstep (nothing is dropped however slow the machine), the nodes run as
 separate processes over DDS, and the recorder writes every output topic to OUT/outputs. The report
 (OUT/report.md, OUT/report.json, OUT/examples.png) compares the outputs with the ground truth of IN,
-per task and over all frames.
+per task and over all frames; on a recording without ground truth it gives the label-free figures
+(clseg_tools/eval_outputs.py: pseudo-label coverage, network agreement, ray-cast vs measured depth,
+map size and timing). OUT/outputs is MCAP with zstd chunks; the network's probabilities are left
+out unless --record-probabilities.
 
 Graph: player (lockstep) -> segmentation -> pose_intake -> mapper -> pseudo_labels (online and
 hindsight) -> recorder; with --no-map only player -> segmentation -> recorder.
@@ -20,20 +23,18 @@ import threading
 import time
 from pathlib import Path
 
-import cv2
 import numpy as np
 import yaml
 
-from clseg_core.bag_io import BagError, image_array, open_reader, read_frames, stamp_of, typestore
+from clseg_core.bag_io import BagError, open_reader, read_frames
 from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES, colorize
+from clseg_core.nyu40 import NUM_CLASSES
+from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
-LABELS = "/segmentation/labels"
-PSEUDO = "/pseudo_labels"
 THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
 CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw",
           "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
@@ -41,17 +42,20 @@ CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw"
 
 
 def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Path, map_params: Path,
-               with_map: bool, trainer: dict | None = None) -> dict:
+               with_map: bool, trainer: dict | None = None, record_probabilities: bool = False) -> dict:
     """The graph of an evaluation run, as a graph file would write it. `trainer`: parameters of a
     replay trainer node that closes the loop (the player then waits for it after every task)."""
     seg = {"checkpoint": str(checkpoint)} if checkpoint else {}
     if trainer is not None:   # only a task's final weights: no training-thread timing reaches the scores
         seg["swap_policy"] = "task_end"
-    topics = [LABELS, "/segmentation/probabilities"] + ([PSEUDO] if with_map else [])
+    # The report reads labels, pseudo labels and diagnostics; the network's top-k probabilities are
+    # most of the bytes (9 MB a 640x480 frame) and are recorded only when asked for.
+    topics = ([LABELS] + (["/segmentation/probabilities"] if record_probabilities else [])
+              + ([PSEUDO, DIAGNOSTICS] if with_map else []))
     acker = "pseudo_labels" if with_map else "recorder"
     nodes = [
         {"name": "recorder", "executable": "recorder", "required": False, "params": [str(PARAMS / "recorder.yaml")],
-         "parameters": {"output": str(outputs), "topics": topics, "discovery_period": 0.2,
+         "parameters": {"output": str(outputs), "topics": topics, "discovery_period": 0.2, "compression": "zstd",
                         **({} if with_map else {"ack_topic": LABELS})}},
         {"name": "segmentation", "executable": "segmentation", "params": [str(seg_params)], "parameters": seg,
          "remappings": {"color/image_raw": COLOR}}]
@@ -123,21 +127,6 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
         raise RuntimeError(f"the evaluation graph did not finish cleanly; last lines of {out / 'graph.log'}:\n{tail}")
 
 
-def recorded(bag: Path) -> tuple[dict[int, np.ndarray], dict[int, dict[int, tuple[np.ndarray, np.ndarray]]]]:
-    """Network labels by stamp, and pseudo labels by mode and stamp (label, confidence)."""
-    ts = typestore()
-    net: dict[int, np.ndarray] = {}
-    pseudo: dict[int, dict[int, tuple[np.ndarray, np.ndarray]]] = {0: {}, 1: {}}
-    with open_reader(bag) as reader:
-        for c, _t, raw in reader.messages([LABELS, PSEUDO]):
-            msg = ts.deserialize_cdr(raw, c.msgtype)
-            if c.topic == LABELS:
-                net[stamp_of(msg.header)] = image_array(msg)
-            else:
-                pseudo[int(msg.mode)][stamp_of(msg.header)] = (image_array(msg.label), image_array(msg.confidence))
-    return net, pseudo
-
-
 class Scores:
     """Confusion matrices of one group of frames (a task, or all)."""
 
@@ -199,17 +188,6 @@ def score(bag: Path, net: dict[int, np.ndarray], pseudo: dict) -> tuple[dict, li
             "frames_without_prediction": missing}, examples
 
 
-def examples_png(examples: list, path: Path) -> None:
-    rows = []
-    for color, gt, pred, pseudo in examples:
-        cells = [color, colorize(gt), colorize(pred)] + ([colorize(pseudo)] if pseudo is not None else [])
-        rows.append(np.hstack([cv2.resize(c, (320, 240), interpolation=cv2.INTER_NEAREST) for c in cells]))
-    if rows:
-        width = max(r.shape[1] for r in rows)
-        rows = [np.pad(r, ((0, 0), (0, width - r.shape[1]), (0, 0))) for r in rows]
-        cv2.imwrite(str(path), np.vstack(rows)[..., ::-1])
-
-
 def pct(v: float) -> str:
     return f"{v * 100:.1f}"
 
@@ -237,30 +215,40 @@ def report_md(result: dict, bag: Path) -> str:
 
 
 def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, map_params: Path, with_map: bool,
-              tasks: list[int], trainer: dict | None = None) -> tuple[dict, list]:
-    """One run of the graph on the bag: scores of the network and pseudo labels, and examples."""
+              tasks: list[int], trainer: dict | None = None, record_probabilities: bool = False) -> tuple[dict, list]:
+    """One run of the graph on the bag: scores of the network and pseudo labels against the ground
+    truth (label-free figures when the bag has none), and examples."""
     t0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
-    graph = eval_graph(bag.resolve(), out / "outputs", checkpoint, seg_params, map_params, with_map, trainer)
+    graph = eval_graph(bag.resolve(), out / "outputs", checkpoint, seg_params, map_params, with_map, trainer,
+                       record_probabilities)
     run_graph(graph, out, tasks, with_map)
-    net, pseudo = recorded(out / "outputs")
-    result, examples = score(bag, net, pseudo)
+    rec = read_outputs(out / "outputs")
+    labelled = has_ground_truth(bag)
+    result, examples = score(bag, rec.net, rec.pseudo) if labelled else label_free(bag, rec)
     result.update(bag=str(bag), checkpoint=str(checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(net))
+                  frames_predicted=len(rec.net))
     (out / "report.json").write_text(json.dumps(result, indent=2))
     examples_png(examples, out / "examples.png")
-    (out / "report.md").write_text(report_md(result, bag))
+    (out / "report.md").write_text(report_md(result, bag) if labelled else label_free_md(result, bag))
     return result, examples
+
+
+def has_ground_truth(bag: Path) -> bool:
+    with open_reader(bag) as reader:
+        return reader.expected.get("/ground_truth/labels", 0) > 0
 
 
 def main(argv: list[str]) -> int:
     ap = argparse.ArgumentParser(prog="clseg eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bag", type=Path, required=True, help="input bag (standard layout, with ground truth)")
+    ap.add_argument("--bag", type=Path, required=True, help="input bag (standard layout; with ground truth for scores, without for the label-free report)")
     ap.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
     ap.add_argument("--checkpoint", type=Path, default=None, help="network weights (default: the shipped checkpoint)")
     ap.add_argument("--params", type=Path, default=PARAMS / "segmentation.yaml", help="segmentation parameter file")
     ap.add_argument("--map-params", type=Path, default=PARAMS / "mapper.yaml", help="mapper / pseudo-label parameters")
     ap.add_argument("--no-map", action="store_true", help="network predictions only (no mapper, no pseudo labels)")
+    ap.add_argument("--record-probabilities", action="store_true",
+                    help="also record the network's top-k probabilities in OUT/outputs (large: ~9 MB a 640x480 frame)")
     ap.add_argument("--tracks", default="none",
                     help="continual-learning tracks, comma-separated: self_supervised (the closed loop through the "
                          "graph: trainer on pseudo labels), supervised (trainer core on ground truth); 'none' = "
@@ -293,6 +281,9 @@ def main(argv: list[str]) -> int:
         errors.append("--rounds must be at least 1")
     if args.seeds < 1 or (args.seeds > 1 and not tracks):
         errors.append("--seeds must be at least 1 and needs --tracks")
+    if tracks and args.bag.exists() and not errors and not has_ground_truth(args.bag):
+        errors.append(f"{args.bag} has no /ground_truth/labels: the continual-learning tracks score against ground "
+                      "truth; run without --tracks for the label-free report")
     if args.out.exists():
         errors.append(f"{args.out} exists already; choose a new output folder")
     if errors:
@@ -326,6 +317,7 @@ def _private_domain() -> None:
 def _single_pass(args: argparse.Namespace) -> int:
     tasks = sorted({bf.task_id for bf in read_frames(args.bag)})
     print(f"[eval] running the graph on {args.bag} (tasks {tasks}, lockstep; log in {args.out / 'graph.log'})")
-    result, _ = graph_run(args.bag, args.out, args.checkpoint, args.params, args.map_params, not args.no_map, tasks)
+    result, _ = graph_run(args.bag, args.out, args.checkpoint, args.params, args.map_params, not args.no_map, tasks,
+                          record_probabilities=args.record_probabilities)
     print((args.out / "report.md").read_text())
     return 0
