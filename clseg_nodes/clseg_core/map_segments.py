@@ -172,6 +172,11 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         return None
     pts = pcd.point.positions.numpy().astype(np.float32)
     nrm = pcd.point.normals.numpy().astype(np.float32)
+    # Open3D extracts the surface points in parallel, in an order that changes from call to call;
+    # the graph, the segment sums and the row -> segment assignment below depend on that order, so
+    # put the points in a canonical order first (by position, then normal).
+    order = np.lexsort((nrm[:, 2], nrm[:, 1], nrm[:, 0], pts[:, 2], pts[:, 1], pts[:, 0]))
+    pts, nrm = pts[order], nrm[order]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
     v = pts * np.float32(1.0 / smap.voxel_size)
     rows = smap._point_rows(v[:, 0], v[:, 1], v[:, 2])

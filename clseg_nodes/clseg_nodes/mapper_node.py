@@ -17,7 +17,8 @@ Published topics
                                                      (one update per received frame).
   semantic_map/cloud (sensor_msgs/PointCloud2)  labelled voxel centres (x, y, z, rgb, label), every
                                                 viz_period while somebody subscribes.
-  /diagnostics (diagnostic_msgs/DiagnosticArray) timing, block / voxel counts, memory.
+  /diagnostics (diagnostic_msgs/DiagnosticArray) timing, block / voxel counts, memory: every
+                                                report_period and at the end of each task.
   frame_acks (clseg_msgs/FrameAck)              rejected frames, acknowledged as dropped.
 Services
   ~/save_map (clseg_msgs/SaveMap)    PLY mesh coloured by label + reloadable .npz map.
@@ -164,7 +165,9 @@ class MapperNode(Node):
                                f"{'ground-truth labels' if self.use_gt else 'network predictions'}")
 
     def _on_task(self, msg: TaskEvent) -> None:
-        if msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
+        if msg.event == TaskEvent.EVENT_END:
+            self._report()  # the map of the whole task, for reports (an evaluation records /diagnostics)
+        elif msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
             self.task_id = msg.task_id
             self._clear(f"task {msg.task_id} ('{msg.task_name}') started")
         elif msg.event == TaskEvent.EVENT_START:
@@ -278,7 +281,7 @@ class MapperNode(Node):
     def _report(self) -> None:
         st = self.map.stats()
         ms = self.times[-500:]
-        values = {"frames integrated": self.map.version, "frames rejected": self.rejected, "blocks": st.blocks,
+        values = {"task": self.task_id, "frames integrated": self.map.version, "frames rejected": self.rejected, "blocks": st.blocks,
                   "labelled voxels": st.labeled_voxels, "memory MB": round(st.total_bytes / 1e6, 1),
                   "integration median ms": round(float(np.median(ms)), 1) if ms else 0.0}
         self.pub_diag.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[

@@ -143,11 +143,15 @@ class PseudoLabelNode(Node):
                 self.task_id = msg.task_id
             self.map.reset()
         self.map.apply_blocks(export_from_msg(msg))
+        if msg.is_snapshot:
+            # A snapshot (reset / loaded map) is stamped with the mapper's clock, which under sim time
+            # can equal the stamp of the task's first frame: it must not stand in for that frame's update.
+            return
         s = stamp_ns(msg.header.stamp)
         view = self.pending.pop(s, None)
         if view is not None:
             self._frame_ready(view)
-        elif not msg.is_snapshot:
+        else:
             self.integrated.add(s)
 
     def _on_task(self, msg: TaskEvent) -> None:

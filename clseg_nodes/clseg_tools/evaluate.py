@@ -73,9 +73,18 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
                   "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": [acker],
                                  "wait_for_nodes": [n["name"] for n in nodes], "start_delay": 2.0,
                                  **({"task_gate_topic": "/trainer/status"} if with_map and trainer is not None else {}),
-                                 "topics": [COLOR, "/camera/depth/image_raw", "/camera/color/camera_info", "/tf",
-                                            "/camera/pose", "/task_events", "/frame_meta"]}})
+                                 "topics": played_topics(bag)}})
     return {"graph": {"name": "eval", "use_sim_time": True, "nodes": nodes}}
+
+
+def played_topics(bag: Path) -> list[str]:
+    """The inputs of the graph that the bag has: the camera topics are required (the player names the
+    missing ones); tf, pose, task events and frame meta are used when present (without task events
+    the player announces one task for the whole bag)."""
+    required = [COLOR, "/camera/depth/image_raw", "/camera/color/camera_info"]
+    optional = ["/tf", "/camera/pose", "/task_events", "/frame_meta"]
+    with open_reader(bag) as reader:
+        return required + [t for t in optional if t in reader.topics]
 
 
 class LineLog:
@@ -110,9 +119,13 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
         done = {int(m.group(1)) for ln in log.lines if (m := re.search(r"task (\d+): \d+ hindsight", ln))}
         return not with_map or set(tasks) <= done
 
+    def player_failed() -> bool:  # the player is optional (its end must not stop the graph) but its failure ends the run
+        proc = runner.procs.get("player")
+        return proc is not None and proc.poll() not in (None, 0)
+
     last_len, last_change = 0, time.monotonic()
     try:
-        while thread.is_alive() and not finished():
+        while thread.is_alive() and not finished() and not player_failed():
             time.sleep(0.5)
             if len(log.lines) != last_len:
                 last_len, last_change = len(log.lines), time.monotonic()
