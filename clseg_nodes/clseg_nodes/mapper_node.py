@@ -34,11 +34,18 @@ Parameters (read-only unless noted)
   confirmed by this many consecutive, mutually consistent frames is accepted as a relocalisation;
   0 = never), use_ground_truth (bool, false: fuse the
   frame's ground-truth labels instead of the prediction — the pipeline check),
-  save_dir (string, "maps"), viz_period (double, 2.0 s), report_period (double, 10.0 s).
+  save_dir (string, "maps"), viz_period (double, 2.0 s), report_period (double, 10.0 s),
+  autosave_period (double, 0.0 s = off): every period (when the map changed) and at each task's end,
+  the map is written to save_dir/autosave.npz (+ autosave.json: task, version), atomically, so a
+  crash leaves the previous copy whole; resume (bool, false): at start, load that autosave (a
+  respawned mapper goes on with the map it had, see the launcher's `respawn`).
+A new subscriber to map_updates (a restarted pseudo-label node) gets a snapshot of the whole map.
 """
 from __future__ import annotations
 
 import array
+import json
+import os
 import time
 from pathlib import Path
 
@@ -144,7 +151,12 @@ class MapperNode(Node):
         self.save_dir = Path(declare(self, "save_dir", "maps", "Default directory of ~/save_map"))
         viz = declare(self, "viz_period", 2.0, "Seconds between point clouds", float_range=(0.1, 3600.0))
         report = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
+        self.autosave_period = declare(self, "autosave_period", 0.0, "Seconds between autosaves (0 = off)",
+                                       float_range=(0.0, 86400.0), read_only=True)
+        resume = declare(self, "resume", False, "Load save_dir/autosave.npz at start", read_only=True)
         self.task_id = 0
+        self._saved_version = -1
+        self._subscribers = 0
         self.times: list[float] = []
         self.rejected = 0
         self.pub_updates = self.create_publisher(MapBlockUpdate, "map_updates", UPDATES_QOS)
@@ -159,14 +171,78 @@ class MapperNode(Node):
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(viz, self._publish_cloud, clock=steady)
         self.create_timer(report, self._report, clock=steady)
+        self.create_timer(0.5, self._snapshot_for_new_replicas, clock=steady)
+        if self.autosave_period > 0:
+            self.create_timer(self.autosave_period, self._autosave, clock=steady)
+        if resume:
+            self._resume()
         p = self.map.params
         self.get_logger().info(f"semantic map: {p['voxel_size'] * 100:.0f} cm voxels, blocks of {p['block_resolution']}^3, "
                                f"{p['measurement_model']} model, th_net {p['th_net']}, "
                                f"{'ground-truth labels' if self.use_gt else 'network predictions'}")
 
+    # --- persistence ---------------------------------------------------------------------
+    @property
+    def autosave_path(self) -> Path:
+        return self.save_dir / "autosave.npz"
+
+    def _autosave(self) -> None:
+        if self.map.version == self._saved_version:
+            return
+        t0 = time.perf_counter()
+        tmp = self.save_dir / "autosave.partial.npz"
+        try:
+            self.save_dir.mkdir(parents=True, exist_ok=True)
+            self.map.save(tmp)
+            os.replace(tmp, self.autosave_path)  # atomic: a crash mid-write leaves the previous copy
+            meta = self.save_dir / "autosave.json"
+            meta.with_suffix(".partial").write_text(json.dumps({"task_id": self.task_id, "version": self.map.version}))
+            os.replace(meta.with_suffix(".partial"), meta)
+        except OSError as exc:
+            self.get_logger().error(f"autosave to {self.autosave_path} failed ({exc}); the previous autosave is "
+                                    "kept. Free disk space or change save_dir")
+            return
+        self._saved_version = self.map.version
+        self.get_logger().debug(f"autosaved version {self.map.version} in {(time.perf_counter() - t0) * 1e3:.0f} ms")
+
+    def _resume(self) -> None:
+        if not self.autosave_path.exists():
+            self.get_logger().info(f"resume: no {self.autosave_path} yet; starting with an empty map")
+            return
+        try:
+            loaded = SemanticMap.load(self.autosave_path)
+            meta = json.loads((self.save_dir / "autosave.json").read_text())
+        except (OSError, ValueError, KeyError) as exc:
+            self.get_logger().error(f"resume: {self.autosave_path} cannot be read ({exc}); starting with an empty map")
+            return
+        if not np.isclose(loaded.voxel_size, self.map.voxel_size) or loaded.block_resolution != self.map.block_resolution:
+            self.get_logger().error(f"resume: {self.autosave_path} has {loaded.voxel_size} m voxels / blocks of "
+                                    f"{loaded.block_resolution}, this mapper {self.map.voxel_size} / "
+                                    f"{self.map.block_resolution}; starting with an empty map")
+            return
+        self.map, self.task_id, self._saved_version = loaded, int(meta["task_id"]), loaded.version
+        self._publish_snapshot()
+        self.get_logger().info(f"resumed the map of task {self.task_id} from {self.autosave_path}: "
+                               f"{self.map.block_count} blocks, version {self.map.version}")
+
+    def _publish_snapshot(self) -> None:
+        header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
+        self.pub_updates.publish(update_msg(self.map.export_blocks(), header, self.task_id, snapshot=True))
+
+    def _snapshot_for_new_replicas(self) -> None:
+        """A replica that joins late (or was restarted) would hold only the blocks touched after it
+        joined: send everyone the whole map once (a snapshot replaces a replica's map)."""
+        n = self.pub_updates.get_subscription_count()
+        if n > self._subscribers and self.map.block_count:
+            self._publish_snapshot()
+            self.get_logger().info(f"a new map_updates subscriber: sent a snapshot ({self.map.block_count} blocks)")
+        self._subscribers = n
+
     def _on_task(self, msg: TaskEvent) -> None:
         if msg.event == TaskEvent.EVENT_END:
             self._report()  # the map of the whole task, for reports (an evaluation records /diagnostics)
+            if self.autosave_period > 0:
+                self._autosave()
         elif msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
             self.task_id = msg.task_id
             self._clear(f"task {msg.task_id} ('{msg.task_name}') started")
@@ -243,8 +319,7 @@ class MapperNode(Node):
                            f"mapper {self.map.voxel_size} / {self.map.block_resolution}; the current map is kept")
             return res
         self.map = loaded
-        header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
-        self.pub_updates.publish(update_msg(self.map.export_blocks(), header, self.task_id, snapshot=True))
+        self._publish_snapshot()
         res.success, res.message = True, f"loaded {self.map.block_count} blocks from {req.path}"
         self.get_logger().info(res.message)
         return res

@@ -26,8 +26,11 @@ Services
   ~/save_checkpoint (clseg_msgs/SaveCheckpoint) write the current weights and publish them.
 Parameters (read-only)
   checkpoint (string, shipped checkpoint)        initial weights.
-  output_dir (string, "runs/trainer")            task_NN.safetensors, steps/, buffer/, latest.safetensors.
-  resume (bool, true)                            continue from output_dir/latest.safetensors and its buffer.
+  output_dir (string, "runs/trainer")            task_NN.safetensors, steps/, buffer/, latest.safetensors,
+                                                 pending/task_NN/ (a task's samples while it trains).
+  resume (bool, true)                            continue from output_dir/latest.safetensors and its buffer;
+                                                 a task whose training a crash interrupted is trained again
+                                                 from its persisted samples (pending/).
   label_source (string, "pseudo_label")          "pseudo_label" or "ground_truth" (supervised track).
   pseudo_label_mode (string, "hindsight")        which PseudoLabel.mode to use: "hindsight", "online", "any".
   min_confidence (double, 0.0)                   pseudo-label pixels below this probability are ignored.
@@ -78,6 +81,7 @@ Parameters (read-only)
 from __future__ import annotations
 
 import array
+import shutil
 import threading
 import time
 from dataclasses import dataclass, field
@@ -221,6 +225,8 @@ class TrainerNode(Node):
         self.published_version = 0
         self.training_state: TaskState | None = None  # the task being trained (label times for latencies)
         self._stop = threading.Event()
+        if resume:
+            self._resume_pending()
 
         self.pub_ckpt = self.create_publisher(Checkpoint, "checkpoints", LATCHED)
         self.pub_status = self.create_publisher(TrainerStatus, "trainer/status", LATCHED)
@@ -258,8 +264,42 @@ class TrainerNode(Node):
             if len(self.splits) > 20000:
                 self.splits.pop(next(iter(self.splits)))
 
-    def _is_test(self, stamp: int) -> bool:
-        return self.splits.get(stamp, SPLIT_TRAIN) == SPLIT_TEST
+    def _is_test(self, stamp: int | None) -> bool:
+        return stamp is not None and self.splits.get(stamp, SPLIT_TRAIN) == SPLIT_TEST
+
+    # --- a task's samples survive a crash during its training --------------------------------
+    def _pending_dir(self, task: int) -> Path:
+        return self.out / "pending" / f"task_{task:02d}"
+
+    def _persist_pending(self, task: int, samples: list) -> None:
+        """Before training, the task's samples go to disk: a trainer killed mid-training (kill -9,
+        power) trains the task again on restart instead of losing its labels, which nobody resends."""
+        try:
+            pending = ReplayBuffer(BufferConfig(size=f"F-{len(samples)}", fill="random"), 0)
+            pending.add_task(task, samples)
+            pending.save(self._pending_dir(task))
+        except (OSError, ValueError) as exc:
+            self.get_logger().warning(f"task {task}: its samples could not be persisted ({exc}); a crash during "
+                                      "training would lose them")
+
+    def _resume_pending(self) -> None:
+        root = self.out / "pending"
+        for folder in sorted(root.glob("task_*")) if root.is_dir() else []:
+            task = int(folder.name.split("_")[1])
+            if task in self.trainer.tasks_done:
+                shutil.rmtree(folder, ignore_errors=True)
+                continue
+            try:
+                samples = sorted(ReplayBuffer.load(folder).samples, key=lambda smp: smp.frame_index)
+            except (OSError, ValueError) as exc:
+                self.get_logger().error(f"task {task}: persisted samples in {folder} cannot be read ({exc}); "
+                                        "the task is not trained again")
+                continue
+            state = self._task(task)
+            state.samples = {smp.frame_index: (None, smp) for smp in samples}
+            state.ended_at = time.monotonic()
+            self.get_logger().info(f"task {task}: {len(samples)} samples persisted before a restart; training it again "
+                                   f"from {self.out / 'latest.safetensors'}")
 
     def _on_frame(self, msg: RGBDFrame) -> None:
         stamp = stamp_ns(msg.header.stamp)
@@ -410,6 +450,7 @@ class TrainerNode(Node):
             self.trainer.tasks_done.append(task)
             self.last_task_done = task
             return
+        self._persist_pending(task, samples)
         samples, held = split_guard(samples, self.guard_size)
         self.phase = "training"
         self.training_state = state
@@ -460,6 +501,7 @@ class TrainerNode(Node):
         self._save_buffer()
         self._checkpoint(self.out / "latest.safetensors", metrics, publish=False, bump=False)
         self.last_task_done = task
+        shutil.rmtree(self._pending_dir(task), ignore_errors=True)
         self.phase = "idle"
         now = time.time()
         latency = now - state.last_label_wall if state.last_label_wall else float("nan")

@@ -14,11 +14,15 @@ A graph file is plain YAML, simple enough to turn into a ROS 2 launch file later
           parameters: {depth: 5}      # inline parameters, applied after the files
           remappings: {input: /a, output: /b}
           required: true              # when it exits the whole graph stops (default true)
+          respawn: false              # when it exits (crash, kill -9), start it again (default false)
+          respawn_delay: 1.0          # seconds before it is started again
 
 Every node runs as its own process in its own session (Ctrl-C reaches only the launcher, which
 forwards SIGINT so that each node shuts down cleanly), with every output line prefixed by the node
 name. When a node exits on its own, the others are stopped; the launcher exits 0 if that node
-exited 0 and non-zero, naming the node, if it failed.
+exited 0 and non-zero, naming the node, if it failed. A node with `respawn` is started again
+instead (as ros2 launch's respawn), with a line that names it, its exit code and the signal that
+killed it; the nodes' own persisted state (trainer output_dir, mapper autosave) is what it resumes from.
 """
 from __future__ import annotations
 
@@ -52,6 +56,8 @@ class NodeSpec:
     parameters: dict[str, Any] = field(default_factory=dict)
     remappings: dict[str, str] = field(default_factory=dict)
     required: bool = True
+    respawn: bool = False
+    respawn_delay: float = 1.0
 
     @property
     def fqn(self) -> str:
@@ -66,7 +72,8 @@ class Graph:
     nodes: list[NodeSpec]
 
 
-NODE_KEYS = {"name", "executable", "package", "namespace", "params", "parameters", "remappings", "required"}
+NODE_KEYS = {"name", "executable", "package", "namespace", "params", "parameters", "remappings", "required",
+             "respawn", "respawn_delay"}
 
 
 def load_graph(path: Path) -> Graph:
@@ -105,7 +112,8 @@ def load_graph(path: Path) -> Graph:
                         package=raw.get("package", "clseg_nodes"), namespace=raw.get("namespace", ""),
                         params=files, parameters=dict(raw.get("parameters") or {}),
                         remappings={str(k): str(v) for k, v in (raw.get("remappings") or {}).items()},
-                        required=bool(raw.get("required", True)))
+                        required=bool(raw.get("required", True)), respawn=bool(raw.get("respawn", False)),
+                        respawn_delay=float(raw.get("respawn_delay", 1.0)))
         nodes.append(spec)
     names = [n.fqn for n in nodes]
     dupes = sorted({n for n in names if names.count(n) > 1})
@@ -143,6 +151,8 @@ class GraphRunner:
         self.out = out
         self.shutdown_timeout = shutdown_timeout
         self.procs: dict[str, subprocess.Popen] = {}
+        self.respawns: dict[str, int] = {}  # node name -> times it was started again
+        self._cmds: dict[str, list[str]] = {}
         self._stop_requested = False
         self._sel = selectors.DefaultSelector()
         self._width = max(len(n.name) for n in graph.nodes)
@@ -159,12 +169,18 @@ class GraphRunner:
         # Resolve every command first, so that a bad entry starts nothing.
         cmds = [node_command(spec, self.graph.use_sim_time, scratch) for spec in self.graph.nodes]
         for spec, cmd in zip(self.graph.nodes, cmds):
-            proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                    start_new_session=True, env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0"})
-            self.procs[spec.name] = proc
-            os.set_blocking(proc.stdout.fileno(), False)
-            self._sel.register(proc.stdout, selectors.EVENT_READ, spec.name)
-            self.say(f"started {spec.fqn} ({spec.package}/{spec.executable}, pid {proc.pid})")
+            self._cmds[spec.name] = cmd
+            self._spawn(spec)
+
+    def _spawn(self, spec: NodeSpec) -> None:
+        proc = subprocess.Popen(self._cmds[spec.name], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                stdin=subprocess.DEVNULL, start_new_session=True,
+                                env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0"})
+        self.procs[spec.name] = proc
+        os.set_blocking(proc.stdout.fileno(), False)
+        self._sel.register(proc.stdout, selectors.EVENT_READ, spec.name)
+        again = f", respawn {self.respawns[spec.name]}" if self.respawns.get(spec.name) else ""
+        self.say(f"started {spec.fqn} ({spec.package}/{spec.executable}, pid {proc.pid}{again})")
 
     def _pump(self, timeout: float) -> None:
         """Copy whatever the nodes printed, a line at a time, with the node name in front."""
@@ -185,6 +201,7 @@ class GraphRunner:
             failed: str | None = None
             ended: str | None = None
             reported: set[str] = set()
+            due: dict[str, float] = {}  # respawning nodes -> when to start them
             try:
                 self.start(Path(scratch))
             except BaseException:
@@ -193,8 +210,20 @@ class GraphRunner:
             while not self._stop_requested and ended is None:
                 self._pump(0.1)
                 for spec in self.graph.nodes:
+                    if spec.name in due:
+                        if time.monotonic() >= due[spec.name]:
+                            del due[spec.name]
+                            self._pump(0.0)  # the dead process's last lines first
+                            self._spawn(spec)
+                        continue
                     code = self.procs[spec.name].poll()
                     if code is None or spec.name in reported:
+                        continue
+                    if spec.respawn:
+                        self.respawns[spec.name] = self.respawns.get(spec.name, 0) + 1
+                        due[spec.name] = time.monotonic() + spec.respawn_delay
+                        self.say(f"node {spec.fqn} exited with code {code}{describe_signal(code)}; respawning it "
+                                 f"in {spec.respawn_delay:.1f} s (respawn {self.respawns[spec.name]})")
                         continue
                     if not spec.required:
                         reported.add(spec.name)
