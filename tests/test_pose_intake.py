@@ -127,3 +127,27 @@ def test_a_recording_without_poses_gets_estimated_odometry_poses(tmp_path):
     path = sum(np.linalg.norm(a.T_map_camera[:3, 3] - b.T_map_camera[:3, 3]) for a, b in zip(src, src[1:]))
     assert errors[0] < 1e-9 and path > 0.1
     assert max(errors) < 0.03, (errors, path)
+
+
+def test_a_looping_bag_resets_sync_and_keeps_frames_coming(tmp_path):
+    """The player loops (stamps jump back to the start): the intake says so, resets, and goes on
+    pairing frames instead of dropping everything as out of order."""
+    from ros_helpers import wait_for
+    from bag_fixtures import write_random_bag
+    bag = write_random_bag(tmp_path / "src", n=10)
+    out = tmp_path / "frames_out"
+    path = graph(tmp_path, bag, out)
+    doc = yaml.safe_load(path.read_text())
+    for n in doc["graph"]["nodes"]:
+        if n["name"] == "player":
+            n["parameters"].update(loop=True, lockstep_timeout=2.0, required=None)
+            n["parameters"].pop("required")
+            n["required"] = False
+    path.write_text(yaml.safe_dump(doc))
+    with launched(path) as g:
+        wait_for(lambda: sum("time jumped back" in ln for ln in g.lines) >= 2, 120, "two loops of the bag")
+        g.stop()
+    assert g.proc.returncode in (0, 1)
+    frames = recorded_frames(out)
+    assert len(frames) >= 25, (len(frames), g.output[-3000:])  # 10 per pass, three passes begun
+    assert "ack timeouts" not in g.output or "0 ack timeouts" in g.output

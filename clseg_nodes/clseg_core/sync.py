@@ -38,6 +38,11 @@ class FrameSync:
         buf.append((stamp_ns, item))
         return self._match()
 
+    def reset(self) -> None:
+        """Forget every waiting message (a bag loop or a clock jump: old stamps would never match)."""
+        for buf in self.buffers.values():
+            buf.clear()
+
     def _drop_oldest_reference(self) -> None:
         stamp, item = self.buffers[self.reference].popleft()
         late = [s for s in self.others if not self.buffers[s] or self.buffers[s][-1][0] < stamp]

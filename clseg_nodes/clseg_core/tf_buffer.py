@@ -83,6 +83,10 @@ class TfBuffer:
             edge.translations.insert(i, t)
             edge.rotations.insert(i, q)
 
+    def clear(self, keep_static: bool = True) -> None:
+        """Forget the transforms over time (a bag loop or a clock jump); static ones stay unless asked."""
+        self._edges = {c: e for c, e in self._edges.items() if keep_static and e.static}
+
     def newest_stamp(self) -> int:
         """Stamp of the newest non-static transform (0 if none)."""
         return max((e.stamps[-1] for e in self._edges.values() if e.stamps and not e.static), default=0)

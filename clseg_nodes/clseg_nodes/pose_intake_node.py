@@ -38,6 +38,10 @@ Parameters
   camera_frame (string, "")                      "" = the colour image's header.frame_id.
   sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
   tf_timeout (double, 1.0)                       seconds a frame waits for its pose in tf.
+  time_jump_tolerance (double, 0.1)              stamps of one stream (or one tf edge) that go back by more
+                                                 than this many seconds (a looping bag, a clock reset) reset
+                                                 sync, tf buffer (static transforms kept), keyframes and
+                                                 odometry, with a warning.
   with_prediction (bool, true, read-only)        wait for the segmentation probabilities of each frame.
   with_ground_truth (bool, false, read-only)     attach ground-truth labels (evaluation).
   with_frame_meta (bool, false, read-only)       take each frame's task id from frame_meta (recordings
@@ -82,6 +86,8 @@ class PoseIntakeNode(Node):
         self.pose_source = declare(self, "pose_source", "tf", "'tf' or 'pose_topic'", read_only=True)
         self.map_frame = declare(self, "map_frame", "map", "Fixed frame of the camera poses")
         self.camera_frame = declare(self, "camera_frame", "", "Camera frame ('' = colour header frame_id)")
+        self.jump_back_ns = int(declare(self, "time_jump_tolerance", 0.1, "Seconds stamps may go back before "
+                                        "sync, tf and keyframes are reset", float_range=(0.0, 3600.0)) * 1e9)
         tol_ms = declare(self, "sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]",
                          float_range=(0.0, 1000.0))
         self.tf_timeout_ns = int(declare(self, "tf_timeout", 1.0, "Seconds a frame waits for its pose",
@@ -116,6 +122,8 @@ class PoseIntakeNode(Node):
             others.append("pose")
         self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
         self.tf = TfBuffer()
+        self.newest: dict[str, int] = {}  # newest stamp per stream (and tf), to see time jump back
+        self.time_jumps = 0
         self.task_id = 0
         self.frame_index = 0
         self.published = 0
@@ -159,6 +167,13 @@ class PoseIntakeNode(Node):
             self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
+        for tr in msg.transforms if not static else []:
+            # per edge: transforms of one edge come from one publisher, in order (edges of different
+            # publishers, e.g. a SLAM's map -> odom behind odometry's odom -> base, lag each other)
+            key, stamp = f"tf {tr.child_frame_id}", stamp_ns(tr.header.stamp)
+            if self.newest.get(key, 0) - stamp > self.jump_back_ns:
+                self._time_jumped(key, self.newest[key], stamp)
+            self.newest[key] = max(stamp, self.newest.get(key, 0))
         for tr in msg.transforms:
             self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp_ns(tr.header.stamp), self._tf_matrix(tr), static)
         self._retry_tf()
@@ -169,8 +184,27 @@ class PoseIntakeNode(Node):
         return pose_to_matrix(np.array([t.x, t.y, t.z]), np.array([q.x, q.y, q.z, q.w]))
 
     def _add(self, stream: str, msg) -> None:
-        for stamp, parts in self.sync.add(stream, stamp_ns(msg.header.stamp), msg):
-            self._handle(stamp, parts)
+        stamp = stamp_ns(msg.header.stamp)
+        newest = self.newest.get(stream, 0)
+        if newest - stamp > self.jump_back_ns:
+            self._time_jumped(stream, newest, stamp)
+        self.newest[stream] = max(stamp, self.newest.get(stream, 0))
+        for s, parts in self.sync.add(stream, stamp, msg):
+            self._handle(s, parts)
+
+    def _time_jumped(self, stream: str, newest: int, stamp: int) -> None:
+        """Stamps went back (a looping bag, a restarted recording, a clock reset): everything waiting
+        and every transform over time belongs to the old timeline and would stall the matching."""
+        self.get_logger().warning(f"{stream}: time jumped back by {(newest - stamp) / 1e9:.1f} s (bag loop or clock "
+                                  "reset): frame sync, tf buffer (static transforms kept), keyframes and odometry reset")
+        self.sync.reset()
+        self.tf.clear(keep_static=True)
+        self.waiting_for_tf.clear()
+        self.keyframes.reset()
+        if self.odometry is not None:
+            self.odometry.reset()
+        self.newest = {}
+        self.time_jumps += 1
 
     # --- matching ------------------------------------------------------------------------
     def _handle(self, stamp: int, parts: dict) -> None:
