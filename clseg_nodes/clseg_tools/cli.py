@@ -33,7 +33,8 @@ BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools
               "mapper": "clseg_tools.bench_mapper", "trainer": "clseg_tools.bench_trainer",
               "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale",
               "pretrain": "clseg_tools.bench_pretrain", "pseudo_labels": "clseg_tools.bench_pseudo_labels",
-              "adapt": "clseg_tools.bench_adapt", "bags": "clseg_tools.bench_bags"}
+              "adapt": "clseg_tools.bench_adapt", "bags": "clseg_tools.bench_bags",
+              "soak": "clseg_tools.bench_soak"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:

@@ -1,0 +1,146 @@
+"""Soak: the whole graph (params/replay_graph.yaml: segmentation, pose intake, mapper, pseudo labels,
+trainer) on a looping bag at real time for a long while. Samples every node's resident memory
+(RSS) and counts what flows (camera frames played, network labels, pseudo labels, checkpoints);
+prints per node the RSS after warm-up and at the end, the growth, and the frame counts.
+
+    ./clseg bench soak [--minutes 30] [--bag bags/sample/target] [--rate 1.0] [--warmup 120]
+
+Growth is measured from the end of the warm-up (models loaded, first task trained or training),
+so that start-up allocations do not count as a leak. The trainer trains each task of the bag once
+(a task it has done is not trained again when the loop replays it); the rest of the graph keeps
+working on every pass.
+"""
+from __future__ import annotations
+
+import argparse
+import io
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import psutil
+import rclpy
+import yaml
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Image
+
+from clseg_msgs.msg import Checkpoint, PseudoLabel
+from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.spinning import BackgroundSpinner
+
+ROOT = Path(__file__).resolve().parents[2]
+LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+class Counter(Node):
+    def __init__(self) -> None:
+        super().__init__("soak_counter")
+        self.counts = {"camera frames": 0, "network labels": 0, "pseudo labels online": 0,
+                       "pseudo labels hindsight": 0, "checkpoints": 0}
+        q = QoSProfile(depth=50)
+        self.create_subscription(Image, "/camera/color/image_raw", lambda _m: self._n("camera frames"), q)
+        self.create_subscription(Image, "/segmentation/labels", lambda _m: self._n("network labels"), q)
+        self.create_subscription(PseudoLabel, "/pseudo_labels", self._on_pseudo, q)
+        self.create_subscription(Checkpoint, "/checkpoints", lambda _m: self._n("checkpoints"), LATCHED)
+
+    def _n(self, key: str) -> None:
+        self.counts[key] += 1
+
+    def _on_pseudo(self, msg: PseudoLabel) -> None:
+        self._n("pseudo labels hindsight" if msg.mode == PseudoLabel.MODE_HINDSIGHT else "pseudo labels online")
+
+
+def soak_graph(bag: Path, rate: float, out: Path) -> Path:
+    doc = yaml.safe_load((ROOT / "params" / "replay_graph.yaml").read_text())
+    for n in doc["graph"]["nodes"]:
+        n["params"] = [str(ROOT / "params" / p) for p in n.get("params", [])]
+        if n["name"] == "player":
+            n["parameters"] = {**n.get("parameters", {}), "bag": str(bag), "rate": rate, "loop": True,
+                               "task_gate_topic": ""}
+        if n["name"] == "trainer":
+            n["parameters"] = {**n.get("parameters", {}), "output_dir": str(out / "trainer"), "resume": False,
+                               "pretrain_bag": str(ROOT / "bags" / "sample" / "source")}
+    path = out / "soak_graph.yaml"
+    path.write_text(yaml.safe_dump(doc, sort_keys=False))
+    return path
+
+
+def rss_mb(pid: int) -> float:
+    try:
+        proc = psutil.Process(pid)
+        return sum(p.memory_info().rss for p in [proc, *proc.children(recursive=True)]) / 1e6
+    except psutil.NoSuchProcess:
+        return float("nan")
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="clseg bench soak", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--minutes", type=float, default=30.0)
+    ap.add_argument("--bag", type=Path, default=ROOT / "bags" / "sample" / "target")
+    ap.add_argument("--rate", type=float, default=1.0)
+    ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the first RSS sample that counts")
+    ap.add_argument("--sample-period", type=float, default=30.0)
+    args = ap.parse_args(argv)
+    if not args.bag.exists():
+        print(f"[soak] error: {args.bag} does not exist (./clseg synth --sample makes the default)")
+        return 1
+    with tempfile.TemporaryDirectory(prefix="clseg_soak_") as tmp:
+        out = Path(tmp)
+        log = io.StringIO()
+        runner = GraphRunner(load_graph(soak_graph(args.bag, args.rate, out)), out=log)
+        result: dict = {}
+        thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
+        thread.start()
+        rclpy.init()
+        counter = Counter()
+        spinner = BackgroundSpinner(counter)
+        samples: list[tuple[float, dict[str, float], dict[str, int]]] = []
+        t0 = time.monotonic()
+        end = t0 + args.warmup + args.minutes * 60
+        try:
+            while time.monotonic() < end and thread.is_alive():
+                time.sleep(args.sample_period)
+                t = time.monotonic() - t0
+                rss = {name: rss_mb(p.pid) for name, p in runner.procs.items()}
+                samples.append((t, rss, dict(counter.counts)))
+                print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
+                      + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
+        finally:
+            runner.request_stop()
+            thread.join(timeout=120)
+            spinner.stop()
+            counter.destroy_node()
+            rclpy.shutdown()
+        died = [ln for ln in log.getvalue().splitlines() if "died" in ln or "exited with code" in ln]
+        warm = [s for s in samples if s[0] >= args.warmup]
+        if len(warm) < 2:
+            print("[soak] too short to measure growth" + (f"; graph: {died}" if died else ""))
+            return 1
+        (ta, first, c0), (tb, last, c1) = warm[0], warm[-1]
+        minutes = (tb - ta) / 60
+        print(f"\nSoak: {args.bag} looping at rate {args.rate}, {minutes:.1f} min measured after {ta / 60:.1f} min "
+              "of warm-up\n")
+        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | peak [MB] |")
+        print("|---|---|---|---|---|")
+        for name in first:
+            peak = max(s[1][name] for s in warm)
+            print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
+                  f"| {peak:.0f} |")
+        print("\n| stream | in the measured window | per second |")
+        print("|---|---|---|")
+        for k in c1:
+            print(f"| {k} | {c1[k] - c0[k]} | {(c1[k] - c0[k]) / max(tb - ta, 1e-9):.1f} |")
+        cam = c1["camera frames"] - c0["camera frames"]
+        net = c1["network labels"] - c0["network labels"]
+        online = c1["pseudo labels online"] - c0["pseudo labels online"]
+        print(f"\nframes not segmented: {cam - net} of {cam}; frames without an online pseudo label: {cam - online}")
+        if died:
+            print("graph events: " + "; ".join(died))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
