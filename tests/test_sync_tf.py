@@ -67,3 +67,57 @@ def test_tf_chain_with_static_and_interpolated_transforms():
     angle = np.degrees(np.arctan2(T[1, 0], T[0, 0]))
     assert angle == pytest.approx(45.0)
     np.testing.assert_allclose(tf.lookup("camera", "map", 5 * MS) @ T, np.eye(4), atol=1e-9)
+
+
+def test_time_jump_detector_sees_a_loop_not_jitter():
+    from clseg_core.sync import TimeJumpDetector
+    d = TimeJumpDetector(tolerance_ns=100_000_000)
+    assert [d.check("color", s) for s in (0, 33_000_000, 66_000_000)] == [0, 0, 0]
+    assert d.check("color", 50_000_000) == 0          # 16 ms back: reordering, not a jump
+    assert d.check("color", -50_000_000) == 116_000_000  # 116 ms back: a jump
+    d2 = TimeJumpDetector(tolerance_ns=100_000_000)
+    for s in range(0, 2_000_000_000, 33_000_000):
+        d2.check("color", s)
+    assert d2.check("color", 10_000_000) > 1_900_000_000  # the bag started again
+    assert d2.check("depth", 20_000_000) == 0             # every stream starts afresh after a jump
+
+
+def test_frame_sync_reset_and_tf_clear_keep_static():
+    import numpy as np
+    from clseg_core.sync import FrameSync
+    from clseg_core.tf_buffer import TfBuffer
+    sync = FrameSync("color", ["depth"], 20_000_000)
+    sync.add("color", 5_000_000_000, "c")
+    assert sync.add("color", 1_000_000_000, "old") == [] and sync.dropped["color out of order"] == 1
+    sync.reset()
+    sync.add("color", 1_000_000_000, "c1")
+    assert sync.add("depth", 1_000_000_000, "d1")[0][1] == {"color": "c1", "depth": "d1"}
+    tf = TfBuffer()
+    tf.add("base", "camera", 0, np.eye(4), static=True)
+    tf.add("map", "base", 5, np.eye(4))
+    tf.clear(keep_static=True)
+    assert tf.newest_stamp() == 0
+    assert np.allclose(tf.lookup("base", "camera", 123), np.eye(4))
+
+
+def test_sequence_gaps_count_lost_messages():
+    from clseg_core.sequence_loss import LossCounter
+    c = LossCounter()
+    assert [c.add(s, 1) for s in (5, 6, 9, 10)] == [False, False, True, False]
+    assert c.lost == 2 and c.first == 5
+    c.add(1, 1)                      # a new publisher (restart): counting starts again
+    c.add(3, 1)
+    assert c.lost == 3
+    c.add(4, 2)                      # two publishers: sequence numbers interleave, not counted
+    assert c.untracked == 1 and c.lost == 3
+
+
+def test_label_free_figures():
+    import numpy as np
+    from clseg_core.label_quality import agreement, depth_agreement
+    cast = np.array([[1.0, 2.0], [0.0, 3.0]], np.float32)
+    measured = np.array([[1.01, 2.5], [1.0, np.nan]], np.float32)
+    med, inl = depth_agreement(cast, measured)
+    assert abs(med - 0.255) < 1e-6 and inl == 0.5  # pixels with both depths: (0,0) 1 cm, (0,1) 50 cm
+    assert all(np.isnan(depth_agreement(np.zeros((2, 2)), measured)))
+    assert agreement(np.array([1, 2, 3]), np.array([1, 0, 4])) == (1, 2)

@@ -77,3 +77,23 @@ class FrameSync:
                         buf.popleft()
                 out.append((t, matched))
         return out
+
+
+class TimeJumpDetector:
+    """Sees stamps go back: per key (a stream, a tf edge), the newest stamp so far; a stamp more than
+    `tolerance_ns` older than it is a jump (a looping bag, a restarted recording, a clock reset).
+    Messages of one stream from one publisher arrive in order, so anything beyond a small
+    tolerance is not reordering."""
+
+    def __init__(self, tolerance_ns: int) -> None:
+        self.tolerance_ns = tolerance_ns
+        self.newest: dict[str, int] = {}
+
+    def check(self, key: str, stamp_ns: int) -> int:
+        """How far back `stamp_ns` jumped (ns; 0 = no jump). After a jump every key starts afresh."""
+        newest = self.newest.get(key, 0)
+        if newest - stamp_ns > self.tolerance_ns:
+            self.newest = {key: stamp_ns}
+            return newest - stamp_ns
+        self.newest[key] = max(newest, stamp_ns)
+        return 0

@@ -67,7 +67,7 @@ from tf2_msgs.msg import TFMessage
 
 from clseg_core.geometry import pose_to_matrix, rigid_error
 from clseg_core.keyframes import KeyframeSelector
-from clseg_core.sync import FrameSync
+from clseg_core.sync import FrameSync, TimeJumpDetector
 from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
@@ -122,7 +122,7 @@ class PoseIntakeNode(Node):
             others.append("pose")
         self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
         self.tf = TfBuffer()
-        self.newest: dict[str, int] = {}  # newest stamp per stream (and tf), to see time jump back
+        self.jumps = TimeJumpDetector(self.jump_back_ns)
         self.time_jumps = 0
         self.task_id = 0
         self.frame_index = 0
@@ -170,10 +170,10 @@ class PoseIntakeNode(Node):
         for tr in msg.transforms if not static else []:
             # per edge: transforms of one edge come from one publisher, in order (edges of different
             # publishers, e.g. a SLAM's map -> odom behind odometry's odom -> base, lag each other)
-            key, stamp = f"tf {tr.child_frame_id}", stamp_ns(tr.header.stamp)
-            if self.newest.get(key, 0) - stamp > self.jump_back_ns:
-                self._time_jumped(key, self.newest[key], stamp)
-            self.newest[key] = max(stamp, self.newest.get(key, 0))
+            key = f"tf {tr.child_frame_id}"
+            jump = self.jumps.check(key, stamp_ns(tr.header.stamp))
+            if jump:
+                self._time_jumped(key, jump)
         for tr in msg.transforms:
             self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp_ns(tr.header.stamp), self._tf_matrix(tr), static)
         self._retry_tf()
@@ -185,17 +185,16 @@ class PoseIntakeNode(Node):
 
     def _add(self, stream: str, msg) -> None:
         stamp = stamp_ns(msg.header.stamp)
-        newest = self.newest.get(stream, 0)
-        if newest - stamp > self.jump_back_ns:
-            self._time_jumped(stream, newest, stamp)
-        self.newest[stream] = max(stamp, self.newest.get(stream, 0))
+        jump = self.jumps.check(stream, stamp)
+        if jump:
+            self._time_jumped(stream, jump)
         for s, parts in self.sync.add(stream, stamp, msg):
             self._handle(s, parts)
 
-    def _time_jumped(self, stream: str, newest: int, stamp: int) -> None:
+    def _time_jumped(self, stream: str, jump_ns: int) -> None:
         """Stamps went back (a looping bag, a restarted recording, a clock reset): everything waiting
         and every transform over time belongs to the old timeline and would stall the matching."""
-        self.get_logger().warning(f"{stream}: time jumped back by {(newest - stamp) / 1e9:.1f} s (bag loop or clock "
+        self.get_logger().warning(f"{stream}: time jumped back by {jump_ns / 1e9:.1f} s (bag loop or clock "
                                   "reset): frame sync, tf buffer (static transforms kept), keyframes and odometry reset")
         self.sync.reset()
         self.tf.clear(keep_static=True)
@@ -203,7 +202,6 @@ class PoseIntakeNode(Node):
         self.keyframes.reset()
         if self.odometry is not None:
             self.odometry.reset()
-        self.newest = {}
         self.time_jumps += 1
 
     # --- matching ------------------------------------------------------------------------
