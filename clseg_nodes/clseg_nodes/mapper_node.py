@@ -63,7 +63,7 @@ from clseg_core.semantic_map import FrameRejected, SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
-from clseg_nodes.node_runtime import declare, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 UPDATES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
@@ -159,10 +159,10 @@ class MapperNode(Node):
         self._subscribers = 0
         self.times: list[float] = []
         self.rejected = 0
-        self.pub_updates = self.create_publisher(MapBlockUpdate, "map_updates", UPDATES_QOS)
+        self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
         self.pub_cloud = self.create_publisher(PointCloud2, "semantic_map/cloud", QoSProfile(depth=1))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.create_service(SaveMap, "~/save_map", self._save)

@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
+import time
 from typing import Any, Callable
 
 import rclpy
@@ -16,6 +17,46 @@ from rcl_interfaces.msg import (
     IntegerRange,
     ParameterDescriptor,
 )
+
+
+class PipelinePublisher:
+    """A publisher whose first message waits until DDS has matched it with every subscription the
+    ROS graph already shows on its topic (up to `timeout` seconds).
+
+    The graph (who subscribes) is known before the DDS endpoints are matched (who receives): a
+    node that publishes the first frame of a run right after its subscribers appeared in the graph
+    can lose it, more often on a loaded machine. `get_subscription_count()` counts matched
+    subscriptions, `count_subscribers()` the graph's, so waiting for the first to reach the second
+    closes that window. Only the first message waits; later subscribers are not waited for.
+    """
+
+    def __init__(self, node: Node, msg_type: Any, topic: str, qos: Any, timeout: float = 5.0) -> None:
+        self._node = node
+        self._pub = node.create_publisher(msg_type, topic, qos)
+        self._timeout = timeout
+        self._waited = False
+
+    def publish(self, msg: Any) -> None:
+        if not self._waited:
+            self._waited = True
+            self.wait_matched()
+        self._pub.publish(msg)
+
+    def wait_matched(self) -> bool:
+        deadline = time.monotonic() + self._timeout
+        while True:
+            matched, known = self._pub.get_subscription_count(), self._node.count_subscribers(self._pub.topic_name)
+            if matched >= known:
+                return True
+            if time.monotonic() >= deadline:
+                self._node.get_logger().warning(
+                    f"{self._pub.topic_name}: {matched} of {known} subscriptions matched after {self._timeout:.0f} s; "
+                    "publishing anyway")
+                return False
+            time.sleep(0.01)
+
+    def __getattr__(self, name: str) -> Any:  # topic_name, qos_profile, get_subscription_count, ...
+        return getattr(self._pub, name)
 
 
 def declare(

@@ -67,7 +67,7 @@ from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
 from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
-from clseg_nodes.node_runtime import declare, message_class, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -139,12 +139,12 @@ class PlayerNode(Node):
                 self.skipped[t.topic] = str(exc)
                 self.get_logger().warning(f"not playing {t.topic} ({t.expected} messages): {exc}")
                 continue
-            self.topic_pubs[t.topic] = self.create_publisher(msg_type, t.topic, qos_from_bag(t.qos))
+            self.topic_pubs[t.topic] = PipelinePublisher(self, msg_type, t.topic, qos_from_bag(t.qos))
         if not self.topic_pubs:
             raise BagError(f"bag {self.bag}: nothing to play (no topic with a known message type)")
         self.has_task_events = any(self.reader.topics[n].msgtype == "clseg_msgs/msg/TaskEvent" for n in self.topic_pubs)
         self.task_pub = None if self.has_task_events else self.create_publisher(TaskEvent, "task_events", LATCHED)
-        self.clock_pub = self.create_publisher(Clock, "/clock", QoSProfile(depth=10)) if self.publish_clock else None
+        self.clock_pub = PipelinePublisher(self, Clock, "/clock", QoSProfile(depth=10)) if self.publish_clock else None
 
         self._acks: dict[int, set[str]] = {}
         self._ack_cond = threading.Condition()

@@ -71,7 +71,7 @@ from clseg_core.sync import FrameSync, TimeJumpDetector
 from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
-from clseg_nodes.node_runtime import declare, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 if TYPE_CHECKING:
     from clseg_core.odometry import RgbdOdometry
@@ -147,9 +147,9 @@ class PoseIntakeNode(Node):
         else:
             self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
-        self.pub = self.create_publisher(RGBDFrame, "frames", QoSProfile(depth=10))
+        self.pub = PipelinePublisher(self, RGBDFrame, "frames", QoSProfile(depth=10))
         self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
-        self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
         source = {"tf": f"tf {self.map_frame} -> camera" + (" (RGB-D odometry if tf has none)" if self.odometry_fallback else ""),
                   "pose_topic": "the pose topic", "odometry": "RGB-D odometry (ESTIMATED)"}[self.pose_source]

@@ -49,7 +49,7 @@ from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, Tas
 from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
                                      probabilities_to_msg, stamp_ns)
 from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
-from clseg_nodes.node_runtime import declare, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
@@ -93,8 +93,8 @@ class PseudoLabelNode(Node):
         self.keyframes: dict[int, list[View]] = {}
         self.done_hindsight: set[int] = set()
         self.count = 0
-        self.pub = self.create_publisher(PseudoLabel, "pseudo_labels", QoSProfile(depth=20))
-        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub = PipelinePublisher(self, PseudoLabel, "pseudo_labels", QoSProfile(depth=20))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_QOS)
         self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))

@@ -46,7 +46,7 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 from clseg_core.bag_io import header_stamp_ns, typestore
 from clseg_core.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
-from clseg_nodes.node_runtime import declare, message_class, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
 
 _ZERO = QosTime(0, 0)
 
@@ -70,7 +70,7 @@ class RecorderNode(Node):
         if self.compression not in ("none", "zstd"):
             raise ValueError(f"compression must be 'none' or 'zstd', not '{self.compression}' (the rosbags writer "
                              "compresses MCAP chunks with zstd only)")
-        self.ack_pub = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100)) if self.ack_topic else None
+        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100)) if self.ack_topic else None
         if not out:
             raise ValueError("parameter 'output' is required: the bag directory to create")
         self.path = Path(out)

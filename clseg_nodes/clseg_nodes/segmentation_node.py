@@ -61,7 +61,7 @@ from clseg_core.nyu40 import NUM_CLASSES, PALETTE
 from clseg_core.segmenter import OnnxSegmenter, Segmenter
 from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
-from clseg_nodes.node_runtime import declare, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -106,10 +106,10 @@ class SegmentationNode(Node):
             self.segmenter = OnnxSegmenter.from_model(model, size, k=self.k, threads=threads, output_scale=scale)
         self.version = meta.version
 
-        self.pub_labels = self.create_publisher(Image, "segmentation/labels", QoSProfile(depth=5))
-        self.pub_probs = self.create_publisher(ClassProbabilities, "segmentation/probabilities", QoSProfile(depth=5))
+        self.pub_labels = PipelinePublisher(self, Image, "segmentation/labels", QoSProfile(depth=5))
+        self.pub_probs = PipelinePublisher(self, ClassProbabilities, "segmentation/probabilities", QoSProfile(depth=5))
         self.pub_overlay = self.create_publisher(Image, "segmentation/overlay", QoSProfile(depth=2))
-        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(Image, "color/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(CompressedImage, "color/image_raw/compressed", self._on_image, qos_profile_sensor_data)
         self.create_subscription(Checkpoint, "checkpoints", self._on_checkpoint, LATCHED)

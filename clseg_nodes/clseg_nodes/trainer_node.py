@@ -106,7 +106,7 @@ from clseg_core.segmenter import resize_image, resize_labels, resize_topk
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
-from clseg_nodes.node_runtime import declare, run
+from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
@@ -231,7 +231,7 @@ class TrainerNode(Node):
         self.pub_ckpt = self.create_publisher(Checkpoint, "checkpoints", LATCHED)
         self.pub_status = self.create_publisher(TrainerStatus, "trainer/status", LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-        self.pub_ack = self.create_publisher(FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(FrameMeta, "frame_meta", self._on_meta, QoSProfile(depth=200))
         self.create_subscription(PseudoLabel, "pseudo_labels", self._on_pseudo, QoSProfile(depth=500))
