@@ -117,3 +117,33 @@ def test_raycast_refuses_a_table_of_another_map_state(room_frames):
         smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=bad)
     res = smap.raycast(f.K, f.T_map_camera, f.width, f.height)
     assert res.columns is not None and res.columns.shape == f.labels.shape
+
+
+def test_2d_refinements_follow_the_image():
+    """SLIC, flow and CRF each turn noisy evidence on a two-region image into the regions' labels,
+    keep pixels without evidence unlabeled, and return a normalised top-k."""
+    import numpy as np
+    from clseg_core import refine_2d
+    from clseg_core.nyu40 import NUM_CLASSES
+    rng = np.random.default_rng(0)
+    h, w = 60, 80
+    color = np.zeros((h, w, 3), np.uint8)
+    color[:, : w // 2] = (200, 40, 40)
+    color[:, w // 2:] = (40, 40, 200)
+    truth = np.where(np.arange(w)[None, :] < w // 2, 1, 5).repeat(h, 0).astype(np.uint8)
+    wrong = rng.random((h, w)) < 0.25  # 25 % of the pixels say class 7 first, the true class second
+    ids = np.zeros((3, h, w), np.uint8)
+    probs = np.zeros((3, h, w), np.float32)
+    ids[0], probs[0] = np.where(wrong, 7, truth), np.where(wrong, 0.45, 0.6)
+    ids[1], probs[1] = np.where(wrong, truth, 7), np.where(wrong, 0.35, 0.2)
+    ids[:, :5, :5], probs[:, :5, :5] = 0, 0.0  # no evidence here (a ray that hit nothing)
+    methods = ["slic", "flow"] + (["crf"] if refine_2d.crf_available() else [])
+    for m in methods:
+        prev = (color, ids, probs) if m == "flow" else None
+        out_ids, out_probs = refine_2d.refine(m, color, ids, probs, NUM_CLASSES, previous=prev)
+        lab = out_ids[0]
+        has = probs[0] > 0
+        assert (lab[~has] == 0).all(), m
+        if m != "flow":  # flow with the same frame twice only doubles the evidence: no smoothing
+            assert (lab[has] == truth[has]).mean() > 0.95, (m, (lab[has] == truth[has]).mean())
+        assert np.all(out_probs.sum(axis=0)[has] <= 1.0 + 1e-5) and np.all(out_probs[0][has] > 0), m

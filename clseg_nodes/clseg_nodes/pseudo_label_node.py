@@ -31,6 +31,10 @@ Parameters
                                                  (the default: it helps networks that are weak on structure
                                                  only, see README "Pseudo labels from the map").
   up_axis (double[3], [0, 0, 1], read-only)      the map's up direction (REP 103: map z is up).
+  refine_2d (string, "", read-only)              a 2D refinement of each label with the colour image
+                                                 (clseg_core/refine_2d.py, thesis ch. 4): "slic" (superpixel
+                                                 soft vote), "flow" (two-view fusion with the previous label
+                                                 by DIS optical flow), "crf" (dense CRF); "" = none.
   the map parameters of the mapper (voxel_size, block_resolution, ...), which must match its own.
 """
 from __future__ import annotations
@@ -42,6 +46,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Header
 
+from clseg_core import refine_2d
 from clseg_core.label_quality import depth_agreement
 from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.nyu40 import NUM_CLASSES
@@ -67,6 +72,7 @@ class View:
     height: int
     keyframe: bool
     depth: np.ndarray | None = None  # measured depth [m] until the online label is out (then dropped)
+    color: np.ndarray | None = None  # the colour image, kept only for a 2D refinement (refine_2d)
 
 
 class PseudoLabelNode(Node):
@@ -85,6 +91,12 @@ class PseudoLabelNode(Node):
             prior_strength=declare(self, "prior_strength", d.prior_strength, "Structural prior [nats], 0 = off",
                                    float_range=(0.0, 20.0), **ro),
             up=tuple(declare(self, "up_axis", list(d.up), "Up direction of the map frame", **ro)))
+        self.refine_2d = declare(self, "refine_2d", "", "2D refinement of each label: '', 'slic', 'flow' or 'crf'", **ro)
+        if self.refine_2d and self.refine_2d not in refine_2d.METHODS:
+            raise ValueError(f"refine_2d must be '' or one of {', '.join(refine_2d.METHODS)}, not '{self.refine_2d}'")
+        if self.refine_2d == "crf" and not refine_2d.crf_available():
+            raise ValueError("refine_2d 'crf' needs pydensecrf2 (in requirements.lock; `./clseg` installs it)")
+        self._previous: dict[int, tuple] = {}  # mode -> (colour, top-k ids, probs) of the last label (flow)
         self.map = map_from_params(self)
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -108,7 +120,8 @@ class PseudoLabelNode(Node):
         view = View(header=msg.color.header, frame_index=msg.frame_index, task_id=msg.task_id,
                     K=camera_info_K(msg.camera_info), T=pose_to_T(msg.camera_to_map), width=msg.color.width,
                     height=msg.color.height, keyframe=msg.is_keyframe,
-                    depth=self._measured_depth(msg) if self.mode in ("online", "both") else None)
+                    depth=self._measured_depth(msg) if self.mode in ("online", "both") else None,
+                    color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self.refine_2d else None)
         if s in self.dropped:
             self.dropped.discard(s)
             return
@@ -175,6 +188,7 @@ class PseudoLabelNode(Node):
             return
         self.done_hindsight.add(task_id)
         refined = refine(self.map, self.refine_config) if self.refine else None
+        self._previous.pop(PseudoLabel.MODE_HINDSIGHT, None)
         for view in views:
             self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined)
         detail = "" if refined is None else (
@@ -186,12 +200,17 @@ class PseudoLabelNode(Node):
     def _publish(self, view: View, mode: int, refined=None) -> None:
         res = self.map.raycast(view.K, view.T, view.width, view.height,
                                table=None if refined is None else refined.table)
-        keep = res.confidence >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
-        keep &= res.labels > 0
-        labels = np.where(keep, res.labels, 0).astype(np.uint8)
-        conf = np.where(keep, res.confidence, 0).astype(np.float32)
-        ids = np.where(keep[None], res.top_k_ids, 0).astype(np.uint8)
-        probs = np.where(keep[None], res.top_k_probs, 0).astype(np.float32)
+        ids, probs = res.top_k_ids, res.top_k_probs
+        if self.refine_2d and view.color is not None and view.color.shape[:2] == ids.shape[1:]:
+            prev = self._previous.get(mode)
+            self._previous[mode] = (view.color, ids, probs)  # the next frame's flow partner: this frame's own evidence
+            ids, probs = refine_2d.refine(self.refine_2d, view.color, ids, probs, NUM_CLASSES, previous=prev)
+        keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
+        keep &= ids[0] > 0
+        labels = np.where(keep, ids[0], 0).astype(np.uint8)
+        conf = np.where(keep, probs[0], 0).astype(np.float32)
+        ids = np.where(keep[None], ids, 0).astype(np.uint8)
+        probs = np.where(keep[None], probs, 0).astype(np.float32)
         msg = PseudoLabel(header=view.header, frame_index=view.frame_index, task_id=view.task_id,
                           map_version=self.map.version, mode=mode, labelled_ratio=float(keep.mean()),
                           th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
@@ -206,6 +225,8 @@ class PseudoLabelNode(Node):
                                                     view.header)
         self.pub.publish(msg)
         self.count += 1
+        if mode == PseudoLabel.MODE_HINDSIGHT:
+            view.color = None  # a keyframe is labelled once in hindsight
 
 
 def main(args: list[str] | None = None) -> int:

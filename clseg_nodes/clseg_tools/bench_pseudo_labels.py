@@ -6,7 +6,9 @@ final map (hindsight) as it is, with geometric segments, with the gravity prior,
 (clseg_core.map_segments). Prints one table: network Acc / mIoU, and per variant dense Acc / mIoU
 (unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
 GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
-and the cost per frame of each step.
+and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
+(clseg_core/refine_2d.py) on top of the +segments ray cast, in trajectory order (flow pairs each
+frame with the one before).
 
     ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
         [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check]
@@ -21,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from clseg_core import refine_2d
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.bag_io import read_frames
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
@@ -62,6 +65,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
                     help="instead of the three standard variants, the refinement with every combination of "
                          "these RefineConfig fields (repeatable), e.g. --sweep prior_strength=0,1.5,3")
+    ap.add_argument("--refine-2d", default="",
+                    help="comma-separated 2D refinements (slic, flow, crf; clseg_core/refine_2d.py) applied to the "
+                         "ray cast of the +segments map (the pseudo-label node's default), one column each")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -79,11 +85,16 @@ def main(argv: list[str] | None = None) -> int:
             name, _, values = item.partition("=")
             grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
         variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
+    methods = [m for m in args.refine_2d.split(",") if m]
+    for m in methods:
+        if m not in refine_2d.METHODS:
+            ap.error(f"unknown 2D refinement {m}; known: {', '.join(refine_2d.METHODS)}")
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
+    columns = list(variants) + [f"+segments+{m}" for m in methods]
     header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
-        f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in variants) + " |"
+        f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
     print(header)
-    print("|" + "---|" * (4 + 3 * len(variants)))
+    print("|" + "---|" * (4 + 3 * len(columns)))
     totals: dict[tuple, Scores] = defaultdict(Scores)
     net_total = ConfusionMatrix(NUM_CLASSES)
     cost: dict[str, list[float]] = defaultdict(list)
@@ -111,11 +122,13 @@ def main(argv: list[str] | None = None) -> int:
                     smap.integrate(f, labels=labels if model == "kimera" else None, top_k_ids=ids, top_k_probs=probs)
                 cost[f"integrate {voxel}"].append((time.perf_counter() - t) * 1e3)
             cells = []
+            tables = {}
             for name, cfg in variants.items():
                 table = None
                 if cfg is not None:
                     r = refine(smap, cfg)
                     table = None if r is None else r.table
+                    tables[name] = table
                     if r is not None:
                         cost[f"refine {name} {voxel} (per map)"].append(r.ms)
                 sc = Scores()
@@ -126,6 +139,18 @@ def main(argv: list[str] | None = None) -> int:
                     pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
                     sc.add(f.labels, None, pseudo)
                     totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
+                cells.append(_row(sc))
+            for m in methods if not gt else []:
+                sc, prev = Scores(), None
+                for f in frames:
+                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get("+segments"))
+                    t = time.perf_counter()
+                    ids, probs = refine_2d.refine(m, f.color, res.top_k_ids, res.top_k_probs, NUM_CLASSES, previous=prev)
+                    cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3)
+                    prev = (f.color, res.top_k_ids, res.top_k_probs)
+                    pseudo = {1: (ids[0], probs[0])}
+                    sc.add(f.labels, None, pseudo)
+                    totals[(voxel, model, f"+segments+{m}")].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
                   + " | ".join(cells) + " |", flush=True)

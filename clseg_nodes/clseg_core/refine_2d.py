@@ -1,0 +1,144 @@
+"""The thesis' 2D refinements of a label image (chapter 4.2-4.3), applied to the map's ray-cast
+pseudo labels: SLIC superpixel voting, dense CRF, two-view optical-flow fusion.
+
+Every function takes the colour image (H x W x 3 uint8 RGB) and top-k label evidence (k x H x W
+class ids and probabilities; probability 0 = no evidence, e.g. a ray that hit nothing) and returns
+the refined top-k in the same form (rank 0 = the label, its probability = the confidence), 0 / 0.0
+where there was no evidence. They are
+options of the pseudo-label node (`refine_2d`); `./clseg bench pseudo_labels --refine-2d ...`
+measures each against the plain ray cast.
+
+Libraries: scikit-image's SLIC, OpenCV's DIS optical flow, pydensecrf2 (Krähenbühl & Koltun's
+dense CRF) when it is installed.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+METHODS = ("slic", "flow", "crf")
+
+
+@dataclass(frozen=True)
+class Refine2dConfig:
+    slic_segments: int = 200      # the thesis: 100-200 superpixels suffice
+    slic_compactness: float = 10.0
+    crf_iterations: int = 5
+    crf_gauss_sxy: float = 1.0    # thesis 4.2 (after DeepLab): smoothness kernel of 1 px
+    crf_bilateral_sxy: float = 67.0  # and a bilateral kernel of 67 px, 3 colour levels
+    crf_bilateral_srgb: float = 3.0
+    crf_compat: float = 3.0
+    flow_weight: float = 1.0      # weight of the previous frame's warped evidence
+
+
+def _scores(ids: np.ndarray, probs: np.ndarray, num_classes: int) -> np.ndarray:
+    """k x H x W top-k -> H x W x C evidence (sum of the probabilities per class)."""
+    k, h, w = ids.shape
+    out = np.zeros((h * w, num_classes), np.float32)
+    flat = np.arange(h * w)
+    for r in range(k):
+        np.add.at(out, (flat, ids[r].reshape(-1).astype(np.int64)), probs[r].reshape(-1))
+    out[:, 0] = 0.0  # class 0 = unlabeled is never a label
+    return out.reshape(h, w, num_classes)
+
+
+def _topk(scores: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """... x C evidence -> (k x ... ids, k x ... probabilities), normalised over the classes; 0 / 0.0
+    where there is none."""
+    total = scores.sum(axis=-1, keepdims=True)
+    p = np.where(total > 0, scores / np.maximum(total, 1e-12), 0.0)
+    order = np.argsort(-p, axis=-1, kind="stable")[..., :k]
+    probs = np.take_along_axis(p, order, axis=-1)
+    ids = np.where(probs > 0, order, 0)
+    return np.moveaxis(ids, -1, 0).astype(np.uint8), np.moveaxis(probs, -1, 0).astype(np.float32)
+
+
+def slic_vote(color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes: int,
+              cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Soft vote per SLIC superpixel (thesis 'SLIC-S'): every pixel of a superpixel gets the
+    superpixel's pooled distribution (its label: the class with the most probability mass in it)."""
+    from skimage.segmentation import slic
+    seg = slic(color, n_segments=cfg.slic_segments, compactness=cfg.slic_compactness, start_label=0,
+               channel_axis=-1)
+    scores = _scores(ids, probs, num_classes).reshape(-1, num_classes)
+    n = int(seg.max()) + 1
+    per_segment = np.zeros((n, num_classes), np.float32)
+    np.add.at(per_segment, seg.reshape(-1), scores)
+    seg_ids, seg_probs = _topk(per_segment, len(ids))
+    hit = scores.sum(axis=1).reshape(seg.shape) > 0  # no evidence stays unlabeled (sky, holes)
+    return (np.where(hit[None], seg_ids[:, seg], 0).astype(np.uint8),
+            np.where(hit[None], seg_probs[:, seg], 0.0).astype(np.float32))
+
+
+def flow_fuse(prev_color: np.ndarray, prev_ids: np.ndarray, prev_probs: np.ndarray, color: np.ndarray,
+              ids: np.ndarray, probs: np.ndarray, num_classes: int,
+              cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Two-view fusion (thesis 4.3, horizon 2): the previous frame's evidence is warped into this
+    frame with DIS optical flow (this frame -> previous, so every pixel looks up where it came
+    from) and added to this frame's."""
+    g0 = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    g1 = cv2.cvtColor(prev_color, cv2.COLOR_RGB2GRAY)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+    flow = dis.calc(g0, g1, None)
+    h, w = g0.shape
+    xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
+    mx, my = xs + flow[..., 0], ys + flow[..., 1]
+    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+    warped_ids = np.stack([cv2.remap(prev_ids[r], mx, my, cv2.INTER_NEAREST) for r in range(len(prev_ids))])
+    warped_probs = np.stack([cv2.remap(prev_probs[r], mx, my, cv2.INTER_NEAREST) for r in range(len(prev_probs))])
+    warped_probs = np.where(inside[None], warped_probs, 0.0) * cfg.flow_weight
+    own = _scores(ids, probs, num_classes)
+    scores = own + _scores(warped_ids, warped_probs.astype(np.float32), num_classes)
+    out_ids, out_probs = _topk(scores, len(ids))
+    hit = own.sum(axis=-1) > 0  # only where this frame has evidence: the map's coverage, not the flow's
+    return np.where(hit[None], out_ids, 0).astype(np.uint8), np.where(hit[None], out_probs, 0.0).astype(np.float32)
+
+
+def refine(method: str, color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes: int,
+           previous: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+           cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Apply one method; `previous` = (colour, ids, probs) of the frame before, for 'flow' (without
+    one the evidence is returned as it is)."""
+    if method == "slic":
+        return slic_vote(color, ids, probs, num_classes, cfg)
+    if method == "crf":
+        return dense_crf(color, ids, probs, num_classes, cfg)
+    if method == "flow":
+        if previous is None or previous[0].shape != color.shape:
+            return ids, probs
+        return flow_fuse(*previous, color, ids, probs, num_classes, cfg)
+    raise ValueError(f"unknown 2D refinement '{method}'; known: {', '.join(METHODS)}")
+
+
+def crf_available() -> bool:
+    try:
+        import pydensecrf.densecrf  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def dense_crf(color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes: int,
+              cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Dense CRF (Krähenbühl & Koltun 2011) with the top-k as unary term, mean-field inference."""
+    if not crf_available():
+        raise RuntimeError("dense CRF needs pydensecrf2 (`pip install pydensecrf2`: it builds from source and "
+                           "needs a C++ compiler); refine_2d 'slic' and 'flow' need nothing more")
+    import pydensecrf.densecrf as dcrf
+    h, w = color.shape[:2]
+    scores = _scores(ids, probs, num_classes)
+    hit = scores.sum(axis=-1) > 0
+    # unary: -log of the evidence, smoothed so that classes outside the top-k are possible but unlikely
+    p = scores[..., 1:] + 1e-3
+    p /= p.sum(axis=-1, keepdims=True)
+    crf = dcrf.DenseCRF2D(w, h, num_classes - 1)
+    crf.setUnaryEnergy(np.ascontiguousarray(-np.log(p).reshape(-1, num_classes - 1).T, np.float32))
+    crf.addPairwiseGaussian(sxy=cfg.crf_gauss_sxy, compat=cfg.crf_compat)
+    crf.addPairwiseBilateral(sxy=cfg.crf_bilateral_sxy, srgb=cfg.crf_bilateral_srgb,
+                             rgbim=np.ascontiguousarray(color), compat=cfg.crf_compat)
+    q = np.asarray(crf.inference(cfg.crf_iterations), np.float32).reshape(num_classes - 1, h, w)
+    full = np.concatenate([np.zeros((1, h, w), np.float32), q]).transpose(1, 2, 0)  # class 0 back in
+    out_ids, out_probs = _topk(full, len(ids))
+    return np.where(hit[None], out_ids, 0).astype(np.uint8), np.where(hit[None], out_probs, 0.0).astype(np.float32)
