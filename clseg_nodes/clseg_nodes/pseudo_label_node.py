@@ -56,6 +56,7 @@ from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_met
 from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
+MAX_PENDING = 60  # frames waiting for their map update (2 s at 30 Hz; each holds its depth image)
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
@@ -100,8 +101,9 @@ class PseudoLabelNode(Node):
         self.map = map_from_params(self)
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
-        self.integrated: set[int] = set()        # stamps whose update arrived before the frame
-        self.dropped: set[int] = set()
+        self.integrated: dict[int, None] = {}    # stamps whose update arrived before the frame (ordered set)
+        self.dropped: dict[int, None] = {}
+        self.unmatched = 0
         self.keyframes: dict[int, list[View]] = {}
         self.done_hindsight: set[int] = set()
         self.count = 0
@@ -123,14 +125,29 @@ class PseudoLabelNode(Node):
                     depth=self._measured_depth(msg) if self.mode in ("online", "both") else None,
                     color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self.refine_2d else None)
         if s in self.dropped:
-            self.dropped.discard(s)
+            self.dropped.pop(s, None)
             return
         if s in self.integrated:
-            self.integrated.discard(s)
+            self.integrated.pop(s, None)
             self._frame_ready(view)
         else:
             self.pending[s] = view
+            self._bound_waiting()
 
+    def _bound_waiting(self) -> None:
+        """Frames whose map update never comes (the mapper did not keep up and its queue dropped
+        them: live use, not lockstep) must not pile up: the oldest go, with a warning."""
+        evicted = 0
+        while len(self.pending) > MAX_PENDING:
+            self.pending.pop(next(iter(self.pending)))
+            evicted += 1
+        if evicted:
+            self.unmatched += evicted
+            self.get_logger().warning(f"{self.unmatched} frames so far got no map update (the mapper did not keep up) "
+                                      "and no pseudo label", throttle_duration_sec=10.0)
+        for stamps in (self.integrated, self.dropped):
+            while len(stamps) > MAX_PENDING * 10:
+                stamps.pop(next(iter(stamps)))
     @staticmethod
     def _measured_depth(msg: RGBDFrame) -> np.ndarray | None:
         """The frame's depth in metres for the label-free depth check; None when it cannot be read
@@ -146,8 +163,8 @@ class PseudoLabelNode(Node):
             return
         s = stamp_ns(msg.header.stamp)
         if self.pending.pop(s, None) is None:
-            self.dropped.add(s)  # the frame itself may still come
-        self.integrated.discard(s)
+            self.dropped[s] = None  # the frame itself may still come
+        self.integrated.pop(s, None)
 
     def _on_update(self, msg: MapBlockUpdate) -> None:
         if msg.is_snapshot:
@@ -165,7 +182,7 @@ class PseudoLabelNode(Node):
         if view is not None:
             self._frame_ready(view)
         else:
-            self.integrated.add(s)
+            self.integrated[s] = None
 
     def _on_task(self, msg: TaskEvent) -> None:
         if msg.event == TaskEvent.EVENT_END:

@@ -23,6 +23,7 @@ import psutil
 import rclpy
 import yaml
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
@@ -94,20 +95,23 @@ def main(argv: list[str] | None = None) -> int:
         result: dict = {}
         thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
         thread.start()
-        rclpy.init()
+        # rclpy's own SIGINT handler would swallow Ctrl-C: this process handles it (KeyboardInterrupt)
+        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
         counter = Counter()
         spinner = BackgroundSpinner(counter)
         samples: list[tuple[float, dict[str, float], dict[str, int]]] = []
         t0 = time.monotonic()
         end = t0 + args.warmup + args.minutes * 60
         try:
-            while time.monotonic() < end and thread.is_alive():
+            while time.monotonic() < end and thread.is_alive():  # Ctrl-C ends the soak early, with its table
                 time.sleep(args.sample_period)
                 t = time.monotonic() - t0
                 rss = {name: rss_mb(p.pid) for name, p in runner.procs.items()}
                 samples.append((t, rss, dict(counter.counts)))
                 print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
                       + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
+        except KeyboardInterrupt:
+            print("[soak] interrupted: stopping the graph")
         finally:
             runner.request_stop()
             thread.join(timeout=120)
