@@ -18,6 +18,9 @@ Published topics (same header as the colour image)
   segmentation/overlay (sensor_msgs/Image, rgb8)          palette blended on the image; only
                                                           computed while somebody subscribes.
   frame_acks (clseg_msgs/FrameAck)                        after each frame, when ack_frames.
+  /diagnostics (diagnostic_msgs/DiagnosticArray)          frames, skipped, malformed, median inference
+                                                          and publish time, weights version; every
+                                                          report period.
 Parameters
   checkpoint (string, models/fast_scnn_synth_dr.safetensors, read-only)  initial weights.
   input_height, input_width (int, 240, 320, read-only)   network input size; 0, 0 = image size.
@@ -49,10 +52,12 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
+from std_msgs.msg import Header
 
 from clseg_core.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
                                    load_weights, model_shapes)
@@ -110,6 +115,7 @@ class SegmentationNode(Node):
         self.pub_probs = PipelinePublisher(self, ClassProbabilities, "segmentation/probabilities", QoSProfile(depth=5))
         self.pub_overlay = self.create_publisher(Image, "segmentation/overlay", QoSProfile(depth=2))
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self.create_subscription(Image, "color/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(CompressedImage, "color/image_raw/compressed", self._on_image, qos_profile_sensor_data)
         self.create_subscription(Checkpoint, "checkpoints", self._on_checkpoint, LATCHED)
@@ -203,6 +209,13 @@ class SegmentationNode(Node):
     def _report(self) -> None:
         ms = self.stats["infer_ms"]
         if ms:
+            values = {"frames": self.stats["frames"], "skipped": self.stats["skipped"], "malformed": self.stats["bad"],
+                      "inference median ms": round(float(np.median(ms)), 1),
+                      "publish median ms": round(float(np.median(self.stats["publish_ms"])), 1),
+                      "weights version": self.version}
+            self.pub_diag.publish(DiagnosticArray(header=Header(stamp=self.get_clock().now().to_msg()), status=[
+                DiagnosticStatus(level=DiagnosticStatus.OK, name=self.get_fully_qualified_name(), message="segmenting",
+                                 values=[KeyValue(key=k, value=str(v)) for k, v in values.items()])]))
             self.get_logger().info(f"{self.stats['frames']} frames, {self.stats['skipped']} skipped (camera faster than "
                                    f"the network), {self.stats['bad']} malformed; median inference {np.median(ms):.1f} ms, "
                                    f"publish {np.median(self.stats['publish_ms']):.1f} ms; weights version {self.version}")
