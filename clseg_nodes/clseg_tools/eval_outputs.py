@@ -129,7 +129,7 @@ def label_free_md(result: dict, bag: Path) -> str:
                 "-" if math.isnan(r.get("raycast_ms_median", math.nan)) else f"{r['raycast_ms_median']:.1f}"]
         lines.append("| " + " | ".join(row) + " |")
     if result.get("map"):
-        lines += ["", "Map and trainer at the end of the run (their /diagnostics):", ""]
+        lines += ["", "The nodes at the end of the run (their last /diagnostics: per-stage timing, map size and memory):", ""]
         for node, values in sorted(result["map"].items()):
             lines.append(f"- {node}: " + ", ".join(f"{k} {v}" for k, v in values.items()))
     lines += ["", "examples.png: image | network | pseudo label (hindsight), with a legend of the classes shown"]
