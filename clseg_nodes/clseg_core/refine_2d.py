@@ -31,6 +31,8 @@ class Refine2dConfig:
     crf_bilateral_srgb: float = 3.0
     crf_compat: float = 3.0
     flow_weight: float = 1.0      # weight of the previous frame's warped evidence
+    flow_consistency_px: float = 1.0  # forward-backward check: a warp is used only where the flow
+                                      # back from the previous frame returns within this many pixels
 
 
 def _scores(ids: np.ndarray, probs: np.ndarray, num_classes: int) -> np.ndarray:
@@ -77,15 +79,19 @@ def flow_fuse(prev_color: np.ndarray, prev_ids: np.ndarray, prev_probs: np.ndarr
               cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
     """Two-view fusion (thesis 4.3, horizon 2): the previous frame's evidence is warped into this
     frame with DIS optical flow (this frame -> previous, so every pixel looks up where it came
-    from) and added to this frame's."""
+    from) and added to this frame's, where the flow is consistent both ways (forward-backward
+    check: occlusions and wrong matches fail it)."""
     g0 = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     g1 = cv2.cvtColor(prev_color, cv2.COLOR_RGB2GRAY)
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_FAST)
+    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
     flow = dis.calc(g0, g1, None)
+    back = dis.calc(g1, g0, None)
     h, w = g0.shape
     xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     mx, my = xs + flow[..., 0], ys + flow[..., 1]
-    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1)
+    returned = cv2.remap(back, mx, my, cv2.INTER_LINEAR)
+    error = np.hypot(flow[..., 0] + returned[..., 0], flow[..., 1] + returned[..., 1])
+    inside = (mx >= 0) & (mx <= w - 1) & (my >= 0) & (my <= h - 1) & (error <= cfg.flow_consistency_px)
     warped_ids = np.stack([cv2.remap(prev_ids[r], mx, my, cv2.INTER_NEAREST) for r in range(len(prev_ids))])
     warped_probs = np.stack([cv2.remap(prev_probs[r], mx, my, cv2.INTER_NEAREST) for r in range(len(prev_probs))])
     warped_probs = np.where(inside[None], warped_probs, 0.0) * cfg.flow_weight
