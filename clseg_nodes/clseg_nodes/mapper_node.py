@@ -45,6 +45,7 @@ from __future__ import annotations
 
 import array
 import json
+from collections import deque
 import os
 import time
 from pathlib import Path
@@ -157,7 +158,7 @@ class MapperNode(Node):
         self.task_id = 0
         self._saved_version = -1
         self._subscribers = 0
-        self.times: list[float] = []
+        self.times: deque[float] = deque(maxlen=500)  # integration times of the last frames
         self.rejected = 0
         self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
         self.pub_cloud = self.create_publisher(PointCloud2, "semantic_map/cloud", QoSProfile(depth=1))
@@ -355,7 +356,7 @@ class MapperNode(Node):
 
     def _report(self) -> None:
         st = self.map.stats()
-        ms = self.times[-500:]
+        ms = list(self.times)
         values = {"task": self.task_id, "frames integrated": self.map.version, "frames rejected": self.rejected, "blocks": st.blocks,
                   "labelled voxels": st.labeled_voxels, "memory MB": round(st.total_bytes / 1e6, 1),
                   "integration median ms": round(float(np.median(ms)), 1) if ms else 0.0}
