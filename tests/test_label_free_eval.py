@@ -50,3 +50,19 @@ def test_continual_tracks_need_ground_truth(unlabeled, tmp_path, capsys):
     code = evaluate.main(["--bag", str(unlabeled), "--pretrain-bag", str(unlabeled), "--out", str(tmp_path / "o"),
                           "--tracks", "self_supervised"])
     assert code == 1 and "has no /ground_truth/labels" in capsys.readouterr().err
+
+
+def test_pseudo_labels_with_a_2d_refinement(unlabeled, tmp_path):
+    """The pseudo-label node's refine_2d option through the graph: SLIC-refined labels come out for
+    every frame, online and in hindsight."""
+    import yaml
+    from ros_helpers import ROOT
+    params = yaml.safe_load((ROOT / "params" / "mapper.yaml").read_text())
+    params["/**"]["ros__parameters"]["refine_2d"] = "slic"
+    path = tmp_path / "mapper_slic.yaml"
+    path.write_text(yaml.safe_dump(params))
+    out = tmp_path / "eval"
+    assert evaluate.main(["--bag", str(unlabeled), "--out", str(out), "--map-params", str(path)]) == 0
+    r = json.loads((out / "report.json").read_text())["all"]
+    assert r["pseudo_online"]["labels"] == 30 and r["pseudo_hindsight"]["labels"] == 30, r
+    assert r["pseudo_hindsight"]["coverage"] > 0.5, r
