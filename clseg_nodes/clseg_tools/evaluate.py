@@ -36,6 +36,11 @@ ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
 THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)
+# Seconds the player waits once every node is up: a node is "up" for the player when the player's graph
+# shows some of its topics, not when DDS has matched all of its subscriptions; a first frame whose /tf
+# reached pose intake before its subscription was matched left pose intake waiting for that pose until
+# the lockstep timeout (seen in 1 of ~5 runs with 2 s on 2 loaded cores).
+START_DELAY = 5.0
 CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw",
           "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
           "ground_truth/labels": "/ground_truth/labels"}
@@ -71,7 +76,7 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
                           "parameters": trainer})
     nodes.append({"name": "player", "executable": "player", "required": False, "params": [str(PARAMS / "player.yaml")],
                   "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": [acker],
-                                 "wait_for_nodes": [n["name"] for n in nodes], "start_delay": 2.0,
+                                 "wait_for_nodes": [n["name"] for n in nodes], "start_delay": START_DELAY,
                                  **({"task_gate_topic": "/trainer/status"} if with_map and trainer is not None else {}),
                                  "topics": played_topics(bag)}})
     return {"graph": {"name": "eval", "use_sim_time": True, "nodes": nodes}}
