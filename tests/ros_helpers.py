@@ -16,6 +16,10 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 ROOT = Path(__file__).resolve().parents[1]
+# pose_intake's inputs remapped onto the standard bag layout (bags/README.md), ground truth and frame meta included
+CAMERA_REMAPS = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
+                 "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
+                 "ground_truth/labels": "/ground_truth/labels"}
 
 
 class SpinningNode:

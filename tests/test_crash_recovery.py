@@ -15,8 +15,8 @@ from clseg_core.bag_io import open_reader, typestore
 from clseg_core.sample import SceneSpec, synth_scenes
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent
 from rclpy.qos import QoSProfile
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
-from test_trainer_node import LATCHED, _frame_msg, _graph, frames  # noqa: F401 - frames is a fixture
+from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
+from test_trainer_node import LATCHED, _graph, _send_task, frames  # noqa: F401 - frames is a fixture
 
 
 def _pid(g, name: str) -> int:
@@ -29,14 +29,11 @@ def test_mapper_and_pseudo_labels_come_back_with_their_map(tmp_path):
     bag = cv.write_scenes(tmp_path / "src", synth_scenes([SceneSpec("source_a", 21, 300, 1)], 160, 120),
                           log=lambda m: None)
     out, maps = tmp_path / "labels", tmp_path / "maps"
-    cam = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
-           "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
-           "ground_truth/labels": "/ground_truth/labels"}
     mp = str(ROOT / "params" / "mapper.yaml")
     nodes = [
         {"name": "recorder", "executable": "recorder", "required": False,
          "parameters": {"output": str(out), "topics": ["/pseudo_labels"], "discovery_period": 0.2}},
-        {"name": "pose_intake", "executable": "pose_intake", "remappings": cam,
+        {"name": "pose_intake", "executable": "pose_intake", "remappings": CAMERA_REMAPS,
          "parameters": {"with_prediction": False, "with_ground_truth": True, "with_frame_meta": True}},
         {"name": "mapper", "executable": "mapper", "params": [mp], "respawn": True, "respawn_delay": 0.5,
          "parameters": {"use_ground_truth": True, "autosave_period": 0.3, "resume": True, "save_dir": str(maps)}},
@@ -94,15 +91,7 @@ def test_trainer_killed_while_training_trains_the_task_again(tmp_path, frames): 
         with launched(path) as g:
             g.wait_for_line("replay trainer:", 90)
             wait_for(lambda: pub_frames.get_subscription_count() > 0, 30, "the trainer's subscriptions")
-            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
-            for i, f in enumerate(frames):
-                meta = FrameMeta(frame_index=i, task_id=1, split=FrameMeta.SPLIT_TRAIN)
-                meta.header.stamp = _frame_msg(f, i, 1).header.stamp
-                pub_meta.publish(meta)
-            time.sleep(0.5)
-            for i, f in enumerate(frames):
-                pub_frames.publish(_frame_msg(f, i, 1))
-            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            _send_task(pub_task, pub_meta, pub_frames, frames)
             g.wait_for_line("task 1: training on 8 samples", 120)
             time.sleep(1.0)
             assert "task 1 trained" not in g.output, "training finished before the kill; raise budget_steps"

@@ -14,7 +14,7 @@ from clseg_core.sample import SceneSpec, synth_scenes
 from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.semantic_map import SemanticMap
 from clseg_msgs.srv import SaveMap
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
+from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
 
 
 @pytest.fixture(scope="module")
@@ -22,14 +22,11 @@ def run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("mapgraph")
     bag = cv.write_scenes(tmp / "src", synth_scenes([SceneSpec("source_a", 21, 40, 1)], 160, 120), log=lambda m: None)
     out = tmp / "out"
-    cam = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
-           "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
-           "ground_truth/labels": "/ground_truth/labels"}
     mp = str(ROOT / "params" / "mapper.yaml")
     nodes = [
         {"name": "recorder", "executable": "recorder", "required": False,
          "parameters": {"output": str(out), "topics": ["/pseudo_labels"], "discovery_period": 0.2}},
-        {"name": "pose_intake", "executable": "pose_intake", "remappings": cam,
+        {"name": "pose_intake", "executable": "pose_intake", "remappings": CAMERA_REMAPS,
          "parameters": {"with_prediction": False, "with_ground_truth": True, "with_frame_meta": True}},
         {"name": "mapper", "executable": "mapper", "params": [mp], "parameters": {"use_ground_truth": True}},
         {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp], "parameters": {"mode": "both"}},

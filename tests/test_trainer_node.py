@@ -50,6 +50,21 @@ def _frame_msg(f, index: int, task: int) -> RGBDFrame:
     return msg
 
 
+def _send_task(pub_task, pub_meta, pub_frames, frames, test_from: int | None = None) -> None:
+    """Task 1 as the graph sends it: start, every frame's meta (frames from `test_from` on in the test
+    split), the frames, end."""
+    pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+    for i, f in enumerate(frames):
+        test = test_from is not None and i >= test_from
+        meta = FrameMeta(frame_index=i, task_id=1, split=FrameMeta.SPLIT_TEST if test else FrameMeta.SPLIT_TRAIN)
+        meta.header.stamp = to_stamp(f.stamp_ns)
+        pub_meta.publish(meta)
+    time.sleep(0.5)
+    for i, f in enumerate(frames):
+        pub_frames.publish(_frame_msg(f, i, 1))
+    pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+
+
 def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, frames):
     out = tmp_path / "trainer"
     node = SpinningNode("trainer_test")
@@ -67,16 +82,8 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
             g.wait_for_line("Fast-SCNN", 90)
             wait_for(lambda: pub_frames.get_subscription_count() > 0 and pub_meta.get_subscription_count() > 0, 30,
                      "the trainer's subscriptions")
-            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
             # the last two frames are test frames: announced as such, they must not be trained on
-            for i, f in enumerate(frames):
-                meta = FrameMeta(frame_index=i, task_id=1, split=FrameMeta.SPLIT_TEST if i >= 6 else FrameMeta.SPLIT_TRAIN)
-                meta.header.stamp = to_stamp(f.stamp_ns)
-                pub_meta.publish(meta)
-            time.sleep(0.5)
-            for i, f in enumerate(frames):
-                pub_frames.publish(_frame_msg(f, i, 1))
-            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            _send_task(pub_task, pub_meta, pub_frames, frames, test_from=6)
             g.wait_for_line("task 1 trained", 120)
             g.wait_for_line("swapped in checkpoint version 1 (task 1", 60)
             wait_for(lambda: got and status and status[-1].last_task_done == 1, 30, "checkpoint and status")
