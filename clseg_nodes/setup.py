@@ -13,6 +13,7 @@ NODES = {
     "mapper": "clseg_nodes.mapper_node:main",
     "pseudo_labels": "clseg_nodes.pseudo_label_node:main",
     "trainer": "clseg_nodes.trainer_node:main",
+    "bandwidth": "clseg_nodes.bandwidth_node:main",
 }
 
 setup(

@@ -18,6 +18,8 @@ Published topics
   pseudo_labels (clseg_msgs/PseudoLabel)         one per labelled frame (and mode); online labels also
                                                  carry how well the ray-cast depth matches the frame's
                                                  measured depth (a label-free quality figure).
+  pseudo_labels/hindsight (clseg_msgs/PseudoLabel)  the hindsight labels alone (what the trainer takes),
+                                                 published only while someone subscribes.
   frame_acks (clseg_msgs/FrameAck)               every frame once it is done here (lockstep replay).
 Parameters
   mode (string, "online", read-only)             "online", "hindsight" or "both".
@@ -108,6 +110,9 @@ class PseudoLabelNode(Node):
         self.done_hindsight: set[int] = set()
         self.count = 0
         self.pub = PipelinePublisher(self, PseudoLabel, "pseudo_labels", QoSProfile(depth=20))
+        # The hindsight labels alone, for the trainer: on another machine it would otherwise receive
+        # every online label too (one per frame, 1.2 MB at 320x240) only to drop it.
+        self.pub_hindsight = PipelinePublisher(self, PseudoLabel, "pseudo_labels/hindsight", QoSProfile(depth=20))
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_QOS)
@@ -241,6 +246,8 @@ class PseudoLabelNode(Node):
             msg.segment_confidence = array_to_image(np.where(keep, seg_conf, 0).astype(np.float32), "32FC1",
                                                     view.header)
         self.pub.publish(msg)
+        if mode == PseudoLabel.MODE_HINDSIGHT and self.count_subscribers(self.pub_hindsight.topic_name):
+            self.pub_hindsight.publish(msg)
         self.count += 1
         if mode == PseudoLabel.MODE_HINDSIGHT:
             view.color = None  # a keyframe is labelled once in hindsight

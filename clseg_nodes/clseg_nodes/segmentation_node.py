@@ -66,6 +66,7 @@ from clseg_core.nyu40 import NUM_CLASSES, PALETTE
 from clseg_core.segmenter import OnnxSegmenter, Segmenter
 from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
+from clseg_core.torch_device import resolve_device
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
@@ -93,9 +94,9 @@ class SegmentationNode(Node):
             raise ValueError(f"swap_policy must be 'interval' or 'task_end', not '{self.swap_policy}'")
         if backend not in ("torch", "onnxruntime"):
             raise ValueError(f"backend must be 'torch' or 'onnxruntime', not '{backend}'")
-        if device == "cuda" and not torch.cuda.is_available():
-            self.get_logger().warning("device 'cuda' requested but CUDA is not available; running on the CPU")
-            device = "cpu"
+        device, why = resolve_device(device)
+        if why:
+            self.get_logger().warning(why)
         self.hmac_key = load_hmac_key(key_spec) if key_spec else None
 
         model = build_model(NUM_CLASSES)

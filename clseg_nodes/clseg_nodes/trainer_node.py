@@ -12,7 +12,8 @@ segmentation node swaps in: its next predictions feed the map.
 Subscribed topics
   frames (clseg_msgs/RGBDFrame)                 colour images (and ground truth) of every frame.
   frame_meta (clseg_msgs/FrameMeta)             train/test split of each frame (test frames are skipped).
-  pseudo_labels (clseg_msgs/PseudoLabel)        labels of the self-supervised track.
+  pseudo_labels/hindsight (clseg_msgs/PseudoLabel)  labels of the self-supervised track (pseudo_label_mode
+                                                hindsight, the default); `pseudo_labels` for online / any.
   task_events (clseg_msgs/TaskEvent, latched)   task boundaries.
 Published topics
   checkpoints (clseg_msgs/Checkpoint, reliable, transient local)  weights, every
@@ -75,6 +76,8 @@ Parameters (read-only)
                                                  are set aside, never trained on, and judge the later tasks' new
                                                  weights (output_dir/guard). 0 = judge on the replay buffer's
                                                  stored samples, which replay has taught the network by heart.
+  device (string, "cpu", read-only)              torch device of the training: 'cpu', 'cuda', 'cuda:N' (a trainer
+                                                 on a GPU host, docs/two_hosts.md); no GPU: the CPU, with a warning.
   threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
   hmac_key (string, "")                          key file or environment variable: sign checkpoints.
 """
@@ -103,6 +106,7 @@ from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
 from clseg_core.segmenter import resize_image, resize_labels, resize_topk
+from clseg_core.torch_device import resolve_device
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
@@ -140,6 +144,7 @@ class TrainerNode(Node):
         ch = declare(self, "crop_height", 0, "Random crop height (0 = none)", int_range=(0, 4096), **ro)
         cw = declare(self, "crop_width", 0, "Random crop width (0 = none)", int_range=(0, 4096), **ro)
         self.threads = declare(self, "threads", 2, "Torch threads of the training thread", int_range=(1, 64), **ro)
+        device = declare(self, "device", "cpu", "Torch device of the training: 'cpu', 'cuda' or 'cuda:N'", **ro)
         seed = declare(self, "seed", 0, "Random seed", int_range=(0, 2**31 - 1), **ro)
         config = TrainerConfig(
             batch_size=declare(self, "batch_size", 8, "Batch size", int_range=(2, 1024), **ro),
@@ -189,6 +194,9 @@ class TrainerNode(Node):
         self.input_size = (h, w)
 
         torch.set_num_threads(self.threads)
+        device, why = resolve_device(device)
+        if why:
+            self.get_logger().warning(why)
         model = build_model(NUM_CLASSES)
         self.out.mkdir(parents=True, exist_ok=True)
         latest = self.out / "latest.safetensors"
@@ -200,14 +208,14 @@ class TrainerNode(Node):
         if resume and latest.exists():
             buffer = ReplayBuffer.load(buffer_dir, buffer_config, seed) if (buffer_dir / "index.json").exists() \
                 else ReplayBuffer(buffer_config, seed)
-            self.trainer = ContinualTrainer(model, buffer, config)
+            self.trainer = ContinualTrainer(model, buffer, config, device=device)
             self.trainer.load(latest)
             self.get_logger().info(f"resumed from {latest}: step {self.trainer.step}, version {self.trainer.version}, "
                                    f"tasks done {self.trainer.tasks_done}, buffer {summary(buffer)}")
         else:
             load_weights(model, Path(ckpt), ARCHITECTURE, NUM_CLASSES)
-            self.trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, seed), config)
-            self.get_logger().info(f"starting from {ckpt}")
+            self.trainer = ContinualTrainer(model, ReplayBuffer(buffer_config, seed), config, device=device)
+            self.get_logger().info(f"starting from {ckpt} (training on {device})")
 
         self.lock = threading.Lock()       # held during a weight update and while saving
         self.state_lock = threading.Lock()  # tasks, pending images
@@ -234,7 +242,10 @@ class TrainerNode(Node):
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(FrameMeta, "frame_meta", self._on_meta, QoSProfile(depth=200))
-        self.create_subscription(PseudoLabel, "pseudo_labels", self._on_pseudo, QoSProfile(depth=500))
+        # Hindsight labels only (the default) come on a topic of their own: the online ones, one per frame,
+        # need not cross to a trainer on another machine.
+        labels_topic = "pseudo_labels/hindsight" if self.pl_mode == "hindsight" else "pseudo_labels"
+        self.create_subscription(PseudoLabel, labels_topic, self._on_pseudo, QoSProfile(depth=500))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.create_service(StartTask, "~/start_task", self._srv_start_task)
         self.create_service(SaveCheckpoint, "~/save_checkpoint", self._srv_save)

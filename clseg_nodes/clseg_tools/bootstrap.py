@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import subprocess
 import sys
 import sysconfig
@@ -28,6 +29,10 @@ INSTALL = WS / "install"
 LOCK = ROOT / "requirements.lock"
 PY_VER = f"python{sys.version_info.major}.{sys.version_info.minor}"
 WHEEL_HOST_PREFIX = "/opt/python/cp312-cp312"
+# What the pinned packages take once installed (6.7 GB measured: PyPI's torch is the CUDA build, 4 GB of it
+# nvidia-* and triton; open3d, the ROS wheels, onnxruntime, scipy, ...) plus pip's unpacked downloads and
+# the pydensecrf2 build; pip itself only says "No space left on device" halfway through.
+INSTALL_NEEDS_GB = 9.0
 
 
 def log(msg: str) -> None:
@@ -81,14 +86,25 @@ def repair_cmake_paths() -> int:
     return fixed
 
 
+def check_free_space(where: Path, need_gb: float) -> None:
+    """Stop before pip starts when the disk cannot hold the install, naming what to free or where to go."""
+    free_gb = shutil.disk_usage(where if where.exists() else where.parent).free / 1e9
+    if free_gb < need_gb:
+        log(f"error: {free_gb:.1f} GB free on the disk of {where}; installing the pinned packages needs about "
+            f"{need_gb:.0f} GB. Free some space, or put the venv on another disk with CLSEG_VENV=/path/.venv")
+        sys.exit(1)
+
+
 def ensure_python_packages() -> None:
     stamp = VENV / ".clseg-lock.sha256"
     want = digest([LOCK])
     if stamp_ok(stamp, want):
         return
+    check_free_space(VENV, INSTALL_NEEDS_GB)
     log(f"installing the pinned Python packages from {LOCK.name} into {VENV} (first run: a few minutes)")
+    # --no-cache-dir: a cache would hold a second copy of every wheel (about 1.5 GB) for no gain here.
     run([sys.executable, "-m", "pip", "install", "--disable-pip-version-check", "--no-input", "-q",
-         "-r", str(LOCK)])
+         "--no-cache-dir", "-r", str(LOCK)])
     log(f"repaired the include paths in {repair_cmake_paths()} CMake files of the ROS wheels")
     stamp.write_text(want)
 

@@ -27,7 +27,7 @@ from clseg_core.metrics import continual_metrics
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
-from clseg_tools.evaluate import ROOT, graph_run
+from clseg_tools.evaluate import ROOT, graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 _STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
@@ -71,7 +71,8 @@ def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int]
                    **({"seed": int(args.seed)} if getattr(args, "seed", None) is not None else {})}
         log(f"[eval] {name}: closed loop on {args.bag} from {ckpt.name} (log {d / 'graph.log'})")
         t0 = time.monotonic()
-        graph, _ = graph_run(args.bag, d, ckpt, args.params, args.map_params, True, bag_tasks, trainer)
+        graph, _ = graph_run(args.bag, d, ckpt, args.params, args.map_params, True, bag_tasks, trainer,
+                             hosts=getattr(args, "hosts", None))
         per_task = {t: d / "trainer" / f"task_{t:02d}.safetensors" for t in bag_tasks}
         missing = [t for t, p in per_task.items() if not p.exists()]
         if missing:
@@ -295,6 +296,13 @@ def report_md(rep: dict) -> str:
                 notes.append(f"Checkpoint published -> swapped in by the segmentation node ({r['name']}): median "
                              f"{np.median(swaps) * 1e3:.0f} ms, max {max(swaps) * 1e3:.0f} ms over {len(swaps)} checkpoints.")
         L += [""] + notes
+        for r in ss:
+            if r["graph"].get("link"):
+                swaps = list(r["training"]["swap_after_publish_s"].values())
+                L += ["", f"## Two hosts ({r['name']})", "", link_md(r["graph"]["link"])]
+                if swaps:
+                    L.append(f"Checkpoints across the link (published on the trainer host -> swapped in on the robot): "
+                             f"median {np.median(swaps) * 1e3:.0f} ms, max {max(swaps) * 1e3:.0f} ms over {len(swaps)}.")
     L += ["", "## Accuracy matrices", ""]
     for r in rep["runs"]:
         L += [f"### {r['name']}", "", "| after \\ test | " + " | ".join(f"task {t}" for t in tasks) + " |",

@@ -31,6 +31,7 @@ from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.two_hosts import TwoHosts
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 PARAMS = ROOT / "params"
@@ -46,10 +47,19 @@ CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw"
           "ground_truth/labels": "/ground_truth/labels"}
 
 
+# What crosses the link when the trainer runs on a second host, counted on the publisher's side (no extra
+# copy over the link).
+ROBOT_TO_TRAINER = ["/frames", "/frame_meta", "/pseudo_labels/hindsight", "/task_events"]
+TRAINER_TO_ROBOT = ["/checkpoints", "/trainer/status"]
+
+
 def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Path, map_params: Path,
-               with_map: bool, trainer: dict | None = None, record_probabilities: bool = False) -> dict:
+               with_map: bool, trainer: dict | None = None, record_probabilities: bool = False,
+               hosts: TwoHosts | None = None) -> dict:
     """The graph of an evaluation run, as a graph file would write it. `trainer`: parameters of a
-    replay trainer node that closes the loop (the player then waits for it after every task)."""
+    replay trainer node that closes the loop (the player then waits for it after every task).
+    `hosts`: run the trainer on hosts.trainer and the rest on hosts.robot, with a bandwidth node on
+    each side whose counts land beside `outputs` (link_robot.json, link_trainer.json)."""
     seg = {"checkpoint": str(checkpoint)} if checkpoint else {}
     if trainer is not None:   # only a task's final weights: no training-thread timing reaches the scores
         seg["swap_policy"] = "task_end"
@@ -79,6 +89,15 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
                                  "wait_for_nodes": [n["name"] for n in nodes], "start_delay": START_DELAY,
                                  **({"task_gate_topic": "/trainer/status"} if with_map and trainer is not None else {}),
                                  "topics": played_topics(bag)}})
+    if hosts is not None:
+        if trainer is None:
+            raise ValueError("a second host is for the trainer: it needs the self_supervised track")
+        nodes += [{"name": f"bandwidth_{side}", "executable": "bandwidth", "required": False,
+                   "parameters": {"topics": topics, "output": str(outputs.parent / f"link_{side}.json"), "report_period": 0.0}}
+                  for side, topics in (("robot", ROBOT_TO_TRAINER), ("trainer", TRAINER_TO_ROBOT))]
+        for n in nodes:
+            host = hosts.trainer if n["name"] in ("trainer", "bandwidth_trainer") else hosts.robot
+            n.update(netns=host.netns, env=host.env)
     return {"graph": {"name": "eval", "use_sim_time": True, "nodes": nodes}}
 
 
@@ -233,23 +252,53 @@ def report_md(result: dict, bag: Path) -> str:
 
 
 def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, map_params: Path, with_map: bool,
-              tasks: list[int], trainer: dict | None = None, record_probabilities: bool = False) -> tuple[dict, list]:
+              tasks: list[int], trainer: dict | None = None, record_probabilities: bool = False,
+              hosts: TwoHosts | None = None) -> tuple[dict, list]:
     """One run of the graph on the bag: scores of the network and pseudo labels against the ground
-    truth (label-free figures when the bag has none), and examples."""
+    truth (label-free figures when the bag has none), and examples; with `hosts`, what crossed the link."""
     t0 = time.monotonic()
     out.mkdir(parents=True, exist_ok=True)
     graph = eval_graph(bag.resolve(), out / "outputs", checkpoint, seg_params, map_params, with_map, trainer,
-                       record_probabilities)
+                       record_probabilities, hosts)
+    link0 = hosts.link_bytes() if hosts else {}
     run_graph(graph, out, tasks, with_map)
+    link = link_summary(out, link0, hosts.link_bytes()) if hosts else None
     rec = read_outputs(out / "outputs")
     labelled = has_ground_truth(bag)
     result, examples = score(bag, rec.net, rec.pseudo) if labelled else label_free(bag, rec)
     result.update(bag=str(bag), checkpoint=str(checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(rec.net))
+                  frames_predicted=len(rec.net), **({"link": link} if link else {}))
     (out / "report.json").write_text(json.dumps(result, indent=2))
     examples_png(examples, out / "examples.png")
     (out / "report.md").write_text(report_md(result, bag) if labelled else label_free_md(result, bag))
     return result, examples
+
+
+def link_summary(out: Path, before: dict[str, int], after: dict[str, int]) -> dict:
+    """Bytes per second on the link, per topic (the bandwidth nodes' counts) and in all (the veth
+    counters, discovery and acknowledgements included), over the span of the counted messages."""
+    sides = {side: json.loads((out / f"link_{side}.json").read_text()) for side in ("robot", "trainer")
+             if (out / f"link_{side}.json").is_file()}
+    times = [t for s in sides.values() for v in s.values() for t in v["arrivals_s"]]
+    span = (max(times) - min(times)) if len(times) > 1 else float("nan")
+    topics = {}
+    for side, counts in sides.items():
+        for topic, v in counts.items():
+            topics[topic] = {"messages": v["messages"], "MB": v["bytes"] / 1e6, "MB_per_s": v["bytes"] / 1e6 / span,
+                             "direction": "robot -> trainer" if side == "robot" else "trainer -> robot"}
+    total = {k: (after[k] - before.get(k, 0)) / 1e6 for k in after}
+    return {"span_s": span, "topics": topics, "link_MB": total, "link_MB_per_s": {k: v / span for k, v in total.items()}}
+
+
+def link_md(link: dict) -> str:
+    """The link section of a two-host report."""
+    lines = [f"Link between the robot and the trainer host (veth pair, {link['span_s']:.0f} s of traffic):", "",
+             "| topic | direction | messages | MB | MB/s |", "|---|---|---:|---:|---:|"]
+    for topic, v in sorted(link["topics"].items()):
+        lines.append(f"| {topic} | {v['direction']} | {v['messages']} | {v['MB']:.1f} | {v['MB_per_s']:.2f} |")
+    for k, v in link["link_MB"].items():
+        lines.append(f"| all (veth counters) | {k.replace('_to_', ' -> ')} | | {v:.1f} | {link['link_MB_per_s'][k]:.2f} |")
+    return "\n".join(lines) + "\n"
 
 
 def has_ground_truth(bag: Path) -> bool:
@@ -282,6 +331,9 @@ def main(argv: list[str]) -> int:
                     help="self-supervised: map -> pseudo labels -> retrain rounds (thesis 5.1.2); round r starts "
                          "from round r-1's final network")
     ap.add_argument("--trainer-params", type=Path, default=PARAMS / "trainer.yaml", help="trainer parameter file")
+    ap.add_argument("--two-hosts", action="store_true",
+                    help="with --tracks self_supervised: run the trainer on a second host as far as DDS can tell (a "
+                         "network namespace joined by a veth pair; needs root) and report what crossed the link")
     ap.add_argument("--seeds", type=int, default=1,
                     help="with --tracks: run N times with trainer seeds s0 .. s0+N-1 (s0 from the trainer parameter "
                          "file) and report the mean +- sd of every figure (each run in OUT/seed_<s>/)")
@@ -295,6 +347,8 @@ def main(argv: list[str]) -> int:
         errors.append("--tracks needs --pretrain-bag (the pre-training task's bag, e.g. bags/sample/source)")
     if "self_supervised" in tracks and args.no_map:
         errors.append("the self_supervised track needs the map (drop --no-map)")
+    if args.two_hosts and "self_supervised" not in tracks:
+        errors.append("--two-hosts puts the trainer on a second host: it needs --tracks self_supervised")
     if args.rounds < 1:
         errors.append("--rounds must be at least 1")
     if args.seeds < 1 or (args.seeds > 1 and not tracks):
@@ -314,8 +368,14 @@ def main(argv: list[str]) -> int:
         if not tracks:
             return _single_pass(args)
         from clseg_tools import continual_run
-        return continual_run.run(args, tracks)
-    except (BagError, RuntimeError, ValueError) as exc:
+        if not args.two_hosts:
+            return continual_run.run(args, tracks)
+        with TwoHosts(args.out / "two_hosts") as hosts:
+            print(f"[eval] two hosts: robot {hosts.robot.netns} ({hosts.robot.address}), trainer "
+                  f"{hosts.trainer.netns} ({hosts.trainer.address}), joined by a veth pair", flush=True)
+            args.hosts = hosts
+            return continual_run.run(args, tracks)
+    except (BagError, RuntimeError, ValueError) as exc:  # TwoHostsError is a RuntimeError
         print(f"[eval] error: {exc}", file=sys.stderr)
         return 1
 

@@ -16,6 +16,9 @@ A graph file is plain YAML, simple enough to turn into a ROS 2 launch file later
           required: true              # when it exits the whole graph stops (default true)
           respawn: false              # when it exits (crash, kill -9), start it again (default false)
           respawn_delay: 1.0          # seconds before it is started again
+          env: {ROS_DOMAIN_ID: "7"}   # extra environment of the node's process
+          netns: ""                   # run it in this Linux network namespace (`ip netns exec`; root):
+                                      # how the two-host test puts the trainer on a second "machine"
 
 Every node runs as its own process in its own session (Ctrl-C reaches only the launcher, which
 forwards SIGINT so that each node shuts down cleanly), with every output line prefixed by the node
@@ -58,6 +61,8 @@ class NodeSpec:
     required: bool = True
     respawn: bool = False
     respawn_delay: float = 1.0
+    env: dict[str, str] = field(default_factory=dict)
+    netns: str = ""
 
     @property
     def fqn(self) -> str:
@@ -73,7 +78,7 @@ class Graph:
 
 
 NODE_KEYS = {"name", "executable", "package", "namespace", "params", "parameters", "remappings", "required",
-             "respawn", "respawn_delay"}
+             "respawn", "respawn_delay", "env", "netns"}
 
 
 def load_graph(path: Path) -> Graph:
@@ -113,7 +118,12 @@ def load_graph(path: Path) -> Graph:
                         params=files, parameters=dict(raw.get("parameters") or {}),
                         remappings={str(k): str(v) for k, v in (raw.get("remappings") or {}).items()},
                         required=bool(raw.get("required", True)), respawn=bool(raw.get("respawn", False)),
-                        respawn_delay=float(raw.get("respawn_delay", 1.0)))
+                        respawn_delay=float(raw.get("respawn_delay", 1.0)),
+                        env={str(k): str(v) for k, v in (raw.get("env") or {}).items()},
+                        netns=str(raw.get("netns") or ""))
+        if spec.netns and not Path("/run/netns", spec.netns).exists():
+            raise GraphError(f"{where} ({spec.name}): network namespace '{spec.netns}' does not exist "
+                             f"(make it with `ip netns add {spec.netns}`)")
         nodes.append(spec)
     names = [n.fqn for n in nodes]
     dupes = sorted({n for n in names if names.count(n) > 1})
@@ -129,7 +139,8 @@ def node_command(spec: NodeSpec, use_sim_time: bool, scratch: Path) -> list[str]
     if not exe.is_file():
         raise GraphError(f"node '{spec.name}': executable {spec.package}/{spec.executable} not found "
                          f"({exe}); is it listed in the package's entry points?")
-    cmd = [sys.executable, str(exe), "--ros-args", "-r", f"__node:={spec.name}"]
+    cmd = ["ip", "netns", "exec", spec.netns] if spec.netns else []  # execs the node: same pid, same signals
+    cmd += [sys.executable, str(exe), "--ros-args", "-r", f"__node:={spec.name}"]
     if spec.namespace:
         cmd += ["-r", f"__ns:=/{spec.namespace.strip('/')}"]
     for f in spec.params:
@@ -175,12 +186,13 @@ class GraphRunner:
     def _spawn(self, spec: NodeSpec) -> None:
         proc = subprocess.Popen(self._cmds[spec.name], stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                                 stdin=subprocess.DEVNULL, start_new_session=True,
-                                env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0"})
+                                env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0", **spec.env})
         self.procs[spec.name] = proc
         os.set_blocking(proc.stdout.fileno(), False)
         self._sel.register(proc.stdout, selectors.EVENT_READ, spec.name)
         again = f", respawn {self.respawns[spec.name]}" if self.respawns.get(spec.name) else ""
-        self.say(f"started {spec.fqn} ({spec.package}/{spec.executable}, pid {proc.pid}{again})")
+        where = f", network namespace {spec.netns}" if spec.netns else ""
+        self.say(f"started {spec.fqn} ({spec.package}/{spec.executable}, pid {proc.pid}{where}{again})")
 
     def _pump(self, timeout: float) -> None:
         """Copy whatever the nodes printed, a line at a time, with the node name in front."""
