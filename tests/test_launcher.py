@@ -105,11 +105,19 @@ def test_invalid_graph_file_is_refused_before_anything_starts(tmp_path):
     ([{"name": "a", "executable": "relay", "remap": {}}], "unknown keys ['remap']"),
     ([{"name": "a", "executable": "relay"}, {"name": "a", "executable": "relay"}], "repeated: ['/a']"),
     ([{"name": "a", "executable": "relay", "params": ["missing.yaml"]}], "missing.yaml does not exist"),
+    ([{"name": "a", "executable": "relay", "netns": "clseg-no-such-ns"}], "network namespace 'clseg-no-such-ns' does not exist"),
 ])
 def test_graph_validation(tmp_path, nodes, message):
     with pytest.raises(GraphError, match=None) as err:
         load_graph(write_graph(tmp_path, nodes))
     assert message in str(err.value)
+
+
+def test_node_env_reaches_the_node(tmp_path):
+    node = relay("relay_env", "/e/in", "/e/out")
+    node["env"] = {"RCUTILS_CONSOLE_OUTPUT_FORMAT": "ENVTEST {message}"}
+    with launched(write_graph(tmp_path, [node])) as g:
+        g.wait_for_line("ENVTEST relaying", 60)  # the node's logger used the format from its env
 
 
 def test_shipped_graph_files_are_valid():

@@ -34,7 +34,7 @@ BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools
               "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale",
               "pretrain": "clseg_tools.bench_pretrain", "pseudo_labels": "clseg_tools.bench_pseudo_labels",
               "adapt": "clseg_tools.bench_adapt", "bags": "clseg_tools.bench_bags",
-              "soak": "clseg_tools.bench_soak"}
+              "soak": "clseg_tools.bench_soak", "live": "clseg_tools.bench_live"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
