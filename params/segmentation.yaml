@@ -7,6 +7,6 @@
     threads: 1
     k: 3
     output_scale: 0.25
-    backend: torch
+    backend: auto              # onnxruntime on the CPU (same labels as torch, ~2x the frames/s), else torch
     ack_frames: false
     report_period: 10.0

@@ -31,7 +31,9 @@ Parameters
                                                           per-pixel top-k and of the probabilities message; the
                                                           labels are nearest-upsampled to the image. 1.0 = full
                                                           (the top-k then costs more than the network).
-  backend (string, "torch", read-only)                    "torch" or "onnxruntime".
+  backend (string, "auto", read-only)                     "onnxruntime", "torch", or "auto": onnxruntime on
+                                                          the CPU with a fixed input size (same labels, about
+                                                          twice the frames/s), torch otherwise (cuda, image size).
   hmac_key (string, "", read-only)                        a key file path or the name of an environment
                                                           variable holding the key: checkpoints must then
                                                           carry a valid HMAC-SHA256 signature.
@@ -85,18 +87,23 @@ class SegmentationNode(Node):
         self.k = declare(self, "k", 3, "Classes per pixel in the probabilities", read_only=True, int_range=(1, 40))
         scale = declare(self, "output_scale", 0.25, "Top-k resolution as a fraction of the network input",
                         read_only=True, float_range=(0.05, 1.0))
-        backend = declare(self, "backend", "torch", "'torch' or 'onnxruntime'", read_only=True)
+        backend = declare(self, "backend", "auto", "'auto', 'torch' or 'onnxruntime'", read_only=True)
         key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
         self.ack_frames = declare(self, "ack_frames", False, "Acknowledge every frame on frame_acks")
         period = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
         self.swap_policy = declare(self, "swap_policy", "interval", "'interval' or 'task_end'", read_only=True)
         if self.swap_policy not in ("interval", "task_end"):
             raise ValueError(f"swap_policy must be 'interval' or 'task_end', not '{self.swap_policy}'")
-        if backend not in ("torch", "onnxruntime"):
-            raise ValueError(f"backend must be 'torch' or 'onnxruntime', not '{backend}'")
+        if backend not in ("auto", "torch", "onnxruntime"):
+            raise ValueError(f"backend must be 'auto', 'torch' or 'onnxruntime', not '{backend}'")
         device, why = resolve_device(device)
         if why:
             self.get_logger().warning(why)
+        if backend == "auto":
+            # onnxruntime: the same labels as torch (50 of 50 sample frames identical, probabilities within
+            # 4e-6) at twice the frames/s on a CPU core (bench segmentation_node); it needs a fixed input size
+            # and runs on the CPU only.
+            backend = "onnxruntime" if device == "cpu" and h and w else "torch"
         self.hmac_key = load_hmac_key(key_spec) if key_spec else None
 
         model = build_model(NUM_CLASSES)
