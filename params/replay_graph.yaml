@@ -15,7 +15,9 @@ graph:
     - name: pose_intake
       executable: pose_intake
       params: [pose_intake.yaml]
-      parameters: {with_frame_meta: true}
+      # Keyframes at 10 Hz: the map and the ray cast keep up with that on 2 cores beside segmentation at
+      # 30 Hz and training (./clseg bench live, docs/benchmarks.md "Live"); all frames are segmented.
+      parameters: {with_frame_meta: true, keyframe_interval: 0.1, keyframes_only: true}
       remappings: {color/image_raw: /camera/color/image_raw, depth/image_raw: /camera/depth/image_raw,
                    color/camera_info: /camera/color/camera_info, frame_meta: /frame_meta}
     - name: mapper
@@ -32,7 +34,6 @@ graph:
     - name: player
       executable: player
       params: [player.yaml]
-      # 0.25x real time: the mapper and the ray cast keep up with about 8 frames/s here
-      # task_gate_topic: after each task, wait until the trainer has trained it
-      parameters: {bag: bags/sample/target, rate: 0.25, task_gate_topic: /trainer/status,
+      # real time; task_gate_topic: after each task, wait until the trainer has trained it
+      parameters: {bag: bags/sample/target, rate: 1.0, task_gate_topic: /trainer/status,
                    wait_for_nodes: [segmentation, pose_intake, mapper, pseudo_labels, trainer]}

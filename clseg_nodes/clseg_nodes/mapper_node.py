@@ -54,7 +54,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
@@ -65,8 +65,8 @@ from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.qos import LATCHED
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 UPDATES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
 
 

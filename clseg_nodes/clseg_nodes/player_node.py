@@ -47,6 +47,12 @@ Parameters
                                                trained (last_task_done), so the next task is segmented
                                                with the adapted network (closed-loop evaluation).
   task_gate_timeout (double, 7200.0)           seconds to wait for the trainer, then go on with a warning.
+  weights_gate_topic (string, "")              with task_gate_topic, e.g. /segmentation/weights_version: then
+                                               also wait until a std_msgs/UInt64 there shows the checkpoint
+                                               version the trainer reported with the task, i.e. until the
+                                               segmentation node has swapped the new weights in (a swap
+                                               takes ~2 s with onnxruntime; frames sent meanwhile would be
+                                               segmented by the old weights, a timing leak). 60 s at most.
 """
 from __future__ import annotations
 
@@ -62,14 +68,15 @@ from rclpy.task import Future
 from rclpy.time import Time
 from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
+from std_msgs.msg import UInt64
 
 from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
 from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
 from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
+from clseg_nodes.qos import LATCHED
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 def qos_from_bag(profiles: list) -> QoSProfile:
@@ -115,6 +122,8 @@ class PlayerNode(Node):
                                   read_only=True)
         self.gate_timeout = declare(self, "task_gate_timeout", 7200.0, "Seconds to wait for the trainer",
                                     float_range=(0.0, 1e6))
+        self.weights_gate_topic = declare(self, "weights_gate_topic", "", "UInt64 weights version topic to wait on "
+                                          "after the trainer (task_gate_topic)", read_only=True)
         self.strict = declare(self, "strict", False, "Fail (exit 1) when any recorded message cannot be played",
                               read_only=True)
         self.topics = [t for t in self.topics if t]
@@ -151,8 +160,12 @@ class PlayerNode(Node):
         if self.lockstep:
             self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
         self._trained = -1
+        self._trained_version = 0   # the trainer's checkpoint_version when it reported _trained
+        self._weights_version = -1  # what the segmentation node runs (weights_gate_topic)
         if self.gate_topic:
             self.create_subscription(TrainerStatus, self.gate_topic, self._on_trainer, LATCHED)
+        if self.gate_topic and self.weights_gate_topic:
+            self.create_subscription(UInt64, self.weights_gate_topic, self._on_weights, LATCHED)
         self.finished = Future()
         self.stats = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
         self.published: dict[str, int] = dict.fromkeys(self.topic_pubs, 0)  # this pass
@@ -185,7 +198,14 @@ class PlayerNode(Node):
 
     def _on_trainer(self, msg: TrainerStatus) -> None:
         with self._ack_cond:
-            self._trained = max(self._trained, int(msg.last_task_done))
+            if int(msg.last_task_done) >= self._trained:
+                self._trained = int(msg.last_task_done)
+                self._trained_version = int(msg.checkpoint_version)
+            self._ack_cond.notify_all()
+
+    def _on_weights(self, msg: UInt64) -> None:
+        with self._ack_cond:
+            self._weights_version = int(msg.data)  # the latest: versions restart with each trainer run
             self._ack_cond.notify_all()
 
     def _wait_for_trainer(self, task_id: int) -> None:
@@ -194,6 +214,13 @@ class PlayerNode(Node):
         t0 = time.monotonic()
         with self._ack_cond:
             ok = self._ack_cond.wait_for(lambda: self._trained >= task_id or not rclpy.ok(), self.gate_timeout)
+        if ok and self.weights_gate_topic:
+            with self._ack_cond:
+                want = self._trained_version
+                swapped = self._ack_cond.wait_for(lambda: self._weights_version == want or not rclpy.ok(), 60.0)
+            if not swapped:
+                self.get_logger().warning(f"weights version {want} not reported on {self.weights_gate_topic} within "
+                                          f"60 s (it runs {self._weights_version}); going on")
         if ok:
             self.get_logger().info(f"task {task_id} trained after {time.monotonic() - t0:.1f} s; going on")
         else:

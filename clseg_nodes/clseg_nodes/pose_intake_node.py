@@ -60,7 +60,7 @@ import numpy as np
 from geometry_msgs.msg import PoseStamped
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 from tf2_msgs.msg import TFMessage
@@ -72,12 +72,11 @@ from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.qos import LATCHED, TF_STATIC
 
 if TYPE_CHECKING:
     from clseg_core.odometry import RgbdOdometry
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
-TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class PoseIntakeNode(Node):

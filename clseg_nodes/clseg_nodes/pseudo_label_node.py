@@ -45,7 +45,7 @@ from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 
 from clseg_core import refine_2d
@@ -57,9 +57,9 @@ from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_met
                                      probabilities_to_msg, stamp_ns)
 from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.qos import LATCHED
 
 MAX_PENDING = 60  # frames waiting for their map update (2 s at 30 Hz; each holds its depth image)
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass

@@ -18,6 +18,8 @@ Published topics (same header as the colour image)
   segmentation/overlay (sensor_msgs/Image, rgb8)          palette blended on the image; only
                                                           computed while somebody subscribes.
   frame_acks (clseg_msgs/FrameAck)                        after each frame, when ack_frames.
+  segmentation/weights_version (std_msgs/UInt64, latched) the checkpoint version in use, at start and after
+                                                          every swap (the player's weights gate waits on it).
   /diagnostics (diagnostic_msgs/DiagnosticArray)          frames, skipped, malformed, median inference
                                                           and publish time, weights version; every
                                                           report period.
@@ -57,9 +59,9 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy, qos_profile_sensor_data
+from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
-from std_msgs.msg import Header
+from std_msgs.msg import Header, UInt64
 
 from clseg_core.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
                                    load_weights, model_shapes)
@@ -70,10 +72,10 @@ from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
 from clseg_core.torch_device import resolve_device
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.qos import LATCHED
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class SegmentationNode(Node):
@@ -127,6 +129,8 @@ class SegmentationNode(Node):
         self.create_subscription(Image, "color/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(CompressedImage, "color/image_raw/compressed", self._on_image, qos_profile_sensor_data)
         self.create_subscription(Checkpoint, "checkpoints", self._on_checkpoint, LATCHED)
+        self.pub_version = self.create_publisher(UInt64, "segmentation/weights_version", LATCHED)
+        self.pub_version.publish(UInt64(data=int(self.version)))
 
         self._pending = None
         self._cond = threading.Condition()
@@ -211,6 +215,7 @@ class SegmentationNode(Node):
             self.get_logger().error(f"checkpoint version {msg.version} refused, keeping version {self.version}: {exc}")
             return
         self.version = msg.version
+        self.pub_version.publish(UInt64(data=int(msg.version)))
         self.get_logger().info(f"swapped in checkpoint version {msg.version} (task {msg.task_id}, step "
                                f"{msg.training_step}) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
 

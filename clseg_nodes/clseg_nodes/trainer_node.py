@@ -95,7 +95,7 @@ import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
@@ -111,8 +111,8 @@ from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFra
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.qos import LATCHED
 
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
 
 

@@ -102,13 +102,20 @@ def cpu_seconds(pid: int) -> float:
 
 def report(probe: Probe, t_a: float, t_b: float, cpu: dict[str, float], seconds: float) -> str:
     window = {s: [(t, k) for t, k in probe.arrivals[s] if t_a <= t < t_b] for s in STAGES}
-    cam = {k: t for t, k in probe.arrivals["camera frames"]}
+    cam: dict[int, list[float]] = defaultdict(list)  # a looping bag plays each stamp once per pass
+    for t, k in probe.arrivals["camera frames"]:
+        cam[k].append(t)
+
+    def since_camera(t: float, k: int) -> float | None:
+        before = [c for c in cam.get(k, []) if c <= t]
+        return t - max(before) if before else None
     n_cam = len(window["camera frames"])
     lines = [f"| stage | messages | per second | of the camera frames |", "|---|---:|---:|---:|"]
     for s in STAGES:
         n = len(window[s])
         lines.append(f"| {s} | {n} | {n / seconds:.1f} | {100 * n / max(n_cam, 1):.0f} % |")
-    lat = {s: [t - cam[k] for t, k in window[s] if k in cam] for s in ("network labels", "online pseudo labels")}
+    lat = {s: [d for t, k in window[s] if (d := since_camera(t, k)) is not None]
+           for s in ("network labels", "online pseudo labels")}
     lines += ["", "| latency from the camera frame | median [ms] | p95 [ms] | frames |", "|---|---:|---:|---:|"]
     for s, v in lat.items():
         if v:
@@ -132,6 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1.0)
     ap.add_argument("--warmup", type=float, default=20.0, help="seconds of play before the window starts")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE")
+    ap.add_argument("--log", type=Path, default=None, help="write the graph's output to this file")
     args = ap.parse_args(argv)
     if not args.bag.exists():
         print(f"[live] error: {args.bag} does not exist (./clseg synth --sample makes the default)")
@@ -167,6 +175,8 @@ def main(argv: list[str] | None = None) -> int:
             spinner.stop()
             probe.destroy_node()
             rclpy.shutdown()
+        if args.log:
+            args.log.write_text(log.getvalue())
         died = [ln for ln in log.getvalue().splitlines() if "died" in ln or "exited with code" in ln]
         seconds = t_b - t_a
         if seconds <= 1:

@@ -24,15 +24,15 @@ import rclpy
 import yaml
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 
 from clseg_msgs.msg import Checkpoint, PseudoLabel
+from clseg_nodes.qos import LATCHED
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.spinning import BackgroundSpinner
 
 ROOT = Path(__file__).resolve().parents[2]
-LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 class Counter(Node):

@@ -87,7 +87,9 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
     nodes.append({"name": "player", "executable": "player", "required": False, "params": [str(PARAMS / "player.yaml")],
                   "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": [acker],
                                  "wait_for_nodes": [n["name"] for n in nodes], "start_delay": START_DELAY,
-                                 **({"task_gate_topic": "/trainer/status"} if with_map and trainer is not None else {}),
+                                 **({"task_gate_topic": "/trainer/status",
+                                     "weights_gate_topic": "/segmentation/weights_version"}
+                                    if with_map and trainer is not None else {}),
                                  "topics": played_topics(bag)}})
     if hosts is not None:
         if trainer is None:
