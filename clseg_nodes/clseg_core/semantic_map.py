@@ -233,6 +233,7 @@ class SemanticMap:
         self._last_pose: np.ndarray | None = None
         self._jump_track: tuple[np.ndarray, int] | None = None  # (last pose of a jumped track, its length)
         self._keys_cache: tuple[int, int, o3c.Tensor] | None = None
+        self.last_blocks: o3c.Tensor | None = None  # block coordinates the last integrated frame touched
 
     @property
     def version(self) -> int:
@@ -662,6 +663,7 @@ class SemanticMap:
             self._version = stats.version
             self._last_pose = T.copy()
             return stats
+        self.last_blocks = block_coords  # the blocks this frame touched (a cheap ray-cast set, see raycast)
         buf, stats.new_blocks = self._activate(block_coords)
         cap = self._hm.capacity()
         if self.integrate_color:
@@ -759,8 +761,30 @@ class SemanticMap:
             self._cache_put(key, hit)
         return hit
 
+    def raycast_depth(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
+                      blocks: o3c.Tensor | None = None) -> np.ndarray:
+        """Only the depth of the first surface along each pixel's ray (H x W float32 m, 0 = no hit):
+        what tracking needs, without the class lookup of `raycast`. blocks: as in `raycast`."""
+        K = np.asarray(K, dtype=np.float64)
+        T = np.asarray(T_map_camera, dtype=np.float64)
+        if self.block_count == 0:
+            return np.zeros((height, width), np.float32)
+        keys = self._active_keys() if blocks is None else blocks
+        self._ensure_fragments(int(keys.shape[0]), width, height)
+        # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
+        # biases depth by up to a voxel along each axis; casting from a camera moved by +half a voxel
+        # turns that floor into a round (t, the z-depth, is unchanged by the shift).
+        T_cast = T.copy()
+        T_cast[:3, 3] += 0.5 * self.voxel_size
+        out = self._vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T_cast)), width, height,
+                                 ["depth"], 1.0, self.depth_min, self.depth_max,
+                                 self.weight_threshold, self.truncation, self.range_map_down_factor)
+        # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
+        return out["depth"].numpy()[..., 0]
+
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
-                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None) -> RaycastResult:
+                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
+                blocks: o3c.Tensor | None = None) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
@@ -771,13 +795,16 @@ class SemanticMap:
         table: (top_ids, top_probs) laid out like the map's own top-3 cache (TOP_K x rows + 1, zero
         sentinel column last) to read instead of it, e.g. a hindsight refinement (map_segments.refine)
         computed for this map as it is now.
+        blocks: cast against these block coordinates only (N x 3 int32, e.g. `last_blocks`, the blocks
+        the last integrated frame touched, as Open3D's own SLAM model does) instead of every block:
+        the range estimation projects every block given, which costs more than the rays in a large map.
         """
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
         if stride > 1:
             Ks = K.copy()
             Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
-            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride), table=table)
+            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride), table=table, blocks=blocks)
             t_up = time.perf_counter()
 
             def up(a: np.ndarray) -> np.ndarray:
@@ -795,19 +822,8 @@ class SemanticMap:
                                  top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
                                  top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
                                  depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
-        keys = self._active_keys()
-        self._ensure_fragments(int(keys.shape[0]), width, height)
-        # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
-        # biases depth by up to a voxel along each axis; casting from a camera moved by +half a voxel
-        # turns that floor into a round (t, the z-depth, is unchanged by the shift).
-        T_cast = T.copy()
-        T_cast[:3, 3] += 0.5 * self.voxel_size
-        out = self._vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(_rigid_inverse(T_cast)), width, height,
-                                 ["depth"], 1.0, self.depth_min, self.depth_max,
-                                 self.weight_threshold, self.truncation, self.range_map_down_factor)
+        depth = self.raycast_depth(K, T, width, height, blocks)
         t1 = time.perf_counter()
-        # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
-        depth = out["depth"].numpy()[..., 0]
         hit = depth > 0
         # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units:
         # p_i = A_i0 * xc + A_i1 * yc + A_i2 * dz + o_i in float32, in this order (in place, one scratch).

@@ -34,6 +34,11 @@ Parameters
   odometry_depth_max (double, 4.0 m, read-only)  depth beyond this is not used for tracking.
   odometry_min_fitness (double, 0.3, read-only)  a frame whose share of valid pixels with a
                                                  correspondence is below this is lost.
+  odometry_track_scale (double, 0.5, read-only)  image scale of the model ray cast and the alignment
+                                                 (1.0, 0.5 or 0.25); frames are fused at full size.
+  odometry_features (bool, true, read-only)      start the alignment from the motion of ORB features
+                                                 (PnP + RANSAC on the colour image): large motion, and
+                                                 flat close-ups where depth alone is degenerate.
   map_frame (string, "map")                      fixed frame of the poses.
   camera_frame (string, "")                      "" = the colour image's header.frame_id.
   sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
@@ -109,7 +114,11 @@ class PoseIntakeNode(Node):
                                   float_range=(0.005, 0.2), **ro),
             "depth_max": declare(self, "odometry_depth_max", 4.0, "Odometry max depth [m]", float_range=(0.5, 20.0), **ro),
             "min_fitness": declare(self, "odometry_min_fitness", 0.3, "Odometry: min share of matched pixels",
-                                   float_range=(0.0, 1.0), **ro)}
+                                   float_range=(0.0, 1.0), **ro),
+            "track_scale": declare(self, "odometry_track_scale", 0.5, "Odometry: image scale of the alignment "
+                                   "(1.0, 0.5 or 0.25)", float_range=(0.25, 1.0), **ro),
+            "features": declare(self, "odometry_features", True, "Odometry: start the alignment from ORB "
+                                "feature motion (large motion)", **ro)}
         if self.pose_source not in ("tf", "pose_topic", "odometry"):
             raise ValueError(f"pose_source must be 'tf', 'pose_topic' or 'odometry', not '{self.pose_source}'")
         self.odometry: RgbdOdometry | None = None
@@ -251,7 +260,9 @@ class PoseIntakeNode(Node):
         color, depth = parts["color"], parts["depth"]
         try:
             K = camera_info_K(parts["info"])
-            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K)
+            rgb = image_to_array(color)
+            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K,
+                                         rgb if rgb.ndim == 3 and rgb.shape[:2] == (depth.height, depth.width) else None)
         except (ConversionError, ValueError) as exc:
             self._drop(color, f"odometry cannot use this frame ({exc})")
             return

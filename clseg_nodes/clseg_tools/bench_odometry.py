@@ -7,7 +7,11 @@ from clseg_core.synth, at each --sizes entry (frames resized, K scaled). Both tr
 expressed relative to their first frame; the error of frame i is the distance between its estimated
 and its recorded camera position. Lost frames keep the last good pose (and count as errors).
 
-    ./clseg bench odometry [--sizes 320x240,640x480] [--frames 50] [--voxel 0.02]
+    ./clseg bench odometry [--sizes 320x240,640x480] [--frames 50] [--voxel 0.02] [--steps 1,3]
+
+Each sequence is also run on every --steps-th frame (three times the motion between frames, real
+frames), and each with the previous tracker (full size, no colour features) beside the current
+default (half size, ORB + PnP initialisation), in one run.
 """
 from __future__ import annotations
 
@@ -37,7 +41,8 @@ def resized(frames: list[SensorFrame], width: int, height: int) -> list[SensorFr
         depth = cv2.resize(f.depth, (width, height), interpolation=cv2.INTER_NEAREST) if s != 1 else f.depth
         K = f.K.copy()
         K[:2] *= s
-        out.append(SensorFrame(f.stamp_ns, np.zeros((height, width, 3), np.uint8), depth, K, f.T_map_camera))
+        color = cv2.resize(f.color, (width, height), interpolation=cv2.INTER_AREA) if s != 1 else f.color
+        out.append(SensorFrame(f.stamp_ns, color, depth, K, f.T_map_camera))
     return out
 
 
@@ -55,17 +60,23 @@ def sequences(n: int) -> dict[str, list[SensorFrame]]:
     return seqs
 
 
-def evaluate(frames: list[SensorFrame], voxel: float) -> dict:
+# Variants compared in one run: the previous tracker (full size, no features) and the current defaults.
+VARIANTS = {"full size, no features (before)": {"track_scale": 1.0, "features": False},
+            "half size + ORB init (default)": {}}
+
+
+def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:
     from clseg_core.odometry import RgbdOdometry
-    odo = RgbdOdometry(voxel_size=voxel)
+    odo = RgbdOdometry(voxel_size=voxel, **options)
     gt0 = np.linalg.inv(frames[0].T_map_camera)
     errors, ms = [], []
     for f in frames:
-        r = odo.track(f.depth_m(), f.K)
+        r = odo.track(f.depth_m(), f.K, f.color)
         errors.append(float(np.linalg.norm(r.T_map_camera[:3, 3] - (gt0 @ f.T_map_camera)[:3, 3])))
         ms.append(r.ms)
     path = sum(float(np.linalg.norm(a.T_map_camera[:3, 3] - b.T_map_camera[:3, 3])) for a, b in zip(frames, frames[1:]))
-    return {"errors": errors, "ms": ms[1:], "path": path, "lost": odo.lost, "frames": len(frames)}
+    return {"errors": errors, "ms": ms[1:], "path": path, "lost": odo.lost, "frames": len(frames),
+            "feature_inits": odo.feature_inits, "feature_only": odo.feature_only}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -73,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sizes", default="320x240,640x480")
     ap.add_argument("--frames", type=int, default=50)
     ap.add_argument("--voxel", type=float, default=0.02, help="odometry model voxel [m] (pose_intake's default)")
+    ap.add_argument("--steps", default="1,3", help="use every k-th frame (k = 3: three times the motion per frame)")
     args = ap.parse_args(argv)
     retain_freed_memory()
     import open3d as o3d
@@ -82,12 +94,17 @@ def main(argv: list[str] | None = None) -> int:
           "relative to the first frame (m)")
     for size in args.sizes.split(","):
         w, h = (int(v) for v in size.split("x"))
-        for name, frames in seqs.items():
-            r = evaluate(resized(frames, w, h), args.voxel)
-            e = np.asarray(r["errors"])
-            print(f"  {name} {w}x{h}: {r['frames']} frames, path {r['path']:.2f} m; error median {np.median(e):.3f} "
-                  f"max {e.max():.3f} final {e[-1]:.3f} ({e[-1] / max(r['path'], 1e-9):.1%} of the path); "
-                  f"{r['lost']} lost; {np.median(r['ms']):.1f} ms/frame median (p95 {np.percentile(r['ms'], 95):.1f})")
+        for step in (int(k) for k in args.steps.split(",")):
+            for name, frames in seqs.items():
+                sub = resized(frames[::step], w, h)
+                for variant, options in VARIANTS.items():
+                    r = evaluate(sub, args.voxel, **options)
+                    e = np.asarray(r["errors"])
+                    print(f"  {name} every {step}, {w}x{h}, {variant}: {r['frames']} frames, path {r['path']:.2f} m; "
+                          f"error median {np.median(e):.3f} max {e.max():.3f} final {e[-1]:.3f} "
+                          f"({e[-1] / max(r['path'], 1e-9):.1%} of the path); {r['lost']} lost; "
+                          f"{np.median(r['ms']):.1f} ms/frame median (p95 {np.percentile(r['ms'], 95):.1f}); "
+                          f"feature start {r['feature_inits']}, features alone {r['feature_only']}", flush=True)
     return 0
 
 
