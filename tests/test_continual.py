@@ -13,7 +13,6 @@ from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample
 from clseg_core.synth import generate_scene
 from clseg_core.training import FrameSet, evaluate_frames
 from clseg_tools.continual_eval import load_model
-from ros_helpers import ROOT
 
 SHIPPED = SHIPPED_CHECKPOINT
 SIZE = (120, 160)

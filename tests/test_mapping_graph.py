@@ -4,7 +4,6 @@ recorder, lockstep). Ground-truth labels fused into the map and ray-cast back re
 same labels as the mapper's own map saved through ~/save_map."""
 from __future__ import annotations
 
-import numpy as np
 import pytest
 import yaml
 

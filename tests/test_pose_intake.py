@@ -7,7 +7,7 @@ import numpy as np
 import yaml
 
 from bag_fixtures import random_frames
-from clseg_core.bag_io import FrameBagWriter, image_msg, read_frames, typestore
+from clseg_core.bag_io import FrameBagWriter, image_msg, typestore
 from clseg_core.bag_tools import info
 from clseg_core.geometry import pose_to_matrix
 from ros_helpers import ROOT, launched

@@ -7,7 +7,6 @@ from __future__ import annotations
 import array
 import hashlib
 import io
-import threading
 
 import numpy as np
 import pytest

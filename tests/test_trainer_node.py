@@ -18,7 +18,7 @@ from clseg_core.synth import generate_scene
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_nodes.conversions import array_to_image, to_stamp
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
+from ros_helpers import SpinningNode, launched, wait_for
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SIZE = (60, 80)

@@ -49,7 +49,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import open3d as o3d
 import open3d.core as o3c
 import torch
 

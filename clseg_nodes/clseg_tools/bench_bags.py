@@ -19,7 +19,7 @@ import yaml
 from rosbags.rosbag2 import Reader
 
 from clseg_core import converters as cv
-from clseg_core.bag_io import BagError, FrameBagWriter, open_reader, read_frames
+from clseg_core.bag_io import BagError, FrameBagWriter, read_frames
 from clseg_core.bag_tools import info
 from clseg_tools import broken_bags
 from clseg_tools.launcher import GraphRunner, load_graph

@@ -110,7 +110,7 @@ def report(probe: Probe, t_a: float, t_b: float, cpu: dict[str, float], seconds:
         before = [c for c in cam.get(k, []) if c <= t]
         return t - max(before) if before else None
     n_cam = len(window["camera frames"])
-    lines = [f"| stage | messages | per second | of the camera frames |", "|---|---:|---:|---:|"]
+    lines = ["| stage | messages | per second | of the camera frames |", "|---|---:|---:|---:|"]
     for s in STAGES:
         n = len(window[s])
         lines.append(f"| {s} | {n} | {n / seconds:.1f} | {100 * n / max(n_cam, 1):.0f} % |")
@@ -125,7 +125,7 @@ def report(probe: Probe, t_a: float, t_b: float, cpu: dict[str, float], seconds:
     steps = [s for t, s in probe.trainer_steps if t_a <= t < t_b]
     lines += ["", f"trainer: step {min(steps) if steps else '-'} -> {max(steps) if steps else '-'} in the window "
               f"({(max(steps) - min(steps)) if steps else 0} optimizer steps while the frames came)", "",
-              f"| node | CPU [% of one core] |", "|---|---:|"]
+              "| node | CPU [% of one core] |", "|---|---:|"]
     lines += [f"| {n} | {100 * c / seconds:.0f} |" for n, c in cpu.items()]
     lines.append(f"| all ({os.cpu_count()} cores) | {100 * sum(cpu.values()) / seconds:.0f} |")
     return "\n".join(lines)

@@ -14,7 +14,12 @@ ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 
 def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
-    """The whole test suite (pytest); exit code 5 (no test collected) counts as a failure."""
+    """Lint (ruff, ruff.toml), then the whole test suite (pytest); exit code 5 (no test collected)
+    counts as a failure."""
+    lint = subprocess.call([sys.executable, "-m", "ruff", "check", "--quiet", "clseg_nodes", "tests"], cwd=ROOT)
+    if lint != 0:
+        print("[clseg] error: lint failed (above); `ruff check --fix` repairs most findings", file=sys.stderr)
+        return lint
     cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests
     code = subprocess.call(cmd, cwd=ROOT)
     if code == 5:

@@ -27,7 +27,7 @@ from clseg_core.metrics import continual_metrics
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
-from clseg_tools.evaluate import ROOT, graph_run, link_md
+from clseg_tools.evaluate import graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 _STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
