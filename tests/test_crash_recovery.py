@@ -84,7 +84,7 @@ def test_trainer_killed_while_training_trains_the_task_again(tmp_path, frames): 
     got: list[Checkpoint] = []
     n = node.node
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
     pub_meta = n.create_publisher(FrameMeta, "/frame_meta", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:

@@ -73,7 +73,7 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
     status: list[TrainerStatus] = []
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
     n.create_subscription(TrainerStatus, "/trainer/status", status.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
     pub_meta = n.create_publisher(FrameMeta, "/frame_meta", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
@@ -119,7 +119,7 @@ def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
     casts): with no label yet, the trainer waits up to label_timeout, not just settle_time."""
     node = SpinningNode("trainer_late_labels")
     n = node.node
-    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
         with launched(_graph(tmp_path, tmp_path / "late", {"label_timeout": 30.0})) as g:
@@ -154,7 +154,7 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     n = node.node
     got: list[Checkpoint] = []
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
         with launched(_graph(tmp_path, out, extra)) as g:

@@ -67,7 +67,7 @@ def test_closed_loop_across_two_hosts(tmp_path):
     run = json.loads((out / "report.json").read_text())["runs"][0]
     link = run["graph"]["link"]
     topics = link["topics"]
-    assert topics["/pseudo_labels/hindsight"]["messages"] > 0 and topics["/frames"]["messages"] > 0
+    assert topics["/pseudo_labels/hindsight"]["messages"] > 0 and topics["/frames/colour"]["messages"] > 0
     assert topics["/checkpoints"]["messages"] >= 1
     assert run["training"]["swap_after_publish_s"]  # published on the trainer host, swapped in on the robot
     # What the topics carried went over the veth pair (each way at least what was counted on that side).

@@ -24,6 +24,8 @@ Subscribed topics
   task_events (clseg_msgs/TaskEvent, latched)    the current task id.
 Published topics
   frames (clseg_msgs/RGBDFrame)                  one message per matched frame.
+  frames/colour (clseg_msgs/RGBDFrame)           the same without depth and prediction (what the trainer
+                                                 reads), published only while someone subscribes.
   frame_acks (clseg_msgs/FrameAck)               dropped frames, acknowledged as dropped.
   odometry/pose (geometry_msgs/PoseStamped)      the estimated camera pose, while odometry is in use.
 Parameters
@@ -156,6 +158,9 @@ class PoseIntakeNode(Node):
             self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.pub = PipelinePublisher(self, RGBDFrame, "frames", QoSProfile(depth=10))
+        # The same frames without depth and prediction, for the trainer (all it reads is the colour image and
+        # the ground truth): 230 of 582 kB at 320x240, what crosses to a trainer on another machine.
+        self.pub_colour = PipelinePublisher(self, RGBDFrame, "frames/colour", QoSProfile(depth=10))
         self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
         self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -297,6 +302,9 @@ class PoseIntakeNode(Node):
         self.frame_index += 1
         self.published += 1
         self.pub.publish(msg)
+        if self.count_subscribers(self.pub_colour.topic_name):
+            msg.depth, msg.prediction = Image(), ClassProbabilities()
+            self.pub_colour.publish(msg)
 
     def _check(self, color: Image, depth: Image, info: CameraInfo, pred: ClassProbabilities | None,
                T: np.ndarray) -> str | None:

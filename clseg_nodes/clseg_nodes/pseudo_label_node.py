@@ -18,8 +18,10 @@ Published topics
   pseudo_labels (clseg_msgs/PseudoLabel)         one per labelled frame (and mode); online labels also
                                                  carry how well the ray-cast depth matches the frame's
                                                  measured depth (a label-free quality figure).
-  pseudo_labels/hindsight (clseg_msgs/PseudoLabel)  the hindsight labels alone (what the trainer takes),
-                                                 published only while someone subscribes.
+  pseudo_labels/hindsight (clseg_msgs/PseudoLabel)  the hindsight labels alone, compact, for the trainer:
+                                                 top-3 only (label, confidence, segment_confidence empty;
+                                                 0.69 of 1.38 MB at 320x240), published only while someone
+                                                 subscribes.
   frame_acks (clseg_msgs/FrameAck)               every frame once it is done here (lockstep replay).
 Parameters
   mode (string, "online", read-only)             "online", "hindsight" or "both".
@@ -46,6 +48,7 @@ from dataclasses import dataclass
 import numpy as np
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
+from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
 from clseg_core import refine_2d
@@ -247,6 +250,7 @@ class PseudoLabelNode(Node):
                                                     view.header)
         self.pub.publish(msg)
         if mode == PseudoLabel.MODE_HINDSIGHT and self.count_subscribers(self.pub_hindsight.topic_name):
+            msg.label, msg.confidence, msg.segment_confidence = Image(), Image(), Image()  # the top-3 carries them
             self.pub_hindsight.publish(msg)
         self.count += 1
         if mode == PseudoLabel.MODE_HINDSIGHT:

@@ -10,7 +10,8 @@ buffer to `output_dir` (a restart continues from there) and publishes the checkp
 segmentation node swaps in: its next predictions feed the map.
 
 Subscribed topics
-  frames (clseg_msgs/RGBDFrame)                 colour images (and ground truth) of every frame.
+  frames/colour (clseg_msgs/RGBDFrame)          colour images (and ground truth) of every frame (pose intake's
+                                                frames without depth and prediction).
   frame_meta (clseg_msgs/FrameMeta)             train/test split of each frame (test frames are skipped).
   pseudo_labels/hindsight (clseg_msgs/PseudoLabel)  labels of the self-supervised track (pseudo_label_mode
                                                 hindsight, the default); `pseudo_labels` for online / any.
@@ -240,7 +241,8 @@ class TrainerNode(Node):
         self.pub_status = self.create_publisher(TrainerStatus, "trainer/status", LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
-        self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
+        # frames/colour: pose intake's frames without depth and prediction (never read here).
+        self.create_subscription(RGBDFrame, "frames/colour", self._on_frame, QoSProfile(depth=50))
         self.create_subscription(FrameMeta, "frame_meta", self._on_meta, QoSProfile(depth=200))
         # Hindsight labels only (the default) come on a topic of their own: the online ones, one per frame,
         # need not cross to a trainer on another machine.

@@ -49,7 +49,7 @@ CAMERA = {"color/image_raw": COLOR, "depth/image_raw": "/camera/depth/image_raw"
 
 # What crosses the link when the trainer runs on a second host, counted on the publisher's side (no extra
 # copy over the link).
-ROBOT_TO_TRAINER = ["/frames", "/frame_meta", "/pseudo_labels/hindsight", "/task_events"]
+ROBOT_TO_TRAINER = ["/frames/colour", "/frame_meta", "/pseudo_labels/hindsight", "/task_events"]
 TRAINER_TO_ROBOT = ["/checkpoints", "/trainer/status"]
 
 
