@@ -4,6 +4,7 @@ segmentation. The adapted network must beat the one it started from on the new r
 from __future__ import annotations
 
 import json
+import re
 
 import pytest
 import yaml
@@ -59,11 +60,12 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     assert len(run["curves"]) >= 3  # initial, the step-20 checkpoint, the task checkpoint
     log = (out / "self_supervised_replay" / "graph.log").read_text()
     assert "swapped in checkpoint version" in log and "task 1 trained" in log
-    # The next task's frames wait for the swap (weights gate): no frame is segmented by the old weights.
-    lines = log.splitlines()
-    swap = next(i for i, ln in enumerate(lines) if "swapped in checkpoint version" in ln)
-    going_on = next(i for i, ln in enumerate(lines) if "[player" in ln and "task 1 trained after" in ln)
-    assert swap < going_on, "\n".join(lines[min(swap, going_on) - 2:max(swap, going_on) + 2])
+    # The next task's frames wait for the swap (weights gate): the player goes on only after the swap
+    # (ROS log stamps; the launcher interleaves the nodes' pipes in its own order).
+    def stamp(text: str) -> float:
+        line = next(ln for ln in log.splitlines() if text in ln)
+        return float(re.search(r"\[(\d+\.\d+)\]", line).group(1))
+    assert stamp("swapped in checkpoint version") < stamp("task 1 trained after")
 
 
 def test_eval_refuses_bad_arguments(tmp_path, capsys):

@@ -214,9 +214,9 @@ class SegmentationNode(Node):
             self.get_logger().error(f"checkpoint version {msg.version} refused, keeping version {self.version}: {exc}")
             return
         self.version = msg.version
-        self.pub_version.publish(UInt64(data=int(msg.version)))
         self.get_logger().info(f"swapped in checkpoint version {msg.version} (task {msg.task_id}, step "
                                f"{msg.training_step}) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        self.pub_version.publish(UInt64(data=int(msg.version)))  # after the log line: the weights gate's order
 
     def _report(self) -> None:
         ms = self.stats["infer_ms"]
