@@ -24,6 +24,8 @@ Subscribed topics
   task_events (clseg_msgs/TaskEvent, latched)    the current task id.
 Published topics
   frames (clseg_msgs/RGBDFrame)                  one message per matched frame.
+  frames/colour (clseg_msgs/RGBDFrame)           the same without depth and prediction (what the trainer
+                                                 reads), published only while someone subscribes.
   frame_acks (clseg_msgs/FrameAck)               dropped frames, acknowledged as dropped.
   odometry/pose (geometry_msgs/PoseStamped)      the estimated camera pose, while odometry is in use.
 Parameters
@@ -34,6 +36,11 @@ Parameters
   odometry_depth_max (double, 4.0 m, read-only)  depth beyond this is not used for tracking.
   odometry_min_fitness (double, 0.3, read-only)  a frame whose share of valid pixels with a
                                                  correspondence is below this is lost.
+  odometry_track_scale (double, 0.5, read-only)  image scale of the model ray cast and the alignment
+                                                 (1.0, 0.5 or 0.25); frames are fused at full size.
+  odometry_features (bool, true, read-only)      start the alignment from the motion of ORB features
+                                                 (PnP + RANSAC on the colour image): large motion, and
+                                                 flat close-ups where depth alone is degenerate.
   map_frame (string, "map")                      fixed frame of the poses.
   camera_frame (string, "")                      "" = the colour image's header.frame_id.
   sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
@@ -109,7 +116,11 @@ class PoseIntakeNode(Node):
                                   float_range=(0.005, 0.2), **ro),
             "depth_max": declare(self, "odometry_depth_max", 4.0, "Odometry max depth [m]", float_range=(0.5, 20.0), **ro),
             "min_fitness": declare(self, "odometry_min_fitness", 0.3, "Odometry: min share of matched pixels",
-                                   float_range=(0.0, 1.0), **ro)}
+                                   float_range=(0.0, 1.0), **ro),
+            "track_scale": declare(self, "odometry_track_scale", 0.5, "Odometry: image scale of the alignment "
+                                   "(1.0, 0.5 or 0.25)", float_range=(0.25, 1.0), **ro),
+            "features": declare(self, "odometry_features", True, "Odometry: start the alignment from ORB "
+                                "feature motion (large motion)", **ro)}
         if self.pose_source not in ("tf", "pose_topic", "odometry"):
             raise ValueError(f"pose_source must be 'tf', 'pose_topic' or 'odometry', not '{self.pose_source}'")
         self.odometry: RgbdOdometry | None = None
@@ -147,6 +158,9 @@ class PoseIntakeNode(Node):
             self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.pub = PipelinePublisher(self, RGBDFrame, "frames", QoSProfile(depth=10))
+        # The same frames without depth and prediction, for the trainer (all it reads is the colour image and
+        # the ground truth): 230 of 582 kB at 320x240, what crosses to a trainer on another machine.
+        self.pub_colour = PipelinePublisher(self, RGBDFrame, "frames/colour", QoSProfile(depth=10))
         self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
         self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
@@ -251,7 +265,9 @@ class PoseIntakeNode(Node):
         color, depth = parts["color"], parts["depth"]
         try:
             K = camera_info_K(parts["info"])
-            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K)
+            rgb = image_to_array(color)
+            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K,
+                                         rgb if rgb.ndim == 3 and rgb.shape[:2] == (depth.height, depth.width) else None)
         except (ConversionError, ValueError) as exc:
             self._drop(color, f"odometry cannot use this frame ({exc})")
             return
@@ -286,6 +302,9 @@ class PoseIntakeNode(Node):
         self.frame_index += 1
         self.published += 1
         self.pub.publish(msg)
+        if self.count_subscribers(self.pub_colour.topic_name):
+            msg.depth, msg.prediction = Image(), ClassProbabilities()
+            self.pub_colour.publish(msg)
 
     def _check(self, color: Image, depth: Image, info: CameraInfo, pred: ClassProbabilities | None,
                T: np.ndarray) -> str | None:
