@@ -110,6 +110,7 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
+    sub.add_parser("help", help="this list").set_defaults(fn=lambda _a, _e: parser.print_help() or 0)
     args, extra = parser.parse_known_args(argv)
     if extra and args.command not in ("test", "bench", *DELEGATES):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")
