@@ -15,9 +15,10 @@ graph:
     - name: pose_intake
       executable: pose_intake
       params: [pose_intake.yaml]
-      # Keyframes at 10 Hz: the map and the ray cast keep up with that on 2 cores beside segmentation at
+      # Keyframes at 10 Hz (every third frame of a 30 Hz camera; 0.09 s, not 0.1, so that stamps 33.3 ms
+      # apart do not make it every fourth): the map and the ray cast keep up with that on 2 cores beside segmentation at
       # 30 Hz and training (./clseg bench live, docs/benchmarks.md "Live"); all frames are segmented.
-      parameters: {with_frame_meta: true, keyframe_interval: 0.1, keyframes_only: true}
+      parameters: {with_frame_meta: true, keyframe_interval: 0.09, keyframes_only: true}
       remappings: {color/image_raw: /camera/color/image_raw, depth/image_raw: /camera/depth/image_raw,
                    color/camera_info: /camera/color/camera_info, frame_meta: /frame_meta}
     - name: mapper

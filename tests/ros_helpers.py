@@ -47,13 +47,15 @@ class SpinningNode:
         rclpy.shutdown(context=self.context)
 
 
-def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
+def wait_for(predicate: Callable[[], bool], timeout: float, what: str | Callable[[], str]) -> None:
+    """Poll until predicate() holds; `what` may be a callable, evaluated at the timeout (e.g. to show a
+    graph's output as it is then, not as it was when the wait began)."""
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if predicate():
             return
         time.sleep(0.05)
-    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+    raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what() if callable(what) else what}")
 
 
 class LaunchedGraph:

@@ -47,7 +47,7 @@ def test_mapper_and_pseudo_labels_come_back_with_their_map(tmp_path):
     path.write_text(yaml.safe_dump({"graph": {"name": "crash", "use_sim_time": True, "nodes": nodes}}))
     with launched(path) as g:
         g.wait_for_line("[player", 120)
-        wait_for(lambda: (maps / "autosave.npz").exists(), 60, f"the mapper's first autosave\n{g.output}")
+        wait_for(lambda: (maps / "autosave.npz").exists(), 60, lambda: f"the mapper's first autosave\n{g.output}")
         time.sleep(1.0)
         os.kill(_pid(g, "mapper"), signal.SIGKILL)
         g.wait_for_line("node /mapper exited with code -9 (killed by SIGKILL); respawning", 30)

@@ -133,6 +133,12 @@ def test_gt_labels_survive_map_and_raycast(frames, voxel):
 
 # --- (b) save / load, (c) replica -------------------------------------------------------------
 
+def test_an_empty_map_saves_and_loads(tmp_path):
+    # The mapper's autosave timer can fire before the first frame (it crashed the mapper in a loop).
+    m2 = SemanticMap.load(SemanticMap().save(tmp_path / "empty.npz"))
+    assert (m2.block_count, m2.labeled_voxel_count, m2.version) == (0, 0, 0)
+
+
 def test_save_load_raycasts_identically(frames, tmp_path):
     m = SemanticMap(integrate_color=True)
     for f in frames[:12]:

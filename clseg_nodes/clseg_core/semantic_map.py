@@ -916,7 +916,7 @@ class SemanticMap:
                "weight": self._attr("weight")[buf][..., 0].copy()}
         if self.integrate_color:
             out["color"] = self._attr("color")[buf].copy()
-        slots = self._attr("slot")[buf].reshape(len(buf), -1)
+        slots = self._attr("slot")[buf].reshape(len(buf), R ** 3)  # not -1: numpy cannot infer it for 0 blocks
         lv = np.flatnonzero(slots > 0)
         out["label_voxels"] = lv.astype(np.int64)
         out["label_logp"] = self._normalised_logp(slots.reshape(-1)[lv].astype(np.int64) - 1)

@@ -188,7 +188,9 @@ class MapperNode(Node):
         return self.save_dir / "autosave.npz"
 
     def _autosave(self) -> None:
-        if self.map.version == self._saved_version:
+        # An empty map (before the first frame, right after a clear) is not saved: a restart then resumes
+        # the last map that had something in it, and frames of another task clear it as usual.
+        if self.map.version == self._saved_version or self.map.block_count == 0:
             return
         t0 = time.perf_counter()
         tmp = self.save_dir / "autosave.partial.npz"
