@@ -8,6 +8,8 @@ import json
 import os
 import shutil
 import subprocess
+import tempfile
+from pathlib import Path
 
 import pytest
 import yaml
@@ -20,12 +22,15 @@ from ros_helpers import ROOT
 
 
 def _can_make_namespaces() -> bool:
+    """Whether this machine lets us make the two hosts at all (root, iproute2, veth): a sandbox without
+    CAP_NET_ADMIN or the veth driver skips these tests rather than failing them."""
     if shutil.which("ip") is None or os.geteuid() != 0:
         return False
-    probe = f"clseg-probe-{os.getpid()}"
-    ok = subprocess.run(["ip", "netns", "add", probe], capture_output=True).returncode == 0
-    subprocess.run(["ip", "netns", "delete", probe], capture_output=True)
-    return ok
+    try:
+        with TwoHosts(Path(tempfile.mkdtemp(prefix="clseg-probe-")), tag="98"):
+            return True
+    except TwoHostsError:
+        return False
 
 
 pytestmark = pytest.mark.skipif(not _can_make_namespaces(), reason="needs root and iproute2 (ip netns)")
