@@ -18,27 +18,23 @@ in % of one core (the machine has os.cpu_count() of them).
 from __future__ import annotations
 
 import argparse
-import io
 import os
 import tempfile
-import threading
 import time
 from collections import defaultdict
 from pathlib import Path
 
 import numpy as np
 import psutil
-import rclpy
 import yaml
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
-from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import Image
 
 from clseg_msgs.msg import PseudoLabel, RGBDFrame, TrainerStatus
-from clseg_tools.bench_soak import LATCHED, soak_graph
-from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.spinning import BackgroundSpinner
+from clseg_nodes.qos import LATCHED
+from clseg_tools.bench_soak import soak_graph
+from clseg_tools.graph_probe import graph_with_probe
 
 ROOT = Path(__file__).resolve().parents[2]
 STAGES = ("camera frames", "network labels", "frames with a pose", "keyframes", "online pseudo labels")
@@ -146,35 +142,24 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with tempfile.TemporaryDirectory(prefix="clseg_live_") as tmp:
         out = Path(tmp)
-        log = io.StringIO()
-        runner = GraphRunner(load_graph(live_graph(args.bag, args.rate, out, args.set)), out=log)
-        result: dict = {}
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        probe = Probe()
-        spinner = BackgroundSpinner(probe)
-        thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
-        thread.start()
-        try:
-            while thread.is_alive() and not probe.arrivals["camera frames"]:
-                time.sleep(0.1)  # the window counts from the first camera frame
-            t_a = time.monotonic() + args.warmup
-            while thread.is_alive() and time.monotonic() < t_a:
-                time.sleep(0.1)
-            cpu0 = {n: cpu_seconds(p.pid) for n, p in runner.procs.items()}
-            t_b = t_a + args.seconds
-            while thread.is_alive() and time.monotonic() < t_b:
-                time.sleep(0.1)
-            cpu1 = {n: cpu_seconds(p.pid) for n, p in runner.procs.items()}
-            t_b = min(t_b, time.monotonic())
-        except KeyboardInterrupt:
-            print("[live] interrupted")
-            return 1
-        finally:
-            runner.request_stop()
-            thread.join(timeout=120)
-            spinner.stop()
-            probe.destroy_node()
-            rclpy.shutdown()
+        with graph_with_probe(live_graph(args.bag, args.rate, out, args.set), Probe) as g:
+            probe, procs, alive = g.probe, g.runner.procs, g.thread.is_alive
+            try:
+                while alive() and not probe.arrivals["camera frames"]:
+                    time.sleep(0.1)  # the window counts from the first camera frame
+                t_a = time.monotonic() + args.warmup
+                while alive() and time.monotonic() < t_a:
+                    time.sleep(0.1)
+                cpu0 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+                t_b = t_a + args.seconds
+                while alive() and time.monotonic() < t_b:
+                    time.sleep(0.1)
+                cpu1 = {n: cpu_seconds(p.pid) for n, p in procs.items()}
+                t_b = min(t_b, time.monotonic())
+            except KeyboardInterrupt:
+                print("[live] interrupted")
+                return 1
+        log = g.log
         if args.log:
             args.log.write_text(log.getvalue())
         died = [ln for ln in log.getvalue().splitlines() if "died" in ln or "exited with code" in ln]

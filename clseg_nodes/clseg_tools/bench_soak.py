@@ -13,24 +13,19 @@ working on every pass.
 from __future__ import annotations
 
 import argparse
-import io
 import tempfile
-import threading
 import time
 from pathlib import Path
 
 import psutil
-import rclpy
 import yaml
 from rclpy.node import Node
-from rclpy.signals import SignalHandlerOptions
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 
 from clseg_msgs.msg import Checkpoint, PseudoLabel
 from clseg_nodes.qos import LATCHED
-from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.spinning import BackgroundSpinner
+from clseg_tools.graph_probe import graph_with_probe
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -90,34 +85,22 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with tempfile.TemporaryDirectory(prefix="clseg_soak_") as tmp:
         out = Path(tmp)
-        log = io.StringIO()
-        runner = GraphRunner(load_graph(soak_graph(args.bag, args.rate, out)), out=log)
-        result: dict = {}
-        thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
-        thread.start()
-        # rclpy's own SIGINT handler would swallow Ctrl-C: this process handles it (KeyboardInterrupt)
-        rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
-        counter = Counter()
-        spinner = BackgroundSpinner(counter)
         samples: list[tuple[float, dict[str, float], dict[str, int]]] = []
-        t0 = time.monotonic()
-        end = t0 + args.warmup + args.minutes * 60
-        try:
-            while time.monotonic() < end and thread.is_alive():  # Ctrl-C ends the soak early, with its table
-                time.sleep(args.sample_period)
-                t = time.monotonic() - t0
-                rss = {name: rss_mb(p.pid) for name, p in runner.procs.items()}
-                samples.append((t, rss, dict(counter.counts)))
-                print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
-                      + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
-        except KeyboardInterrupt:
-            print("[soak] interrupted: stopping the graph")
-        finally:
-            runner.request_stop()
-            thread.join(timeout=120)
-            spinner.stop()
-            counter.destroy_node()
-            rclpy.shutdown()
+        with graph_with_probe(soak_graph(args.bag, args.rate, out), Counter) as g:
+            counter = g.probe
+            t0 = time.monotonic()
+            end = t0 + args.warmup + args.minutes * 60
+            try:
+                while time.monotonic() < end and g.thread.is_alive():  # Ctrl-C ends the soak early, with its table
+                    time.sleep(args.sample_period)
+                    t = time.monotonic() - t0
+                    rss = {name: rss_mb(p.pid) for name, p in g.runner.procs.items()}
+                    samples.append((t, rss, dict(counter.counts)))
+                    print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
+                          + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
+            except KeyboardInterrupt:
+                print("[soak] interrupted: stopping the graph")
+        log = g.log
         died = [ln for ln in log.getvalue().splitlines() if "died" in ln or "exited with code" in ln]
         warm = [s for s in samples if s[0] >= args.warmup]
         if len(warm) < 2:
