@@ -663,7 +663,7 @@ class SemanticMap:
             self._version = stats.version
             self._last_pose = T.copy()
             return stats
-        self.last_blocks = block_coords  # the blocks this frame touched (a cheap ray-cast set, see raycast)
+        self.last_blocks = block_coords  # the blocks this frame touched (a ray-cast set, see raycast_depth)
         buf, stats.new_blocks = self._activate(block_coords)
         cap = self._hm.capacity()
         if self.integrate_color:
@@ -764,7 +764,9 @@ class SemanticMap:
     def raycast_depth(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
                       blocks: o3c.Tensor | None = None) -> np.ndarray:
         """Only the depth of the first surface along each pixel's ray (H x W float32 m, 0 = no hit):
-        what tracking needs, without the class lookup of `raycast`. blocks: as in `raycast`."""
+        what tracking needs, without the class lookup of `raycast`. blocks: cast against these block
+        coordinates only (N x 3 int32, e.g. `last_blocks`, the blocks the last integrated frame touched,
+        as Open3D's own SLAM model does) instead of every active block."""
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
         if self.block_count == 0:
@@ -783,8 +785,7 @@ class SemanticMap:
         return out["depth"].numpy()[..., 0]
 
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
-                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
-                blocks: o3c.Tensor | None = None) -> RaycastResult:
+                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
@@ -795,16 +796,13 @@ class SemanticMap:
         table: (top_ids, top_probs) laid out like the map's own top-3 cache (TOP_K x rows + 1, zero
         sentinel column last) to read instead of it, e.g. a hindsight refinement (map_segments.refine)
         computed for this map as it is now.
-        blocks: cast against these block coordinates only (N x 3 int32, e.g. `last_blocks`, the blocks
-        the last integrated frame touched, as Open3D's own SLAM model does) instead of every block:
-        the range estimation projects every block given, which costs more than the rays in a large map.
         """
         K = np.asarray(K, dtype=np.float64)
         T = np.asarray(T_map_camera, dtype=np.float64)
         if stride > 1:
             Ks = K.copy()
             Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
-            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride), table=table, blocks=blocks)
+            small = self.raycast(Ks, T, -(-width // stride), -(-height // stride), table=table)
             t_up = time.perf_counter()
 
             def up(a: np.ndarray) -> np.ndarray:
@@ -822,7 +820,7 @@ class SemanticMap:
                                  top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
                                  top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
                                  depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
-        depth = self.raycast_depth(K, T, width, height, blocks)
+        depth = self.raycast_depth(K, T, width, height)
         t1 = time.perf_counter()
         hit = depth > 0
         # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units:

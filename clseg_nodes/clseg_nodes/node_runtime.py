@@ -42,15 +42,18 @@ class PipelinePublisher:
             self.wait_matched()
         self._pub.publish(msg)
 
-    def wait_matched(self) -> bool:
-        deadline = time.monotonic() + self._timeout
+    def wait_matched(self, timeout: float | None = None) -> bool:
+        """Until DDS has matched every subscription the graph shows (at most `timeout` s, the
+        publisher's own by default); False, with a warning, when it gave up."""
+        timeout = self._timeout if timeout is None else timeout
+        deadline = time.monotonic() + timeout
         while True:
             matched, known = self._pub.get_subscription_count(), self._node.count_subscribers(self._pub.topic_name)
             if matched >= known:
                 return True
             if time.monotonic() >= deadline:
                 self._node.get_logger().warning(
-                    f"{self._pub.topic_name}: {matched} of {known} subscriptions matched after {self._timeout:.0f} s; "
+                    f"{self._pub.topic_name}: {matched} of {known} subscriptions matched after {timeout:.0f} s; "
                     "publishing anyway")
                 return False
             time.sleep(0.01)

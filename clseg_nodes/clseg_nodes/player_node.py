@@ -264,22 +264,13 @@ class PlayerNode(Node):
         self.get_logger().warning(f"no subscriber after {timeout:.0f} s on {waiting}; playing anyway")
 
     def _wait_matched(self, timeout: float) -> None:
-        """Until each played topic's publisher has matched every subscription the graph shows on it. A
-        node is in the graph (and `wait_for_nodes` satisfied) before DDS has matched its endpoints: a
-        first message sent in that window is lost to it (seen: the first frame's /tf, which left pose
-        intake waiting for a pose until the lockstep timeout)."""
+        """Until each played topic's publisher has matched every subscription the graph shows on it, all
+        of them within `timeout` s. A node is in the graph (and `wait_for_nodes` satisfied) before DDS has
+        matched its endpoints: a first message sent in that window is lost to it (seen: the first frame's
+        /tf, which left pose intake waiting for a pose until the lockstep timeout)."""
         deadline = time.monotonic() + timeout
-        while rclpy.ok():
-            short = {p.topic_name: (p.get_subscription_count(), self.count_subscribers(p.topic_name))
-                     for p in self.topic_pubs.values()}
-            short = {t: mk for t, mk in short.items() if mk[0] < mk[1]}
-            if not short:
-                return
-            if time.monotonic() >= deadline:
-                self.get_logger().warning("playing although not every subscription is matched yet: " + ", ".join(
-                    f"{t} {m} of {k}" for t, (m, k) in sorted(short.items())))
-                return
-            time.sleep(0.02)
+        for pub in self.topic_pubs.values():
+            pub.wait_matched(max(0.0, deadline - time.monotonic()))
 
     def _drain(self) -> None:
         """Before exiting (which stops a launched graph), let every reliable subscriber get and

@@ -265,9 +265,10 @@ class PoseIntakeNode(Node):
         color, depth = parts["color"], parts["depth"]
         try:
             K = camera_info_K(parts["info"])
-            rgb = image_to_array(color)
-            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K,
-                                         rgb if rgb.ndim == 3 and rgb.shape[:2] == (depth.height, depth.width) else None)
+            rgb = image_to_array(color) if self.odometry.features else None  # only the features read it
+            if rgb is not None and (rgb.ndim != 3 or rgb.shape[:2] != (depth.height, depth.width)):
+                rgb = None
+            result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K, rgb)
         except (ConversionError, ValueError) as exc:
             self._drop(color, f"odometry cannot use this frame ({exc})")
             return
