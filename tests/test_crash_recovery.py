@@ -17,6 +17,7 @@ from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent
 from rclpy.qos import QoSProfile
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
 from test_trainer_node import LATCHED, _graph, _send_task, frames  # noqa: F401 - frames is a fixture
+from clseg_nodes.qos import pipeline
 
 
 def _pid(g, name: str) -> int:
@@ -84,7 +85,7 @@ def test_trainer_killed_while_training_trains_the_task_again(tmp_path, frames): 
     got: list[Checkpoint] = []
     n = node.node
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", pipeline(50))
     pub_meta = n.create_publisher(FrameMeta, "/frame_meta", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:

@@ -19,6 +19,7 @@ from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerS
 from clseg_nodes.conversions import array_to_image, to_stamp
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import SpinningNode, launched, wait_for
+from clseg_nodes.qos import pipeline
 
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 SIZE = (60, 80)
@@ -73,7 +74,7 @@ def test_checkpoint_round_trip_to_the_segmentation_node_and_restart(tmp_path, fr
     status: list[TrainerStatus] = []
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
     n.create_subscription(TrainerStatus, "/trainer/status", status.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", pipeline(50))
     pub_meta = n.create_publisher(FrameMeta, "/frame_meta", QoSProfile(depth=50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
@@ -119,7 +120,7 @@ def test_labels_that_come_after_the_task_end_are_waited_for(tmp_path, frames):
     casts): with no label yet, the trainer waits up to label_timeout, not just settle_time."""
     node = SpinningNode("trainer_late_labels")
     n = node.node
-    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", pipeline(50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
         with launched(_graph(tmp_path, tmp_path / "late", {"label_timeout": 30.0})) as g:
@@ -154,7 +155,7 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     n = node.node
     got: list[Checkpoint] = []
     n.create_subscription(Checkpoint, "/checkpoints", got.append, LATCHED)
-    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", QoSProfile(depth=50))
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", pipeline(50))
     pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
     try:
         with launched(_graph(tmp_path, out, extra)) as g:

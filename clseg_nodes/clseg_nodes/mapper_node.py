@@ -54,7 +54,7 @@ import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSProfile, ReliabilityPolicy
+from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
@@ -65,9 +65,9 @@ from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED
+from clseg_nodes.qos import LATCHED, pipeline
 
-UPDATES_QOS = QoSProfile(depth=200, reliability=ReliabilityPolicy.RELIABLE)
+UPDATES_QOS = pipeline(200)
 
 
 def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
@@ -163,8 +163,8 @@ class MapperNode(Node):
         self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
         self.pub_cloud = self.create_publisher(PointCloud2, "semantic_map/cloud", QoSProfile(depth=1))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
-        self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
+        self.create_subscription(RGBDFrame, "frames", self._on_frame, pipeline(50))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.create_service(SaveMap, "~/save_map", self._save)
         self.create_service(LoadMap, "~/load_map", self._load)

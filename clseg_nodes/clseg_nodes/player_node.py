@@ -75,7 +75,7 @@ from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
 from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
-from clseg_nodes.qos import LATCHED
+from clseg_nodes.qos import LATCHED, pipeline
 
 
 
@@ -158,7 +158,7 @@ class PlayerNode(Node):
         self._acks: dict[int, set[str]] = {}
         self._ack_cond = threading.Condition()
         if self.lockstep:
-            self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
+            self.create_subscription(FrameAck, "frame_acks", self._on_ack, pipeline(100))
         self._trained = -1
         self._trained_version = 0   # the trainer's checkpoint_version when it reported _trained
         self._weights_version = -1  # what the segmentation node runs (weights_gate_topic)

@@ -79,7 +79,7 @@ from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED, TF_STATIC
+from clseg_nodes.qos import LATCHED, TF_STATIC, pipeline
 
 if TYPE_CHECKING:
     from clseg_core.odometry import RgbdOdometry
@@ -146,7 +146,7 @@ class PoseIntakeNode(Node):
         self.create_subscription(CameraInfo, "color/camera_info", lambda m: self._add("info", m), sensor)
         if self.with_prediction:
             self.create_subscription(ClassProbabilities, "segmentation/probabilities",
-                                     lambda m: self._add("prediction", m), sensor)
+                                     lambda m: self._add("prediction", m), pipeline(10))
         if self.with_gt:
             self.create_subscription(Image, "ground_truth/labels", lambda m: self._add("gt", m), sensor)
         if self.with_meta:
@@ -157,12 +157,12 @@ class PoseIntakeNode(Node):
         else:
             self.create_subscription(PoseStamped, "pose", lambda m: self._add("pose", m), sensor)
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
-        self.pub = PipelinePublisher(self, RGBDFrame, "frames", QoSProfile(depth=10))
+        self.pub = PipelinePublisher(self, RGBDFrame, "frames", pipeline(10))
         # The same frames without depth and prediction, for the trainer (all it reads is the colour image and
         # the ground truth): 230 of 582 kB at 320x240, what crosses to a trainer on another machine.
-        self.pub_colour = PipelinePublisher(self, RGBDFrame, "frames/colour", QoSProfile(depth=10))
+        self.pub_colour = PipelinePublisher(self, RGBDFrame, "frames/colour", pipeline(10))
         self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
-        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
         source = {"tf": f"tf {self.map_frame} -> camera" + (" (RGB-D odometry if tf has none)" if self.odometry_fallback else ""),
                   "pose_topic": "the pose topic", "odometry": "RGB-D odometry (ESTIMATED)"}[self.pose_source]

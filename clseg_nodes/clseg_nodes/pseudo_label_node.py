@@ -47,7 +47,6 @@ from dataclasses import dataclass
 
 import numpy as np
 from rclpy.node import Node
-from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
@@ -60,7 +59,7 @@ from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_met
                                      probabilities_to_msg, stamp_ns)
 from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED
+from clseg_nodes.qos import LATCHED, pipeline
 
 MAX_PENDING = 60  # frames waiting for their map update (2 s at 30 Hz; each holds its depth image)
 
@@ -112,14 +111,14 @@ class PseudoLabelNode(Node):
         self.keyframes: dict[int, list[View]] = {}
         self.done_hindsight: set[int] = set()
         self.count = 0
-        self.pub = PipelinePublisher(self, PseudoLabel, "pseudo_labels", QoSProfile(depth=20))
+        self.pub = PipelinePublisher(self, PseudoLabel, "pseudo_labels", pipeline(20))
         # The hindsight labels alone, for the trainer: on another machine it would otherwise receive
         # every online label too (one per frame, 1.2 MB at 320x240) only to drop it.
-        self.pub_hindsight = PipelinePublisher(self, PseudoLabel, "pseudo_labels/hindsight", QoSProfile(depth=20))
-        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
-        self.create_subscription(RGBDFrame, "frames", self._on_frame, QoSProfile(depth=50))
+        self.pub_hindsight = PipelinePublisher(self, PseudoLabel, "pseudo_labels/hindsight", pipeline(20))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
+        self.create_subscription(RGBDFrame, "frames", self._on_frame, pipeline(50))
         self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_QOS)
-        self.create_subscription(FrameAck, "frame_acks", self._on_ack, QoSProfile(depth=100))
+        self.create_subscription(FrameAck, "frame_acks", self._on_ack, pipeline(100))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.get_logger().info(f"pseudo labels ({self.mode}), th_repro {self.th_repro}, replica of "
                                f"{self.map.voxel_size * 100:.0f} cm map")

@@ -8,3 +8,15 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 LATCHED = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # /tf_static as tf2 publishes it (transient local, a deep history of static transforms).
 TF_STATIC = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def pipeline(depth: int) -> QoSProfile:
+    """Frames, probabilities, map updates, pseudo labels and acks between clseg's own nodes.
+
+    Reliable and transient local, at both ends: with volatile durability a reader drops what a writer
+    sent before the *reader* had matched it, even when the writer had already matched the reader
+    (Fast DDS issue #2641) — the lost first frame of a run. A transient-local reader gets the writer's
+    last `depth` messages once it matches. The writer keeps that history anyway (reliable, keep last).
+    Publishers to these topics must be transient local too: a transient-local reader does not match a
+    volatile writer (a volatile reader, e.g. a viewer, matches ours)."""
+    return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)

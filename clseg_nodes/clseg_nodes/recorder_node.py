@@ -47,6 +47,7 @@ from clseg_core.bag_io import header_stamp_ns, typestore
 from clseg_core.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
 from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
+from clseg_nodes.qos import pipeline
 
 _ZERO = QosTime(0, 0)
 
@@ -70,7 +71,7 @@ class RecorderNode(Node):
         if self.compression not in ("none", "zstd"):
             raise ValueError(f"compression must be 'none' or 'zstd', not '{self.compression}' (the rosbags writer "
                              "compresses MCAP chunks with zstd only)")
-        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100)) if self.ack_topic else None
+        self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100)) if self.ack_topic else None
         if not out:
             raise ValueError("parameter 'output' is required: the bag directory to create")
         self.path = Path(out)
@@ -110,10 +111,12 @@ class RecorderNode(Node):
                 self.exclude.add(topic)
                 continue
             reliable = all(i.qos_profile.reliability == ReliabilityPolicy.RELIABLE for i in infos)
+            # Transient local: latched topics (depth 1) and clseg's pipeline topics (a history of
+            # several, qos.pipeline); the graph does not say which, so the queue stays deep for both.
             latched = all(i.qos_profile.durability == DurabilityPolicy.TRANSIENT_LOCAL for i in infos)
-            qos = QoSProfile(depth=1 if latched else self.queue_depth, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+            qos = QoSProfile(depth=self.queue_depth, reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
                              durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE)
-            offered = Qos(QosHistory.KEEP_LAST, 1 if latched else 10,
+            offered = Qos(QosHistory.KEEP_LAST, 10,
                           QosReliability.RELIABLE if reliable else QosReliability.BEST_EFFORT,
                           QosDurability.TRANSIENT_LOCAL if latched else QosDurability.VOLATILE,
                           _ZERO, _ZERO, QosLiveliness.AUTOMATIC, _ZERO, False)

@@ -71,7 +71,7 @@ from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
 from clseg_core.torch_device import resolve_device
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED
+from clseg_nodes.qos import LATCHED, pipeline
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -120,10 +120,10 @@ class SegmentationNode(Node):
             self.segmenter = OnnxSegmenter.from_model(model, size, k=self.k, threads=threads, output_scale=scale)
         self.version = meta.version
 
-        self.pub_labels = PipelinePublisher(self, Image, "segmentation/labels", QoSProfile(depth=5))
-        self.pub_probs = PipelinePublisher(self, ClassProbabilities, "segmentation/probabilities", QoSProfile(depth=5))
+        self.pub_labels = PipelinePublisher(self, Image, "segmentation/labels", pipeline(5))
+        self.pub_probs = PipelinePublisher(self, ClassProbabilities, "segmentation/probabilities", pipeline(5))
         self.pub_overlay = self.create_publisher(Image, "segmentation/overlay", QoSProfile(depth=2))
-        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self.create_subscription(Image, "color/image_raw", self._on_image, qos_profile_sensor_data)
         self.create_subscription(CompressedImage, "color/image_raw/compressed", self._on_image, qos_profile_sensor_data)

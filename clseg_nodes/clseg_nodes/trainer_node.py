@@ -112,7 +112,7 @@ from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFra
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED
+from clseg_nodes.qos import LATCHED, pipeline
 
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
 
@@ -240,14 +240,14 @@ class TrainerNode(Node):
         self.pub_ckpt = self.create_publisher(Checkpoint, "checkpoints", LATCHED)
         self.pub_status = self.create_publisher(TrainerStatus, "trainer/status", LATCHED)
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
-        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", QoSProfile(depth=100))
+        self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
         # frames/colour: pose intake's frames without depth and prediction (never read here).
-        self.create_subscription(RGBDFrame, "frames/colour", self._on_frame, QoSProfile(depth=50))
+        self.create_subscription(RGBDFrame, "frames/colour", self._on_frame, pipeline(50))
         self.create_subscription(FrameMeta, "frame_meta", self._on_meta, QoSProfile(depth=200))
         # Hindsight labels only (the default) come on a topic of their own: the online ones, one per frame,
         # need not cross to a trainer on another machine.
         labels_topic = "pseudo_labels/hindsight" if self.pl_mode == "hindsight" else "pseudo_labels"
-        self.create_subscription(PseudoLabel, labels_topic, self._on_pseudo, QoSProfile(depth=500))
+        self.create_subscription(PseudoLabel, labels_topic, self._on_pseudo, pipeline(500))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.create_service(StartTask, "~/start_task", self._srv_start_task)
         self.create_service(SaveCheckpoint, "~/save_checkpoint", self._srv_save)
