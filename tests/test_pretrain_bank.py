@@ -6,10 +6,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
+from clseg_core.nyu40 import class_id
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.pretrain_bank import REPORT_SETS, RoomSpec, bank_bags, bank_rooms, ensure_bank, strided_frames
 from clseg_core.synth import STYLES, get_style, make_K, make_room, render, trajectory
-from clseg_core.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random_style
+from clseg_core.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random2_style, random_style
 
 
 def test_random_styles_are_deterministic_and_differ():
@@ -118,3 +119,68 @@ def test_missing_bank_says_how_to_make_it(tmp_path):
         bank_bags(tmp_path / "nothing")
     from clseg_tools.train_cli import main
     assert main(["--bank", str(tmp_path / "nothing"), "--out", str(tmp_path / "run")]) == 1
+
+
+@pytest.mark.parametrize("layout", ["l_shape", "two_rooms", "sloped"])
+def test_floor_plans_keep_the_camera_clear_and_label_their_walls(layout):
+    room = make_room(f"holdout_office@{layout}", 11)
+    assert room.layout == layout
+    names = {ob.name for ob in room.objects}
+    wall = room.triangle_labels == class_id("wall")
+    if layout == "l_shape":
+        assert "wall_block" in names
+    elif layout == "two_rooms":
+        assert {"partition", "partition_header", "door_frame"} <= names
+    else:
+        ceiling = room.triangles[room.triangle_labels == class_id("ceiling")].ravel()
+        z = room.vertices[ceiling, 2]
+        assert np.ptp(z) > 0.6, "the ceiling slab should rise by 0.4-1.2 m (plus its thickness)"
+    assert wall.any()
+    poses = trajectory(room, 300, 11)
+    P = np.array([T[:3, 3] for T in poses], dtype=np.float32)
+    clearance = room.scene().compute_distance(P).numpy()
+    assert clearance.min() >= 0.5, clearance.min()       # the new walls count as surfaces too
+    # furniture never overlaps the layout's walls
+    blocks = [ob for ob in room.objects if ob.name in ("wall_block", "partition")]
+    for ob in room.objects:
+        if ob.on_wall:
+            continue
+        for b in blocks:
+            assert not (np.all(ob.lo < b.hi - 1e-3) and np.all(ob.hi > b.lo + 1e-3)), (ob.name, b.name)
+
+
+def test_styles_without_layouts_draw_the_rooms_they_drew_before():
+    st = get_style("holdout_loft")
+    a, b = make_room(st, 5), make_room(replace(st, layouts=()), 5)
+    np.testing.assert_array_equal(a.vertices, b.vertices)
+    boxed = make_room(replace(st, layouts=(("box", 1.0),)), 5)   # drawn, but box: same geometry
+    np.testing.assert_array_equal(a.vertices, boxed.vertices)
+    with pytest.raises(ValueError, match="unknown layouts"):
+        make_room(replace(st, layouts=(("dome", 1.0),)), 5)
+
+
+def test_gloss_adds_highlights_and_changes_nothing_else():
+    st = get_style("source_a")
+    glossy = replace(st, name="source_a", **{p: tuple(replace(f, gloss=0.6) for f in getattr(st, p))
+                                            for p in ("wall", "floor", "hard", "appliance")})
+    matte_room, glossy_room = make_room(st, 3), make_room(glossy, 3)
+    T = trajectory(matte_room, 30, 3)[20]
+    K = make_K(160, 120)
+    c0, d0, l0 = render(matte_room, st, K, T, 160, 120, np.random.default_rng(1))
+    c1, d1, l1 = render(glossy_room, glossy, K, T, 160, 120, np.random.default_rng(1))
+    np.testing.assert_array_equal(l0, l1)
+    np.testing.assert_array_equal(d0, d1)
+    diff = c1.astype(int) - c0.astype(int)
+    assert diff.min() >= -2                          # a highlight only adds light (noise: +-1)
+    assert (diff.max(axis=2) > 10).mean() > 0.01     # and it is visible somewhere
+
+
+def test_random2_is_random_with_floor_plans_and_gloss():
+    a, b = random_style(3), random2_style(3)
+    assert get_style("random2_3") == b and b.name == "random2_3" and b.layouts
+    assert (a.exposure, a.light_tint, a.furniture) == (b.exposure, b.light_tint, b.furniture)
+    assert [f.color for f in a.hard] == [f.color for f in b.hard]
+    assert any(f.gloss > 0 for pal in (b.hard, b.floor, b.appliance) for f in pal)
+    assert all(f.gloss == 0 for pal in (a.hard, a.floor, a.appliance) for f in pal)
+    layouts = {make_room(f"random2_{k}", 1000 + k).layout for k in range(16)}
+    assert layouts == {"box", "l_shape", "two_rooms", "sloped"}

@@ -6,14 +6,17 @@ from a recipe (nothing large is kept in git), with a per-room split, and the hel
                        recipe's settings were chosen
     <root>/BANK        stamp: recipe version and the bags, one per line
 
-Room k of the bank is style ``random_<k>`` with room seed ``ROOM_SEED0 + k``; its frames are every
+Room k of the bank is style ``random_<k>`` (family ``random``, the shipped checkpoint's; family
+``random2``: ``random2_<k>``, the same appearance plus floor plans and gloss) with room seed
+``ROOM_SEED0 + k``; its frames are every
 ``STRIDE``-th pose of a 30 Hz handheld trajectory (ScanNet-like spacing: the thesis subsamples
 ScanNet to every 10th frame), at 320x240. The last ``val_rooms`` rooms are validation rooms.
 
 The report sets (:data:`REPORT_SETS`) are for reporting only, never for choosing a setting:
 ``holdout`` (three hand-made styles of :data:`clseg_core.synth_random.HOLDOUT_STYLES`, in rooms of
-seeds the bank never uses) and ``full_shift`` (target_warm, target_dark). All of a report room's
-frames are test frames. No ROS imports.
+seeds the bank never uses), ``layouts`` (the same styles in the L-shaped, two-room and sloped floor
+plans) and ``full_shift`` (target_warm, target_dark). All of a report room's frames are test frames.
+No ROS imports.
 """
 from __future__ import annotations
 
@@ -45,9 +48,14 @@ class RoomSpec:
         return f"{self.style}_{self.seed}"
 
 
-def bank_rooms(rooms: int, frames: int) -> list[RoomSpec]:
+FAMILIES = ("random", "random2")
+
+
+def bank_rooms(rooms: int, frames: int, family: str = "random") -> list[RoomSpec]:
     """The recipe's rooms in order (training rooms first, validation rooms last)."""
-    return [RoomSpec(f"random_{k}", ROOM_SEED0 + k, frames) for k in range(rooms)]
+    if family not in FAMILIES:
+        raise ValueError(f"unknown bank family {family!r}; known: {list(FAMILIES)}")
+    return [RoomSpec(f"{family}_{k}", ROOM_SEED0 + k, frames) for k in range(rooms)]
 
 
 #: Evaluation rooms outside the bank (room seeds outside its range). ``tune``: unseen rooms of the
@@ -58,6 +66,9 @@ REPORT_SETS: dict[str, list[RoomSpec]] = {
     "holdout": [RoomSpec("holdout_office", 7001, 60), RoomSpec("holdout_loft", 7002, 60),
                 RoomSpec("holdout_nursery", 7003, 60)],
     "full_shift": [RoomSpec("target_warm", 7011, 60), RoomSpec("target_dark", 7012, 60)],
+    "layouts": [RoomSpec("holdout_office@two_rooms", 7021, 60), RoomSpec("holdout_loft@sloped", 7022, 60),
+                RoomSpec("holdout_nursery@l_shape", 7023, 60), RoomSpec("holdout_office@sloped", 7024, 60),
+                RoomSpec("holdout_loft@l_shape", 7025, 60), RoomSpec("holdout_nursery@two_rooms", 7026, 60)],
 }
 
 #: Rooms for the adaptation loop, recorded like the bundled sample's targets (200 consecutive 30 Hz
@@ -112,8 +123,9 @@ def _job(args: tuple[str, list[RoomSpec], bool]) -> str:
     return out
 
 
-def _stamp_text(rooms: int, frames: int, val_rooms: int, bags: list[str]) -> str:
-    return "\n".join([f"version {BANK_VERSION} rooms {rooms} frames {frames} val_rooms {val_rooms}", *bags]) + "\n"
+def _stamp_text(rooms: int, frames: int, val_rooms: int, bags: list[str], family: str = "random") -> str:
+    fam = "" if family == "random" else f" family {family}"    # banks made before families stay valid
+    return "\n".join([f"version {BANK_VERSION} rooms {rooms} frames {frames} val_rooms {val_rooms}{fam}", *bags]) + "\n"
 
 
 def bank_bags(root: Path) -> list[Path]:
@@ -126,18 +138,19 @@ def bank_bags(root: Path) -> list[Path]:
 
 
 def ensure_bank(root: Path, rooms: int = 60, frames: int = 60, val_rooms: int = 6, workers: int = 2,
-                log: Callable[[str], None] = print) -> list[Path]:
+                log: Callable[[str], None] = print, family: str = "random") -> list[Path]:
     """Generate the bank under ``root`` (once per recipe: a stamp records it) and return its bags.
-    ``workers`` processes render in parallel, each into its own training bag."""
+    ``workers`` processes render in parallel, each into its own training bag; ``family`` picks the
+    styles (:data:`FAMILIES`)."""
     if not 1 <= val_rooms < rooms:
         raise ValueError(f"val_rooms must be in 1..rooms-1 (got {val_rooms} of {rooms})")
     root = Path(root)
-    specs = bank_rooms(rooms, frames)
+    specs = bank_rooms(rooms, frames, family)
     train_specs, val_specs = specs[:rooms - val_rooms], specs[rooms - val_rooms:]
     workers = max(1, min(int(workers), len(train_specs)))
     names = [f"train_{i}" for i in range(workers)] + ["val"]
     stamp = root / "BANK"
-    want = _stamp_text(rooms, frames, val_rooms, names)
+    want = _stamp_text(rooms, frames, val_rooms, names, family)
     if stamp.is_file() and stamp.read_text() == want and all((root / n).is_dir() for n in names):
         return [root / n for n in names]
     root.mkdir(parents=True, exist_ok=True)
@@ -147,7 +160,7 @@ def ensure_bank(root: Path, rooms: int = 60, frames: int = 60, val_rooms: int = 
     jobs = [(str(root / f"train_{i}"), train_specs[i::workers], True) for i in range(workers)]
     jobs.append((str(root / "val"), val_specs, False))
     log(f"generating the pre-training bank in {root}: {len(train_specs)} training and {len(val_specs)} "
-        f"validation rooms x {frames} frames, {workers} worker(s)")
+        f"validation rooms ({family}_<k>) x {frames} frames, {workers} worker(s)")
     if workers == 1:
         for j in jobs:
             _job(j)

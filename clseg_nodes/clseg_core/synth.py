@@ -95,10 +95,13 @@ PLAIN = Texture()
 
 @dataclass(frozen=True)
 class Finish:
-    """A surface finish: base colour (sRGB 0..255) and texture."""
+    """A surface finish: base colour (sRGB 0..255), texture and gloss (0 = matte; up to 1 = a
+    strong, sharp Blinn-Phong highlight of the lights' colour, as lacquer, polished floors or
+    appliances show it)."""
 
     color: RGB
     texture: Texture = PLAIN
+    gloss: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -140,6 +143,8 @@ class SynthStyle:
         W, D, H; intensity; fall-off distance in m; linear RGB colour r, g, b).
     jpeg_quality: 0 = none, else the colour image goes through a JPEG round trip at this quality
         (compression artefacts of a real camera pipeline).
+    layouts: (layout, weight) pairs the room's floor plan is drawn from (see :data:`LAYOUTS`);
+        empty = always ``box``, without drawing (the named styles' rooms stay as they were).
     """
 
     name: str
@@ -176,6 +181,15 @@ class SynthStyle:
     pool_size: int = 2
     extra_lights: tuple[tuple[float, float, float, float, float, float, float, float], ...] = ()
     jpeg_quality: int = 0
+    layouts: tuple[tuple[str, float], ...] = ()
+
+
+#: Floor plans of :func:`make_room`. ``box``: one rectangular room. ``l_shape``: a full-height block
+#: of wall fills one corner (30-45 % of each side), so the room is an L. ``two_rooms``: a partition
+#: wall across the room (at 38-62 % of its length) with an open doorway (1.0-1.6 m wide, framed as
+#: door), so the camera sees one room from the other. ``sloped``: the ceiling rises linearly from the
+#: drawn height on one side by 0.4-1.2 m to the opposite side (an attic or a lean-to).
+LAYOUTS = ("box", "l_shape", "two_rooms", "sloped")
 
 
 def _tex(kind: str, scale: float, contrast: float, color2: RGB | None = None, rotate: bool = False) -> Texture:
@@ -356,10 +370,16 @@ def get_style(style: str | SynthStyle) -> SynthStyle:
     from clseg_core import synth_random   # imports this module: resolved lazily
     if synth_random.is_random_name(style):
         return synth_random.random_style(int(style[len(synth_random.RANDOM_PREFIX):]))
+    if synth_random.is_random_name(style, synth_random.RANDOM2_PREFIX):
+        return synth_random.random2_style(int(style[len(synth_random.RANDOM2_PREFIX):]))
     if style in synth_random.HOLDOUT_STYLES:
         return synth_random.HOLDOUT_STYLES[style]
+    base, sep, layout = style.partition("@")
+    if sep and layout in LAYOUTS:   # e.g. holdout_office@l_shape: that style, always in that floor plan
+        return replace(get_style(base), name=style, layouts=((layout, 1.0),))
     raise KeyError(f"unknown synth style {style!r}; known: {sorted(STYLES)}, "
-                   f"{sorted(synth_random.HOLDOUT_STYLES)} and random_<k> (k = 0, 1, ...)")
+                   f"{sorted(synth_random.HOLDOUT_STYLES)}, random_<k> and random2_<k> (k = 0, 1, ...), "
+                   f"and STYLE@LAYOUT with a layout of {list(LAYOUTS)}")
 
 
 def _style_key(style: SynthStyle) -> int:
@@ -505,7 +525,8 @@ class MaterialTable:
     base, color2: K x 3 float32 linear RGB reflectance (or radiance where emissive > 0).
     kind: K int8 index into :data:`TEXTURE_KINDS`; scale (m), contrast: K float32;
     emissive: K float32, > 0 for self-lit surfaces (window views, lamp shades, screens);
-    offset: K x 2 float32 texture offset (m); rotate: K bool (swap the in-plane axes).
+    offset: K x 2 float32 texture offset (m); rotate: K bool (swap the in-plane axes);
+    gloss: K float32 specular strength (0 = matte).
     """
 
     base: np.ndarray
@@ -516,13 +537,14 @@ class MaterialTable:
     emissive: np.ndarray
     offset: np.ndarray
     rotate: np.ndarray
+    gloss: np.ndarray
 
     def __len__(self) -> int:
         return int(len(self.kind))
 
 
 # columns of Room.packed_materials()
-_P_OFFU, _P_OFFV, _P_INVS, _P_CONTRAST, _P_EMIT, _P_KIND, _P_AXIS, _P_ROT = range(6, 14)
+_P_OFFU, _P_OFFV, _P_INVS, _P_CONTRAST, _P_EMIT, _P_KIND, _P_AXIS, _P_ROT, _P_GLOSS = range(6, 15)
 _P_COLS = 16
 
 
@@ -548,7 +570,7 @@ class _Materials:
         col2 = np.clip(col2, 0.0, 1.0)
         off = self.rng.uniform(0.0, 50.0, size=2)
         self.rows.append((base, col2, TEXTURE_KINDS.index(tex.kind), tex.scale, tex.contrast, emissive,
-                          off, tex.rotate))
+                          off, tex.rotate, finish.gloss))
         return len(self.rows) - 1
 
     def table(self) -> MaterialTable:
@@ -562,6 +584,7 @@ class _Materials:
             emissive=np.array([x[5] for x in r], dtype=np.float32),
             offset=np.array([x[6] for x in r], dtype=np.float32),
             rotate=np.array([x[7] for x in r], dtype=bool),
+            gloss=np.array([x[8] for x in r], dtype=np.float32),
         )
 
 
@@ -586,6 +609,7 @@ class Room:
     light_position: np.ndarray
     style_name: str
     seed: int
+    layout: str = "box"
     _scene: o3d.t.geometry.RaycastingScene | None = field(default=None, repr=False, compare=False)
     _clearance: tuple | None = field(default=None, repr=False, compare=False)
     _tri_axis: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -612,7 +636,7 @@ class Room:
     def packed_materials(self) -> np.ndarray:
         """Per triangle, one float32 row with everything shading needs (cached): linear base RGB,
         color2 - base, texture offset (2), 1 / scale, contrast, emission, texture kind, the map
-        axis closest to the normal and the rotate flag (columns ``_P_*``)."""
+        axis closest to the normal, the rotate flag and the gloss (columns ``_P_*``)."""
         if self._packed is None:
             mt = self.materials
             per_mat = np.zeros((len(mt), _P_COLS), dtype=np.float32)
@@ -625,6 +649,7 @@ class Room:
             per_mat[:, _P_EMIT] = mt.emissive
             per_mat[:, _P_KIND] = mt.kind
             per_mat[:, _P_ROT] = mt.rotate
+            per_mat[:, _P_GLOSS] = mt.gloss
             packed = per_mat[self.triangle_materials]
             packed[:, _P_AXIS] = self.triangle_axis()
             self._packed = packed
@@ -667,10 +692,13 @@ _HARD_CLEAR = 0.56     # clearance the walker never goes below
 
 
 class _RoomBuilder:
-    def __init__(self, style: SynthStyle, rng: np.random.Generator, W: float, D: float, H: float) -> None:
+    def __init__(self, style: SynthStyle, rng: np.random.Generator, W: float, D: float, H: float,
+                 layout: str = "box", layout_rng: np.random.Generator | None = None) -> None:
         self.style = style
         self.rng = rng
-        self.W, self.D, self.H = W, D, H
+        self.W, self.D, self.H = W, D, H     # H: the lowest ceiling height (everything fits below it)
+        self.layout = layout
+        self.layout_rng = layout_rng if layout_rng is not None else rng
         self.mats = _Materials(rng, style.color_jitter)
         self.objects: list[RoomObject] = []
         self.shell = _Obj("shell", L_WALL)
@@ -726,13 +754,21 @@ class _RoomBuilder:
         floor_f = s.floor[self.rng.integers(len(s.floor))]
         ceil_f = s.ceiling[self.rng.integers(len(s.ceiling))]
         wm, fm, cm = self.mats.add(wall_f, jitter=0.02), self.mats.add(floor_f, jitter=0.02), self.mats.add(ceil_f, jitter=0.01)
+        lr = self.layout_rng
+        rise, axis = (float(lr.uniform(0.4, 1.2)), int(lr.integers(2))) if self.layout == "sloped" else (0.0, 0)
+        top = H + rise
         o = self.shell
         o.box((-t, -t, -t), (W + t, D + t, 0.0), L_FLOOR, fm)
         o.box((-t, -t, H), (W + t, D + t, H + t), L_CEILING, cm)
-        o.box((-t, -t, -t), (W + t, 0.0, H + t), L_WALL, wm)
-        o.box((W, -t, -t), (W + t, D + t, H + t), L_WALL, wm)
-        o.box((-t, D, -t), (W + t, D + t, H + t), L_WALL, wm)
-        o.box((-t, -t, -t), (0.0, D + t, H + t), L_WALL, wm)
+        if rise:   # shear the ceiling slab: height H at coordinate 0 of `axis`, H + rise at the far wall
+            v = o.verts[-1]
+            v[:, 2] += rise * v[:, axis] / (W if axis == 0 else D)
+        self.ceiling_at = lambda x, y: H + rise * ((x / W) if axis == 0 else (y / D))  # noqa: E731
+        o.box((-t, -t, -t), (W + t, 0.0, top + t), L_WALL, wm)
+        o.box((W, -t, -t), (W + t, D + t, top + t), L_WALL, wm)
+        o.box((-t, D, -t), (W + t, D + t, top + t), L_WALL, wm)
+        o.box((-t, -t, -t), (0.0, D + t, top + t), L_WALL, wm)
+        lamp_xy = self._build_layout(wm)
         # skirting boards in some rooms (wall class)
         if self.rng.random() < 0.5:
             sk = self.shade_of(wm, 0.8) if self.rng.random() < 0.5 else self.hard()
@@ -743,15 +779,67 @@ class _RoomBuilder:
             o.box((W - 0.012, 0, 0), (W, D, hsk), L_WALL, sk)
         # ceiling light (lamp class); the point light sits just below it
         lx, ly = W / 2 + self.u(-0.3, 0.3), D / 2 + self.u(-0.3, 0.3)
+        if lamp_xy is not None:
+            lx, ly = lamp_xy[0] + lx - W / 2, lamp_xy[1] + ly - D / 2
+        hc = self.ceiling_at(lx, ly)
         lm = self.emissive((255, 250, 235), 1.2 * s.lamp_emission)
-        self.light_position = np.array([lx, ly, H - 0.1])
+        self.light_position = np.array([lx, ly, hc - 0.1])
         lamp = _Obj("ceiling_light", L_LAMP)
         if self.rng.random() < 0.5:
-            lamp.cyl((lx, ly, H - 0.05), self.u(0.15, 0.25), 0.05, L_LAMP, lm, seg=20)
+            lamp.cyl((lx, ly, hc - 0.05), self.u(0.15, 0.25), 0.05, L_LAMP, lm, seg=20)
         else:
             a = self.u(0.15, 0.25)
-            lamp.box((lx - a, ly - a, H - 0.05), (lx + a, ly + a, H), L_LAMP, lm)
+            lamp.box((lx - a, ly - a, hc - 0.05), (lx + a, ly + a, hc), L_LAMP, lm)
         self.commit(lamp, np.eye(3), np.zeros(3), on_wall=True)
+
+    def _build_layout(self, wall_mat: int) -> tuple[float, float] | None:
+        """The floor plan's extra walls (:data:`LAYOUTS`), placed as objects so that furniture and the
+        camera path keep clear of them. Returns where the ceiling light goes, None = the centre."""
+        W, D, H, lr = self.W, self.D, self.H, self.layout_rng
+        if self.layout == "l_shape":
+            cx, cy = int(lr.integers(2)), int(lr.integers(2))          # the filled corner
+            a, b = W * float(lr.uniform(0.3, 0.45)), D * float(lr.uniform(0.3, 0.45))
+            x0, x1 = (0.0, a) if cx == 0 else (W - a, W)
+            y0, y1 = (0.0, b) if cy == 0 else (D - b, D)
+            block = _Obj("wall_block", L_WALL)
+            block.box((x0, y0, 0.0), (x1, y1, H), L_WALL, wall_mat)
+            self.commit(block, np.eye(3), np.zeros(3), on_wall=True)
+            # the light over the middle of the free part: beside the block along the longer arm
+            return ((W + a) / 2 if cx == 0 else (W - a) / 2, D / 2) if W >= D else \
+                (W / 2, (D + b) / 2 if cy == 0 else (D - b) / 2)
+        if self.layout == "two_rooms":
+            ax = int(lr.integers(2))                                      # 0: partition at x = const
+            L, M = (W, D) if ax == 0 else (D, W)
+            p = L * float(lr.uniform(0.38, 0.62))
+            dw = float(lr.uniform(1.0, 1.6))
+            c = float(lr.uniform(0.3 + dw / 2, M - 0.3 - dw / 2)) if M > dw + 0.6 else M / 2
+            dh = min(H - 0.2, float(lr.uniform(2.0, 2.2)))
+            th, fw = 0.12, 0.06
+            frame_mat = self.hard() if lr.random() < 0.5 else self.mats.add(Finish((238, 236, 230)))
+            parts = [((p, 0.0, 0.0), (p + th, c - dw / 2, H), L_WALL, wall_mat, "partition"),
+                     ((p, c + dw / 2, 0.0), (p + th, M, H), L_WALL, wall_mat, "partition"),
+                     ((p, c - dw / 2, dh), (p + th, c + dw / 2, H), L_WALL, wall_mat, "partition_header"),
+                     ((p - 0.02, c - dw / 2 - fw, 0.0), (p + th + 0.02, c - dw / 2, dh + fw), L_DOOR, frame_mat, "door_frame"),
+                     ((p - 0.02, c + dw / 2, 0.0), (p + th + 0.02, c + dw / 2 + fw, dh + fw), L_DOOR, frame_mat, "door_frame"),
+                     ((p - 0.02, c - dw / 2, dh), (p + th + 0.02, c + dw / 2, dh + fw), L_DOOR, frame_mat, "door_frame")]
+            for lo, hi, label, mat, name in parts:
+                ob = _Obj(name, label)
+                if ax == 0:
+                    ob.box(lo, hi, label, mat)
+                else:
+                    ob.box((lo[1], lo[0], lo[2]), (hi[1], hi[0], hi[2]), label, mat)
+                if ob.verts:
+                    self.commit(ob, np.eye(3), np.zeros(3), on_wall=True)
+            # the light in the larger of the two rooms; the other one gets an unlit ceiling lamp
+            big, small = ((p + L) / 2, p / 2) if p < L / 2 else (p / 2, (p + L) / 2)
+            lamp = _Obj("ceiling_light", L_LAMP)
+            q = self.u(0.15, 0.22)
+            sx, sy = (small, M / 2) if ax == 0 else (M / 2, small)
+            lamp.box((sx - q, sy - q, H - 0.05), (sx + q, sy + q, H), L_LAMP,
+                     self.emissive((255, 250, 235), 0.6 * self.style.lamp_emission))
+            self.commit(lamp, np.eye(3), np.zeros(3), on_wall=True)
+            return (big, M / 2) if ax == 0 else (M / 2, big)
+        return None
 
     # -- placement --------------------------------------------------------------------------
     def wall_frame(self, k: int, s: float, gap: float) -> tuple[np.ndarray, np.ndarray]:
@@ -1638,18 +1726,31 @@ def _clearance_grid(W: float, D: float, objects: Sequence[RoomObject]) -> np.nda
 def make_room(style: SynthStyle | str, seed: int) -> Room:
     """A random furnished room of the given style.
 
-    Size 3.5-7 m x 3.5-7 m x 2.4-3 m; walls, floor, ceiling, a ceiling light, doors and windows,
-    furniture along the walls and free-standing, wall-mounted items and small props, per
-    ``style.furniture``. Objects never overlap, and a connected walkable area with room for a
-    camera 0.5 m from every surface is kept free. Deterministic for (style.name, seed).
+    Size 3.5-7 m x 3.5-7 m x 2.4-3 m (a sloped ceiling rises up to 1.2 m above that); floor plan
+    drawn from ``style.layouts`` (:data:`LAYOUTS`; ``box`` when empty); walls, floor, ceiling, a
+    ceiling light, doors and windows, furniture along the walls and free-standing, wall-mounted
+    items and small props, per ``style.furniture``. Objects never overlap, and a connected walkable
+    area with room for a camera 0.5 m from every surface is kept free. Deterministic for
+    (style.name, seed).
     """
     style = get_style(style)
     rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, _style_key(style), 0x5EED])
     W, D, H = rng.uniform(3.5, 7.0), rng.uniform(3.5, 7.0), rng.uniform(2.4, 3.0)
-    b = _RoomBuilder(style, rng, float(W), float(D), float(H))
+    layout, layout_rng = "box", None
+    if style.layouts:   # its own stream: a style without layouts draws exactly what it drew before
+        layout_rng = np.random.default_rng([int(seed) & 0xFFFFFFFF, _style_key(style), 0x1A70])
+        names = [n for n, _w in style.layouts]
+        unknown = sorted(set(names) - set(LAYOUTS))
+        if unknown:
+            raise ValueError(f"style {style.name}: unknown layouts {unknown}; known: {list(LAYOUTS)}")
+        w = np.asarray([w for _n, w in style.layouts], dtype=np.float64)
+        layout = names[int(layout_rng.choice(len(names), p=w / w.sum()))]
+    b = _RoomBuilder(style, rng, float(W), float(D), float(H), layout, layout_rng)
     b.build_shell()
     b.furnish()
-    return b.finish(style.name, int(seed))
+    room = b.finish(style.name, int(seed))
+    room.layout = layout
+    return room
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1847,6 +1948,23 @@ def _extra_light(style: SynthStyle, size: tuple[float, float, float], p: np.ndar
     return out
 
 
+def _specular(gloss: np.ndarray, n: np.ndarray, rays: np.ndarray, to_light: np.ndarray, point: np.ndarray,
+              to_sun: np.ndarray, sun: float) -> np.ndarray:
+    """Blinn-Phong highlights (N) of the point light (unit direction ``to_light``, irradiance factor
+    ``point`` with fall-off and shadow) and the directional light (``to_sun``, intensity ``sun``) at
+    unit normals ``n`` seen along unit ``rays``; strength ``gloss``, exponent 10 + 90 gloss."""
+    v = -rays
+    expo = 10.0 + 90.0 * gloss
+    out = np.zeros(len(gloss), dtype=np.float32)
+    for ldir, scale in ((to_light, point), (np.broadcast_to(to_sun, n.shape), np.float32(sun))):
+        h = ldir + v
+        h /= np.linalg.norm(h, axis=1, keepdims=True) + 1e-6
+        nh = np.clip(np.einsum("ij,ij->i", n, h), 0.0, 1.0)
+        lit = np.einsum("ij,ij->i", n, ldir) > 0
+        out += np.where(lit, nh ** expo, 0.0).astype(np.float32) * scale
+    return out * gloss
+
+
 def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
            rng: np.random.Generator, *, nthreads: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Renders one RGB-D frame with exact labels.
@@ -1857,9 +1975,9 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     effects from ``style``. ``rng`` draws the sensor noise. ``nthreads`` (0 = automatic) is passed
     to the ray caster.
 
-    Colour = texture(material, 3D hit point) x (ambient + Lambert(directional light) + Lambert(point
-    light under the ceiling light, with half-resolution ray-cast shadows)) x light tint, or the
-    material's emission; then vignetting, exposure, gamma, optical blur and Gaussian noise.
+    Colour = (texture(material, 3D hit point) x (ambient + Lambert(directional light) + Lambert(point
+    light under the ceiling light, with half-resolution ray-cast shadows)) + Blinn-Phong highlights of
+    glossy finishes) x light tint, or the material's emission; then vignetting, exposure, gamma, optical blur and Gaussian noise.
     Depth = z of the hit + N(0, (0.0012 + 0.0019 (z - 0.4)^2) * depth_noise_scale); holes at the
     far side of depth discontinuities, at grazing angles (> ~80 deg), random dropouts and outside
     0.3 .. 8 m.
@@ -1907,7 +2025,9 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     ld = np.sqrt(np.einsum("ij,ij->i", lv, lv)) + 1e-6
     lam = np.einsum("ij,ij->i", n, lv) / ld
     np.clip(lam, 0.0, None, out=lam)
-    pl = lam * (style.point_light_intensity / (1.0 + (ld * (1.0 / style.point_light_falloff_m)) ** 2))
+    fall = style.point_light_intensity / (1.0 + (ld * (1.0 / style.point_light_falloff_m)) ** 2)
+    pl = lam * fall
+    vis = None
     if style.shadows > 0 and len(z):
         # shadow rays from one pixel of each 2 x 2 block, shared by the block
         rep = view["rep"]
@@ -1928,17 +2048,26 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
                                     nthreads=nthreads).numpy()
         vis_rep = np.ones(len(rep), dtype=np.float32)
         vis_rep[sel[occ]] = 1.0 - style.shadows
-        pl *= vis_rep[view["rep_of"][hi]]
+        vis = vis_rep[view["rep_of"][hi]]
+        pl *= vis
     shade += pl
     em = A[:, _P_EMIT]
     emm = np.flatnonzero(em > 0)
     shade[emm] = em[emm]                  # emitters (window views, lamp shades, screens): no shading
+    gloss = A[:, _P_GLOSS]
+    spec = None
+    if len(gloss) and gloss.max() > 0:    # only glossy finishes pay for the highlight
+        spec = _specular(gloss, n, d / view["dlen"][hi][:, None], lv / ld[:, None],
+                         fall if vis is None else fall * vis, ldir, style.light_intensity)
+        spec[emm] = 0.0
     extra = _extra_light(style, room.size, p, n) if style.extra_lights else None
     if extra is not None:
         extra[emm] = 0.0
         extra *= alb                      # before `rad` (an alias of alb) is shaded in place
     rad = alb
     rad *= shade[:, None]
+    if spec is not None:
+        rad += spec[:, None]              # the highlight has the light's colour, not the surface's
     rad *= np.asarray(style.light_tint, dtype=np.float32)
     if extra is not None:
         rad += extra

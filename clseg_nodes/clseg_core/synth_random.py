@@ -18,12 +18,16 @@ carry no class information and the network has to use shape, layout and context:
                  quality, depth noise and dropouts.
     furniture    shape-family weights and per-item counts scaled by 0.4-1.6.
 
-Room geometry comes from :func:`clseg_core.synth.make_room` as for every style (one rectangular
-room, 3.5-7 m x 3.5-7 m x 2.4-3 m; the generator has no L-shaped rooms, joined rooms or sloped
-ceilings yet). There is no specular term in the renderer, so "gloss" is not randomised.
+Room geometry comes from :func:`clseg_core.synth.make_room` as for every style: ``random_<k>`` rooms
+are one rectangular box (3.5-7 m x 3.5-7 m x 2.4-3 m) of matte finishes -- the family the shipped
+checkpoint was pre-trained on, kept as it was so that its recipe still reproduces it.
+``random2_<k>`` (:func:`random2_style`) is ``random_<k>`` with the same appearance draws plus, from a
+stream of its own, floor plans (box 40 %, L-shaped, two rooms joined by a doorway, sloped ceiling
+20 % each; :data:`clseg_core.synth.LAYOUTS`) and gloss (lacquered furniture, polished floors,
+appliances: a Blinn-Phong highlight of strength 0.1-0.7 on a share of the finishes).
 
-Names: ``random_<k>`` is :func:`random_style` (k) (deterministic per k); :func:`clseg_core.synth.get_style`
-resolves such names. :data:`HOLDOUT_STYLES` are hand-made styles used only to *report* how the
+Names: ``random_<k>`` is :func:`random_style` (k), ``random2_<k>`` :func:`random2_style` (k)
+(deterministic per k); :func:`clseg_core.synth.get_style` resolves such names. :data:`HOLDOUT_STYLES` are hand-made styles used only to *report* how the
 pre-trained network does on styles it never saw (never in a pre-training bank, never used to tune).
 No ROS imports.
 """
@@ -31,14 +35,21 @@ from __future__ import annotations
 
 import colorsys
 import math
+from dataclasses import replace
 
 import numpy as np
 
 from clseg_core.synth import _CORE_FURNITURE, TEXTURE_KINDS, Finish, SynthStyle, Texture, _counts, _tex
 
-__all__ = ["RANDOM_PREFIX", "random_style", "is_random_name", "HOLDOUT_STYLES", "color_temperature_rgb"]
+__all__ = ["RANDOM_PREFIX", "RANDOM2_PREFIX", "random_style", "random2_style", "is_random_name",
+           "HOLDOUT_STYLES", "color_temperature_rgb"]
 
 RANDOM_PREFIX = "random_"
+RANDOM2_PREFIX = "random2_"
+# random2: floor plans and, per palette, the share of glossy finishes
+RANDOM2_LAYOUTS = (("box", 0.4), ("l_shape", 0.2), ("two_rooms", 0.2), ("sloped", 0.2))
+_GLOSSY_SHARE = {"wall": 0.1, "floor": 0.35, "ceiling": 0.0, "hard": 0.4, "soft": 0.05, "accent": 0.3,
+                 "appliance": 0.7}
 
 # texture scale ranges per kind (m); contrast ranges
 _TEX_SCALE = {"stripes": (0.03, 0.35), "checker": (0.04, 0.6), "noise": (0.02, 0.6), "wood": (0.006, 0.015),
@@ -47,9 +58,9 @@ _TEX_CONTRAST = {"stripes": (0.15, 1.0), "checker": (0.1, 1.0), "noise": (0.05, 
                  "planks": (0.15, 0.5), "tiles": (0.3, 1.0)}
 
 
-def is_random_name(name: str) -> bool:
-    """True for names of the form ``random_<non-negative integer>``."""
-    return name.startswith(RANDOM_PREFIX) and name[len(RANDOM_PREFIX):].isdigit()
+def is_random_name(name: str, prefix: str = RANDOM_PREFIX) -> bool:
+    """True for names of the form ``<prefix><non-negative integer>`` (``random_<k>`` by default)."""
+    return name.startswith(prefix) and name[len(prefix):].isdigit()
 
 
 def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
@@ -136,6 +147,23 @@ def random_style(k: int) -> SynthStyle:
         pool_size=int(rng.integers(2, 6)), extra_lights=tuple(lights),
         jpeg_quality=int(rng.integers(40, 96)) if rng.random() < 0.7 else 0,
     )
+
+
+def random2_style(k: int) -> SynthStyle:
+    """``random_<k>`` with randomised floor plans (:data:`RANDOM2_LAYOUTS`) and glossy finishes
+    (:data:`_GLOSSY_SHARE` of each palette, strength 0.1-0.7), drawn from a stream of their own so
+    that every other knob is the same as ``random_<k>``'s."""
+    base = random_style(k)
+    rng = np.random.default_rng([int(k) & 0xFFFFFFFF, 0xD0A1, 0x6105])
+
+    def glossy(pal: tuple[Finish, ...], share: float) -> tuple[Finish, ...]:
+        return tuple(replace(f, gloss=float(rng.uniform(0.1, 0.7))) if rng.random() < share else f for f in pal)
+
+    return replace(base, name=f"{RANDOM2_PREFIX}{int(k)}",
+                   description=f"domain-randomised style {int(k)} with floor plans and gloss "
+                               "(clseg_core.synth_random.random2_style)",
+                   layouts=RANDOM2_LAYOUTS,
+                   **{pal: glossy(getattr(base, pal), share) for pal, share in _GLOSSY_SHARE.items()})
 
 
 #: Hand-made styles for *reporting only*: the pre-training bank never contains them and no

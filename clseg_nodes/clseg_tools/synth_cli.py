@@ -49,6 +49,9 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--frames-per-room", type=int, default=60, help="bank: frames per room (default 60)")
     ap.add_argument("--val-rooms", type=int, default=6, help="bank: validation rooms of the rooms (default 6)")
     ap.add_argument("--workers", type=int, default=2, help="bank: render processes (default 2)")
+    ap.add_argument("--family", choices=("random", "random2"), default="random",
+                    help="bank: random (the shipped checkpoint's rooms: box floor plans, matte) or random2 "
+                         "(the same appearance plus L-shaped / two-room / sloped floor plans and gloss)")
     ap.add_argument("--report-sets", type=Path, metavar="OUT",
                     help="generate the report-only held-out and full-shift rooms in OUT")
     ap.add_argument("--adapt-sets", type=Path, metavar="OUT",
@@ -61,7 +64,7 @@ def main(argv: list[str]) -> int:
         try:
             if args.pretrain_bank:
                 for bag in ensure_bank(args.pretrain_bank, args.rooms, args.frames_per_room, args.val_rooms,
-                                       args.workers, log=say):
+                                       args.workers, log=say, family=args.family):
                     print(f"[synth] bank bag: {bag}")
             if args.report_sets:
                 for name, bag in ensure_report_sets(args.report_sets, log=say).items():
