@@ -11,7 +11,8 @@ import yaml
 
 from clseg_core import converters as cv
 from clseg_core.sample import SceneSpec, synth_scenes
-from clseg_tools import evaluate
+from clseg_core.run_events import read_events
+from clseg_tools import eval_cli
 from ros_helpers import ROOT
 
 SIZE = (320, 240)
@@ -44,7 +45,7 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     # From the previous, weak checkpoint (two source styles; about 40 % on target_night): the loop must
     # lift a network that is wrong on the room. With the shipped domain-randomised one (87.6 % here)
     # the loop does not yet gain on test frames (README, issue 13), so this test cannot use it.
-    code = evaluate.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out),
+    code = eval_cli.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out),
                           "--tracks", "self_supervised", "--trainer-params", str(tmp / "trainer.yaml"),
                           "--checkpoint", str(ROOT / "models" / "fast_scnn_synth_source.safetensors")])
     assert code == 0, (out / "self_supervised_replay" / "graph.log").read_text()[-3000:]
@@ -54,7 +55,12 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     assert len(R) == 2 and len(R[0]) == 2  # pre-trained row + after task 1; columns task 0, task 1
     assert R[1][1] > R[0][1] + 1.0, R  # adapted beats pre-trained on the new room's test frames
     assert run["graph"]["tasks"]["1"]["pseudo_hindsight"]["labelled_ratio"] > 0.5
-    assert run["training"]["images_per_s"]["1"] > 0
+    # the trainer's figures come from the run's events (clseg_core.run_events), not from its log lines
+    training = run["training"]
+    assert training["images_per_s"]["1"] > 0 and training["latency_last_label_s"]["1"] >= 0, training
+    assert training["swap_after_publish_s"] and min(training["swap_after_publish_s"].values()) >= 0, training
+    events = [e["event"] for e in read_events(out / "self_supervised_replay" / "events.jsonl")]
+    assert {"done", "hindsight_done", "task_trained", "checkpoint_published", "checkpoint_swapped"} <= set(events)
     assert set(run["metrics"]) >= {"ACC", "BWT", "FWT"}
     assert (out / "R_self_supervised_replay.png").stat().st_size > 0
     assert len(run["curves"]) >= 3  # initial, the step-20 checkpoint, the task checkpoint
@@ -69,7 +75,7 @@ def test_closed_loop_adapts_to_a_new_room(bags):
 
 
 def test_eval_refuses_bad_arguments(tmp_path, capsys):
-    assert evaluate.main(["--bag", "x", "--out", str(tmp_path / "o"), "--tracks", "self_supervised"]) == 1
+    assert eval_cli.main(["--bag", "x", "--out", str(tmp_path / "o"), "--tracks", "self_supervised"]) == 1
     assert "--pretrain-bag" in capsys.readouterr().err
-    assert evaluate.main(["--bag", "x", "--out", str(tmp_path / "o2"), "--tracks", "bogus"]) == 1
+    assert eval_cli.main(["--bag", "x", "--out", str(tmp_path / "o2"), "--tracks", "bogus"]) == 1
     assert "unknown tracks" in capsys.readouterr().err

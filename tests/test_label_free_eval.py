@@ -11,7 +11,7 @@ import pytest
 
 from clseg_core.bag_io import FrameBagWriter, SPLIT_TRAIN, open_reader
 from clseg_core.sample import SceneSpec, synth_scenes
-from clseg_tools import evaluate
+from clseg_tools import eval_cli
 
 SIZE = (320, 240)
 
@@ -28,7 +28,7 @@ def unlabeled(tmp_path_factory):
 
 def test_label_free_report(unlabeled, tmp_path):
     out = tmp_path / "eval"
-    assert evaluate.main(["--bag", str(unlabeled), "--out", str(out)]) == 0
+    assert eval_cli.main(["--bag", str(unlabeled), "--out", str(out)]) == 0
     result = json.loads((out / "report.json").read_text())
     assert result["label_free"] and result["frames_predicted"] == 30
     r = result["all"]
@@ -47,7 +47,7 @@ def test_label_free_report(unlabeled, tmp_path):
 
 
 def test_continual_tracks_need_ground_truth(unlabeled, tmp_path, capsys):
-    code = evaluate.main(["--bag", str(unlabeled), "--pretrain-bag", str(unlabeled), "--out", str(tmp_path / "o"),
+    code = eval_cli.main(["--bag", str(unlabeled), "--pretrain-bag", str(unlabeled), "--out", str(tmp_path / "o"),
                           "--tracks", "self_supervised"])
     assert code == 1 and "has no /ground_truth/labels" in capsys.readouterr().err
 
@@ -62,7 +62,7 @@ def test_pseudo_labels_with_a_2d_refinement(unlabeled, tmp_path):
     path = tmp_path / "mapper_slic.yaml"
     path.write_text(yaml.safe_dump(params))
     out = tmp_path / "eval"
-    assert evaluate.main(["--bag", str(unlabeled), "--out", str(out), "--map-params", str(path)]) == 0
+    assert eval_cli.main(["--bag", str(unlabeled), "--out", str(out), "--map-params", str(path)]) == 0
     r = json.loads((out / "report.json").read_text())["all"]
     assert r["pseudo_online"]["labels"] == 30 and r["pseudo_hindsight"]["labels"] == 30, r
     assert r["pseudo_hindsight"]["coverage"] > 0.5, r

@@ -16,7 +16,7 @@ import yaml
 
 from clseg_core import converters as cv
 from clseg_core.sample import SceneSpec, synth_scenes
-from clseg_tools import evaluate
+from clseg_tools import eval_cli
 from clseg_tools.two_hosts import TwoHosts, TwoHostsError
 from ros_helpers import ROOT
 
@@ -62,12 +62,12 @@ def test_closed_loop_across_two_hosts(tmp_path):
                                             accept_max_drop=1.0)
     (tmp_path / "trainer.yaml").write_text(yaml.safe_dump(params))
     out = tmp_path / "eval"
-    code = evaluate.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out), "--two-hosts",
+    code = eval_cli.main(["--bag", str(target), "--pretrain-bag", str(pre), "--out", str(out), "--two-hosts",
                           "--tracks", "self_supervised", "--trainer-params", str(tmp_path / "trainer.yaml"),
                           "--checkpoint", str(ROOT / "models" / "fast_scnn_synth_source.safetensors")])
     log = (out / "self_supervised_replay" / "graph.log").read_text()
     assert code == 0, log[-3000:]
-    assert f"clseg-{os.getpid() % 100000}-" not in _namespaces()  # evaluate.main ran in this process
+    assert f"clseg-{os.getpid() % 100000}-" not in _namespaces()  # eval_cli.main ran in this process
     assert "network namespace" in log and "swapped in checkpoint version" in log
     run = json.loads((out / "report.json").read_text())["runs"][0]
     link = run["graph"]["link"]

@@ -67,7 +67,12 @@ from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_arr
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 from clseg_nodes.qos import LATCHED, pipeline
 
-UPDATES_QOS = pipeline(200)
+# map_updates. The writer's history: transient local keeps all of it for late joiners, where volatile frees
+# what every reader acknowledged (measured, a 4-minute soak: depth 200 held 1.1 GB more in the mapper), so
+# the last 20 (a few MB each): enough for a replica whose DDS match completes after the first updates.
+# The reader's queue is deep (200) for a replica busy ray casting; a replica that joins late gets a snapshot.
+UPDATES_QOS = pipeline(20)
+UPDATES_READER_QOS = pipeline(200)
 
 
 def frame_from_msg(msg: RGBDFrame) -> SensorFrame:

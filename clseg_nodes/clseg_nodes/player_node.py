@@ -70,6 +70,7 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
 
+from clseg_core.run_events import RunEvents
 from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
 from rclpy.serialization import deserialize_message
 
@@ -95,6 +96,7 @@ def qos_from_bag(profiles: list) -> QoSProfile:
 class PlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("player")
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
         self.bag = Path(declare(self, "bag", "", "Bag directory or .mcap/.db3 file", read_only=True))
         self.rate = declare(self, "rate", 1.0, "Playback speed factor (0 = as fast as possible)",
                             float_range=(0.0, 1000.0))
@@ -353,6 +355,8 @@ class PlayerNode(Node):
             f"done: {self.stats['messages']} messages, {self.stats['frames']} frames in {wall:.2f} s "
             f"({self.stats['frames'] / max(wall, 1e-9):.1f} frames/s, {span / max(wall, 1e-9):.2f}x real time, "
             f"{self.stats['bytes'] / max(wall, 1e-9) / 1e6:.0f} MB/s), {self.stats['ack_timeouts']} ack timeouts")
+        self.events.emit("done", messages=self.stats["messages"], frames=self.stats["frames"], wall_s=round(wall, 3),
+                         ack_timeouts=self.stats["ack_timeouts"])
         self._report_shortfall(from_start=start == self.reader.start_time)
 
     def _report_shortfall(self, from_start: bool) -> None:

@@ -50,6 +50,7 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
+from clseg_core.run_events import RunEvents
 from clseg_core import refine_2d
 from clseg_core.label_quality import depth_agreement
 from clseg_core.map_segments import RefineConfig, refine
@@ -57,7 +58,7 @@ from clseg_core.nyu40 import NUM_CLASSES
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
                                      probabilities_to_msg, stamp_ns)
-from clseg_nodes.mapper_node import UPDATES_QOS, export_from_msg, map_from_params
+from clseg_nodes.mapper_node import UPDATES_READER_QOS, export_from_msg, map_from_params
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 from clseg_nodes.qos import LATCHED, pipeline
 
@@ -83,6 +84,7 @@ class View:
 class PseudoLabelNode(Node):
     def __init__(self) -> None:
         super().__init__("pseudo_labels")
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
         self.mode = declare(self, "mode", "online", "'online', 'hindsight' or 'both'", read_only=True)
         self.th_repro = declare(self, "th_repro", 0.0, "Minimum re-projected confidence", float_range=(0.0, 1.0))
         if self.mode not in ("online", "hindsight", "both"):
@@ -117,7 +119,7 @@ class PseudoLabelNode(Node):
         self.pub_hindsight = PipelinePublisher(self, PseudoLabel, "pseudo_labels/hindsight", pipeline(20))
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, pipeline(50))
-        self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_QOS)
+        self.create_subscription(MapBlockUpdate, "map_updates", self._on_update, UPDATES_READER_QOS)
         self.create_subscription(FrameAck, "frame_acks", self._on_ack, pipeline(100))
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.get_logger().info(f"pseudo labels ({self.mode}), th_repro {self.th_repro}, replica of "
@@ -220,6 +222,7 @@ class PseudoLabelNode(Node):
             + ", ".join(f"{n} {k}" for k, n in refined.structural.items()) + f" segments, {refined.ms:.0f} ms")
         self.get_logger().info(f"task {task_id}: {len(views)} hindsight pseudo labels from the final map "
                                f"(version {self.map.version}){detail}")
+        self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
 
     def _publish(self, view: View, mode: int, refined=None) -> None:
         res = self.map.raycast(view.K, view.T, view.width, view.height,

@@ -62,6 +62,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header, UInt64
 
+from clseg_core.run_events import RunEvents
 from clseg_core.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
                                    load_weights, model_shapes)
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
@@ -80,6 +81,7 @@ DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 class SegmentationNode(Node):
     def __init__(self) -> None:
         super().__init__("segmentation")
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
         ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights (.safetensors)", read_only=True)
         h = declare(self, "input_height", 240, "Network input height (0 = image size)", read_only=True, int_range=(0, 4096))
         w = declare(self, "input_width", 320, "Network input width (0 = image size)", read_only=True, int_range=(0, 4096))
@@ -216,6 +218,7 @@ class SegmentationNode(Node):
         self.version = msg.version
         self.get_logger().info(f"swapped in checkpoint version {msg.version} (task {msg.task_id}, step "
                                f"{msg.training_step}) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
+        self.events.emit("checkpoint_swapped", version=int(msg.version), task=int(msg.task_id))
         self.pub_version.publish(UInt64(data=int(msg.version)))  # after the log line: the weights gate's order
 
     def _report(self) -> None:

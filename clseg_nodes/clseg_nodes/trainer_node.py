@@ -99,6 +99,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 
+from clseg_core.run_events import RunEvents
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
 from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
 from clseg_core.continual import (AcceptanceCheck, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples,
@@ -129,6 +130,7 @@ class TaskState:
 class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer")
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
         ro = {"read_only": True}
         from clseg_nodes.segmentation_node import DEFAULT_CHECKPOINT
         ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights", **ro)
@@ -524,6 +526,10 @@ class TrainerNode(Node):
             f"{result.loss:.4f}, {result.images_per_s:.2f} images/s; checkpoint version {self.trainer.version} "
             f"published ({path.name}) {latency:.1f} s after the task's last label ({latency_first:.1f} s after its first); "
             f"buffer {summary(self.trainer.buffer)}{verdict}")
+        self.events.emit("task_trained", task=int(task), steps=int(result.steps), images=int(result.images),
+                         images_per_s=round(float(result.images_per_s), 3), version=int(self.trainer.version),
+                         after_last_label_s=round(latency, 3), after_first_label_s=round(latency_first, 3),
+                         refused="REFUSED" in verdict)
         self._publish_status()
 
     def _add_guard(self, task: int, held: list) -> None:
@@ -567,8 +573,10 @@ class TrainerNode(Node):
         self.pub_ckpt.publish(msg)
         self.published_version = self.trainer.version
         st = self.training_state
-        age = f"; {time.time() - st.last_label_wall:.1f} s after the task's last label" \
-            if st is not None and st.last_label_wall else ""
+        after = time.time() - st.last_label_wall if st is not None and st.last_label_wall else None
+        age = "" if after is None else f"; {after:.1f} s after the task's last label"
+        self.events.emit("checkpoint_published", version=int(self.trainer.version), task=int(meta.task_id),
+                         step=int(self.trainer.step), after_last_label_s=None if after is None else round(after, 3))
         self.get_logger().info(f"published checkpoint version {self.trainer.version} (task {meta.task_id}, step "
                                f"{self.trainer.step}, {len(data) / 1e6:.1f} MB{age})")
 

@@ -55,7 +55,7 @@ DELEGATES = {
     "sheet": ("clseg_tools.sheet", "main", "contact sheet PNG of bags"),
     "synth": ("clseg_tools.synth_cli", "main", "synthetic rooms with exact labels"),
     "train": ("clseg_tools.train_cli", "main", "supervised Fast-SCNN training from bags"),
-    "eval": ("clseg_tools.evaluate", "main", "bag-in / bag-out evaluation"),
+    "eval": ("clseg_tools.eval_cli", "main", "bag-in / bag-out evaluation"),
 }
 
 

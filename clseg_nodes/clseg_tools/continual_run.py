@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import re
 import time
 from pathlib import Path
 
@@ -24,37 +23,33 @@ import numpy as np
 from clseg_core.bag_io import read_frames
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import continual_metrics
+from clseg_core.run_events import read_events
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
-from clseg_tools.evaluate import graph_run, link_md
+from clseg_tools.evaluate import EVENTS_FILE, graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
-_STAMP = re.compile(r"\[(\d{9,}\.\d+)\]")
-
-
-def _log_times(log: Path) -> dict:
-    """Training figures from the graph log: images/s per task, checkpoint latencies."""
-    lines = log.read_text(errors="replace").splitlines() if log.exists() else []
+def _event_times(events: Path) -> dict:
+    """Training figures from the run's events (clseg_core.run_events): images/s per task, checkpoint
+    latencies."""
     out: dict = {"images_per_s": {}, "latency_last_label_s": {}, "latency_first_label_s": {}, "swap_after_publish_s": {},
                  "first_checkpoint_after_last_label_s": {}}
     published: dict[int, float] = {}
-    for ln in lines:
-        m = _STAMP.search(ln)
-        if "[trainer" in ln and (t := re.search(r"task (\d+) trained: .*?([\d.]+) images/s; checkpoint version (\d+) "
-                                                r"published .*? ([\d.]+) s after the task's last label \(([\d.]+) s", ln)):
-            task = int(t.group(1))
-            out["images_per_s"][task] = float(t.group(2))
-            out["latency_last_label_s"][task] = float(t.group(4))
-            out["latency_first_label_s"][task] = float(t.group(5))
-        if "[trainer" in ln and m and (v := re.search(r"published checkpoint version (\d+)", ln)):
-            published[int(v.group(1))] = float(m.group(1))
-            if a := re.search(r"\(task (\d+), .*; ([\d.]+) s after the task's last label\)", ln):
-                out["first_checkpoint_after_last_label_s"].setdefault(int(a.group(1)), float(a.group(2)))
-        if "[segmentation" in ln and m and (v := re.search(r"swapped in checkpoint version (\d+)", ln)):
-            ver = int(v.group(1))
-            if ver in published:
-                out["swap_after_publish_s"][ver] = float(m.group(1)) - published[ver]
+    for e in read_events(events):
+        kind = e.get("event")
+        if kind == "task_trained":
+            task = int(e["task"])
+            for key, field in (("images_per_s", "images_per_s"), ("latency_last_label_s", "after_last_label_s"),
+                               ("latency_first_label_s", "after_first_label_s")):
+                if e.get(field) is not None:
+                    out[key][task] = float(e[field])
+        elif kind == "checkpoint_published":
+            published[int(e["version"])] = float(e["t"])
+            if e.get("after_last_label_s") is not None:
+                out["first_checkpoint_after_last_label_s"].setdefault(int(e["task"]), float(e["after_last_label_s"]))
+        elif kind == "checkpoint_swapped" and int(e["version"]) in published:
+            out["swap_after_publish_s"][int(e["version"])] = float(e["t"]) - published[int(e["version"])]
     return out
 
 
@@ -85,7 +80,7 @@ def _self_supervised(args: argparse.Namespace, tasks: dict, bag_tasks: list[int]
                                          if ".optim." not in p.name] + list(per_task.values()), tasks, initial=ckpt)
         results.append(matrix_result(rows, list(tasks), name=name, track="self_supervised", no_replay=no_replay,
                                      round=r, graph=graph, curves=curves, trajectory=trajectory, wall_s=time.monotonic() - t0,
-                                     training=_log_times(d / "graph.log")))
+                                     training=_event_times(d / EVENTS_FILE)))
         log(f"[eval] {name}: done in {time.monotonic() - t0:.0f} s")
         ckpt = per_task[bag_tasks[-1]]
     return results

@@ -18,13 +18,16 @@ from pathlib import Path
 
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.sample import ensure_sample
-from clseg_tools import evaluate
+from clseg_tools import eval_cli
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 CHECKPOINT = SHIPPED_CHECKPOINT
 
 
 def demo(argv: list[str]) -> int:
+    if "-h" in argv or "--help" in argv:
+        print(__doc__.strip() + "\n\nExtra arguments: see `./clseg eval -h`.")
+        return 0
     if not CHECKPOINT.is_file():
         print(f"[demo] error: the shipped checkpoint {CHECKPOINT} is missing; reproduce it with the command in the "
               "README (section 'The shipped checkpoint')", file=sys.stderr)
@@ -38,7 +41,7 @@ def demo(argv: list[str]) -> int:
     args = ["--bag", str(bags["target"]), "--pretrain-bag", str(bags["source"]), "--out", str(out)]
     if "--tracks" not in argv:
         args += ["--tracks", "self_supervised"]
-    code = evaluate.main(args + argv)
+    code = eval_cli.main(args + argv)
     if code == 0:
         print(f"[demo] done in {(time.monotonic() - t0) / 60:.1f} min; report {out / 'report.md'}")
     return code

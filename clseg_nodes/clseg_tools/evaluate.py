@@ -16,9 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import random
-import re
-import sys
 import threading
 import time
 from pathlib import Path
@@ -26,9 +23,11 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from clseg_core.bag_io import BagError, open_reader, read_frames
+from clseg_core.bag_io import open_reader, read_frames
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.run_events import ENV as EVENTS_ENV
+from clseg_core.run_events import read_events
 from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.two_hosts import TwoHosts
@@ -128,9 +127,17 @@ class LineLog:
         self.file.flush()
 
 
+EVENTS_FILE = "events.jsonl"   # in each run's output folder
+
+
 def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_timeout: float = 120.0) -> None:
     """Run the graph until the player is done and, with the map, every task's hindsight labels are
-    out (or nothing happened for idle_timeout seconds)."""
+    out (or nothing happened for idle_timeout seconds). What the nodes did comes from their run
+    events (``out/events.jsonl``, :mod:`clseg_core.run_events`), never from their log wording."""
+    events = out / EVENTS_FILE
+    events.unlink(missing_ok=True)
+    for node in graph["graph"]["nodes"]:
+        node["env"] = {**node.get("env", {}), EVENTS_ENV: str(events.resolve())}
     path = out / "eval_graph.yaml"
     path.write_text(yaml.safe_dump(graph, sort_keys=False))
     log = LineLog(out / "graph.log")
@@ -140,9 +147,10 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
     thread.start()
 
     def finished() -> bool:
-        if not any("[player" in ln and "done:" in ln for ln in log.lines):
+        seen = read_events(events)
+        if not any(e["event"] == "done" and e["node"] == "player" for e in seen):
             return False
-        done = {int(m.group(1)) for ln in log.lines if (m := re.search(r"task (\d+): \d+ hindsight", ln))}
+        done = {int(e["task"]) for e in seen if e["event"] == "hindsight_done"}
         return not with_map or set(tasks) <= done
 
     def player_failed() -> bool:  # the player is optional (its end must not stop the graph) but its failure ends the run
@@ -306,92 +314,6 @@ def link_md(link: dict) -> str:
 def has_ground_truth(bag: Path) -> bool:
     with open_reader(bag) as reader:
         return reader.expected.get("/ground_truth/labels", 0) > 0
-
-
-def main(argv: list[str]) -> int:
-    ap = argparse.ArgumentParser(prog="clseg eval", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--bag", type=Path, required=True, help="input bag (standard layout; with ground truth for scores, without for the label-free report)")
-    ap.add_argument("--out", type=Path, required=True, help="output folder (must not exist)")
-    ap.add_argument("--checkpoint", type=Path, default=None, help="network weights (default: the shipped checkpoint)")
-    ap.add_argument("--params", type=Path, default=PARAMS / "segmentation.yaml", help="segmentation parameter file")
-    ap.add_argument("--map-params", type=Path, default=PARAMS / "mapper.yaml", help="mapper / pseudo-label parameters")
-    ap.add_argument("--no-map", action="store_true", help="network predictions only (no mapper, no pseudo labels)")
-    ap.add_argument("--record-probabilities", action="store_true",
-                    help="also record the network's top-k probabilities in OUT/outputs (large: ~9 MB a 640x480 frame)")
-    ap.add_argument("--tracks", default="none",
-                    help="continual-learning tracks, comma-separated: self_supervised (the closed loop through the "
-                         "graph: trainer on pseudo labels), supervised (trainer core on ground truth); 'none' = "
-                         "one pass of the graph without training (default)")
-    ap.add_argument("--pretrain-bag", type=Path, default=None,
-                    help="bag of the pre-training task 0 (ground truth): column 0 of the accuracy matrix and the "
-                         "buffer's task-0 samples; required with --tracks")
-    ap.add_argument("--replay", choices=("replay", "none", "both"), default="replay",
-                    help="with the replay buffer (trainer parameters), without (F-0), or both in one run")
-    ap.add_argument("--joint", action="store_true",
-                    help="also train the joint reference (all tasks' ground truth at once) for Omega_F")
-    ap.add_argument("--rounds", type=int, default=1,
-                    help="self-supervised: map -> pseudo labels -> retrain rounds (thesis 5.1.2); round r starts "
-                         "from round r-1's final network")
-    ap.add_argument("--trainer-params", type=Path, default=PARAMS / "trainer.yaml", help="trainer parameter file")
-    ap.add_argument("--two-hosts", action="store_true",
-                    help="with --tracks self_supervised: run the trainer on a second host as far as DDS can tell (a "
-                         "network namespace joined by a veth pair; needs root) and report what crossed the link")
-    ap.add_argument("--seeds", type=int, default=1,
-                    help="with --tracks: run N times with trainer seeds s0 .. s0+N-1 (s0 from the trainer parameter "
-                         "file) and report the mean +- sd of every figure (each run in OUT/seed_<s>/)")
-    args = ap.parse_args(argv)
-    tracks = [t for t in args.tracks.split(",") if t and t != "none"]
-    bad = sorted(set(tracks) - {"self_supervised", "supervised"})
-    errors = []
-    if bad:
-        errors.append(f"unknown tracks {bad}; use self_supervised and/or supervised")
-    if tracks and args.pretrain_bag is None:
-        errors.append("--tracks needs --pretrain-bag (the pre-training task's bag, e.g. bags/sample/source)")
-    if "self_supervised" in tracks and args.no_map:
-        errors.append("the self_supervised track needs the map (drop --no-map)")
-    if args.two_hosts and "self_supervised" not in tracks:
-        errors.append("--two-hosts puts the trainer on a second host: it needs --tracks self_supervised")
-    if args.rounds < 1:
-        errors.append("--rounds must be at least 1")
-    if args.seeds < 1 or (args.seeds > 1 and not tracks):
-        errors.append("--seeds must be at least 1 and needs --tracks")
-    if tracks and args.bag.exists() and not errors and not has_ground_truth(args.bag):
-        errors.append(f"{args.bag} has no /ground_truth/labels: the continual-learning tracks score against ground "
-                      "truth; run without --tracks for the label-free report")
-    if args.out.exists():
-        errors.append(f"{args.out} exists already; choose a new output folder")
-    if errors:
-        for e in errors:
-            print(f"[eval] error: {e}", file=sys.stderr)
-        return 1
-    args.out.mkdir(parents=True)
-    _private_domain()
-    try:
-        if not tracks:
-            return _single_pass(args)
-        from clseg_tools import continual_run
-        if not args.two_hosts:
-            return continual_run.run(args, tracks)
-        with TwoHosts(args.out / "two_hosts") as hosts:
-            print(f"[eval] two hosts: robot {hosts.robot.netns} ({hosts.robot.address}), trainer "
-                  f"{hosts.trainer.netns} ({hosts.trainer.address}), joined by a veth pair", flush=True)
-            args.hosts = hosts
-            return continual_run.run(args, tracks)
-    except (BagError, RuntimeError, ValueError) as exc:  # TwoHostsError is a RuntimeError
-        print(f"[eval] error: {exc}", file=sys.stderr)
-        return 1
-
-
-def _private_domain() -> None:
-    """An evaluation graph is a closed world: unless ROS_DOMAIN_ID is set, it gets a random domain of
-    its own, so that two evaluations (or an evaluation and a live graph) on one machine never
-    exchange messages. Measured: a second `./clseg eval` started beside a running one fed its frames
-    into the first one's nodes."""
-    if os.environ.get("ROS_DOMAIN_ID", "").strip():
-        return
-    os.environ["ROS_DOMAIN_ID"] = str(random.Random(os.getpid() ^ time.time_ns()).randint(1, 100))
-    print(f"[eval] ROS_DOMAIN_ID={os.environ['ROS_DOMAIN_ID']} (a domain of its own; set ROS_DOMAIN_ID to choose one, "
-          "e.g. to watch the graph)", flush=True)
 
 
 def _single_pass(args: argparse.Namespace) -> int:
