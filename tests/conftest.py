@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import os
 import random
+import re
 import sys
 import tempfile
 from pathlib import Path
@@ -25,11 +26,35 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="clseg-test-roslog-")
 os.environ.setdefault("CLSEG_ROOT", str(ROOT))
 
+# Test modules that need the colcon build (clseg_msgs, the node executables) say so by what they import.
+_NEEDS_BUILD = re.compile(r"^\s*(from|import)\s+(clseg_msgs|clseg_nodes|clseg_tools|ros_helpers|test_trainer_node)\b", re.M)
 try:
     import clseg_msgs.msg  # noqa: F401  (built by colcon into ros2_ws/install)
-except ImportError as exc:  # pragma: no cover - a usage error, not a test result
-    sys.exit(f"clseg_msgs is not importable ({exc}); run the tests with `./clseg test`, which builds "
-             "the workspace and sets the environment")
+    BUILD_ERROR = None
+except ImportError as exc:
+    BUILD_ERROR = str(exc)
+    if os.environ.get("CLSEG_REQUIRE_BUILD"):  # `./clseg test`: the whole suite or nothing
+        sys.exit(f"clseg_msgs is not importable ({exc}); run the tests with `./clseg test`, which builds "
+                 "the workspace and sets the environment")
+_skipped_modules: list[str] = []
+
+
+def pytest_ignore_collect(collection_path, config):
+    """Without a colcon build, only the ROS-free modules (clseg_core's tests) are collected, so the
+    core can be tested with nothing but the venv: `python -m pytest tests/test_synth.py`."""
+    if BUILD_ERROR is None or collection_path.suffix != ".py" or not collection_path.name.startswith("test_"):
+        return None
+    if _NEEDS_BUILD.search(collection_path.read_text(errors="replace")):
+        _skipped_modules.append(collection_path.name)
+        return True
+    return None
+
+
+def pytest_terminal_summary(terminalreporter):
+    if _skipped_modules:
+        terminalreporter.write_line(
+            f"clseg: {len(_skipped_modules)} test modules need the colcon build and were not collected "
+            f"({BUILD_ERROR}); `./clseg test` runs them all: {', '.join(sorted(_skipped_modules))}", yellow=True)
 
 
 @pytest.fixture(scope="module")

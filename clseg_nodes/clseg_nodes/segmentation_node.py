@@ -49,7 +49,6 @@ Parameters
 """
 from __future__ import annotations
 
-import os
 import threading
 import time
 from pathlib import Path
@@ -74,7 +73,6 @@ from clseg_core.torch_device import resolve_device
 from clseg_nodes.node_runtime import PipelinePublisher, declare, run
 from clseg_nodes.qos import LATCHED, pipeline
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 

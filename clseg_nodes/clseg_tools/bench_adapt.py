@@ -38,8 +38,8 @@ from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import Sample, make_sample
 from clseg_core.semantic_map import SemanticMap
 from clseg_core.training import FrameSet, evaluate_frames, load_splits
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 INPUT = (240, 320)
 CONF_BINS = (0.5, 0.7, 0.9)
 

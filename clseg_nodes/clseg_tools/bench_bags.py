@@ -23,8 +23,8 @@ from clseg_core.bag_io import BagError, FrameBagWriter, read_frames
 from clseg_core.bag_tools import info
 from clseg_tools import broken_bags
 from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 PARAMS = ROOT / "params"
 

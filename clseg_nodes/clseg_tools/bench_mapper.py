@@ -27,7 +27,6 @@ if __name__ == "__main__":  # pin before any thread pool exists (Open3D's TBB ig
 import argparse
 import time
 from dataclasses import dataclass
-from pathlib import Path
 
 import cv2
 import numpy as np
@@ -36,8 +35,8 @@ import torch
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.frames import SensorFrame
 from clseg_core.semantic_map import SemanticMap, _rigid_inverse
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
 
 

@@ -22,15 +22,14 @@ if __name__ == "__main__":  # one core, before any thread pool exists (as bench_
     os.sched_setaffinity(0, {0})
 
 import argparse
-from pathlib import Path
 
 import cv2
 import numpy as np
 
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.frames import SensorFrame
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 
 

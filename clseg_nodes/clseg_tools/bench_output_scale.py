@@ -16,8 +16,8 @@ from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.segmenter import Segmenter
 from clseg_core.training import SPLIT_TEST, load_frames
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -30,8 +30,8 @@ from clseg_core.bag_io import FrameBagWriter
 from clseg_core.frames import SensorFrame
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.spinning import BackgroundSpinner
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 
 

@@ -23,8 +23,8 @@ from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import CLASS_NAMES, NUM_CLASSES
 from clseg_core.training import SPLIT_TEST, load_frames
+from clseg_core.paths import ROOT
 
-ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 

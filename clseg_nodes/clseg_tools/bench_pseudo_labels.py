@@ -33,7 +33,6 @@ from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.semantic_map import SemanticMap
 from clseg_tools.evaluate import Scores
 
-ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 def _row(sc: Scores) -> str:

@@ -37,7 +37,6 @@ from clseg_nodes.conversions import array_to_image, stamp_ns, to_stamp
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.spinning import BackgroundSpinner
 
-ROOT = Path(__file__).resolve().parents[2]
 SHIPPED = SHIPPED_CHECKPOINT
 
 

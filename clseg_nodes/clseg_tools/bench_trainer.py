@@ -9,7 +9,6 @@ and not counted).
 from __future__ import annotations
 
 import argparse
-import os
 import time
 from pathlib import Path
 
@@ -21,8 +20,8 @@ from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import BufferConfig, ReplayBuffer
+from clseg_core.paths import ROOT
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 
 def size(text: str) -> tuple[int, int]:

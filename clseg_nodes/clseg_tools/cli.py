@@ -9,8 +9,8 @@ import sys
 from pathlib import Path
 
 from clseg_core.allocator import retain_freed_memory
+from clseg_core.paths import ROOT
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 
 def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
@@ -21,7 +21,7 @@ def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
         print("[clseg] error: lint failed (above); `ruff check --fix` repairs most findings", file=sys.stderr)
         return lint
     cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests
-    code = subprocess.call(cmd, cwd=ROOT)
+    code = subprocess.call(cmd, cwd=ROOT, env={**os.environ, "CLSEG_REQUIRE_BUILD": "1"})
     if code == 5:
         print("[clseg] error: pytest collected no tests; the suite must run tests", file=sys.stderr)
         return 1

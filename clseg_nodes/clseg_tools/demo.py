@@ -11,16 +11,14 @@ accuracy matrix; everything is in runs/demo-<time>/. Extra arguments go to `./cl
 """
 from __future__ import annotations
 
-import os
 import sys
 import time
-from pathlib import Path
 
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.sample import ensure_sample
 from clseg_tools import eval_cli
+from clseg_core.paths import ROOT
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 CHECKPOINT = SHIPPED_CHECKPOINT
 
 

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import threading
 import time
 from pathlib import Path
@@ -31,8 +30,8 @@ from clseg_core.run_events import read_events
 from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.two_hosts import TwoHosts
+from clseg_core.paths import ROOT
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
 THRESHOLDS = (0.0, 0.3, 0.5, 0.7, 0.9)

@@ -8,15 +8,14 @@ Styles: the named ones, random_<k> (domain-randomised) and holdout_* (report onl
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 from pathlib import Path
 
 from clseg_core.bag_io import BagError
 from clseg_core.sample import SceneSpec, ensure_sample, synth_scenes
 from clseg_core.converters import ConversionError, write_scenes
+from clseg_core.paths import ROOT
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
 
 
 def parse_scene(text: str, task_id: int) -> SceneSpec:

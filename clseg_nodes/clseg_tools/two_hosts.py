@@ -26,7 +26,8 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+from clseg_core.paths import ROOT
+
 TEMPLATE = ROOT / "params" / "fastdds_two_hosts.xml"
 
 
