@@ -11,7 +11,8 @@ dropped, and leave the map untouched. A new task (TaskEvent start) resets the ma
 Subscribed topics
   frames (clseg_msgs/RGBDFrame)                 synchronised frames from pose_intake.
   task_events (clseg_msgs/TaskEvent, latched)   a start event of a new task resets the map (so does the
-                                                first frame of a new task: RGBDFrame.task_id).
+                                                first frame of a new task: RGBDFrame.task_id); frames of
+                                                the task before within 2 s of the event are dropped.
 Published topics
   map_updates (clseg_msgs/MapBlockUpdate, reliable)  the blocks each frame touched, for replicas
                                                      (one update per received frame).
@@ -149,6 +150,12 @@ def map_from_params(node: Node) -> SemanticMap:
                                  int_range=(0, 1000), **ro))
 
 
+# Seconds after a task's start event in which frames of the task before count as in flight (dropped, not
+# a switch back): a frame overtaken by the event arrives within a pipeline latency; a recording whose frame
+# task ids disagree with its events keeps sending them, and after this window they switch the map as before.
+STALE_WINDOW_S = 2.0
+
+
 class MapperNode(Node):
     def __init__(self) -> None:
         super().__init__("mapper")
@@ -161,6 +168,10 @@ class MapperNode(Node):
                                        float_range=(0.0, 86400.0), read_only=True)
         resume = declare(self, "resume", False, "Load save_dir/autosave.npz at start", read_only=True)
         self.task_id = 0
+        # Set when a task's start event switched the map before any frame of that task came: frames of
+        # the task before that arrive within STALE_WINDOW_S were in flight when the event overtook them.
+        self._stale_task: int | None = None
+        self._stale_until = 0.0
         self._saved_version = -1
         self._subscribers = 0
         self.times: deque[float] = deque(maxlen=500)  # integration times of the last frames
@@ -252,7 +263,8 @@ class MapperNode(Node):
             if self.autosave_period > 0:
                 self._autosave()
         elif msg.event == TaskEvent.EVENT_START and msg.task_id != self.task_id:
-            self.task_id = msg.task_id
+            self._stale_task, self.task_id = self.task_id, msg.task_id
+            self._stale_until = time.monotonic() + STALE_WINDOW_S
             self._clear(f"task {msg.task_id} ('{msg.task_name}') started")
         elif msg.event == TaskEvent.EVENT_START:
             self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
@@ -265,6 +277,19 @@ class MapperNode(Node):
         self.get_logger().info(f"map cleared: {why}")
 
     def _on_frame(self, msg: RGBDFrame) -> None:
+        if msg.task_id == self._stale_task and time.monotonic() < self._stale_until:
+            # Dropping it keeps the new task's map; switching back would clear the map twice (seen live:
+            # "map cleared: frames of task 1 arrive" right after task 2 started, then again for task 2).
+            self.rejected += 1
+            self.get_logger().warning(f"frame {msg.frame_index} of task {msg.task_id} arrived after task {self.task_id} "
+                                      "started: dropped (in flight when the start event overtook it)",
+                                      throttle_duration_sec=5.0)
+            self.pub_ack.publish(FrameAck(header=msg.color.header, frame_index=msg.frame_index,
+                                          node_name=self.get_fully_qualified_name(), dropped=True,
+                                          reason=f"frame of task {msg.task_id} after task {self.task_id} started"))
+            return
+        if msg.task_id == self.task_id:
+            self._stale_task = None     # the new task's frames are here: a later switch back is a real one
         if msg.task_id != self.task_id:
             # The frame's own task id is authoritative: task events travel on another topic and
             # may arrive before or after the first frames of their task.
