@@ -14,6 +14,7 @@ NODES = {
     "pseudo_labels": "clseg_nodes.pseudo_label_node:main",
     "trainer": "clseg_nodes.trainer_node:main",
     "bandwidth": "clseg_nodes.bandwidth_node:main",
+    "foxglove_bridge": "clseg_nodes.foxglove_node:main",
 }
 
 setup(

@@ -1,5 +1,5 @@
 # Parameters of the mapper and of the pseudo-label node's map replica (they must agree);
-# see README "mapper" and "pseudo_labels".
+# see docs/nodes/mapper.md and docs/nodes/pseudo_labels.md.
 /**:
   ros__parameters:
     voxel_size: 0.05

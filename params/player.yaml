@@ -1,4 +1,4 @@
-# Parameters of the bag player (clseg_nodes/player); see README "player".
+# Parameters of the bag player (clseg_nodes/player); see docs/nodes/player.md.
 /**:
   ros__parameters:
     rate: 1.0

@@ -1,4 +1,4 @@
-# Parameters of pose_intake (clseg_nodes/pose_intake); see README "pose_intake".
+# Parameters of pose_intake (clseg_nodes/pose_intake); see docs/nodes/pose_intake.md.
 /**:
   ros__parameters:
     pose_source: tf

@@ -1,4 +1,4 @@
-# Parameters of the recorder (clseg_nodes/recorder); see README "recorder".
+# Parameters of the recorder (clseg_nodes/recorder); see docs/nodes/recorder.md.
 /**:
   ros__parameters:
     flush_period: 1.0

@@ -1,4 +1,4 @@
-# Parameters of the relay node (clseg_nodes/relay); see README "relay".
+# Parameters of the relay node (clseg_nodes/relay); see docs/nodes/relay.md.
 /**:
   ros__parameters:
     reliable: true

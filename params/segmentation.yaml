@@ -1,4 +1,4 @@
-# Parameters of the segmentation node (clseg_nodes/segmentation); see README "segmentation".
+# Parameters of the segmentation node (clseg_nodes/segmentation); see docs/nodes/segmentation.md.
 /**:
   ros__parameters:
     input_height: 240

@@ -1,5 +1,5 @@
 # Parameters of the replay trainer (clseg_nodes/trainer) as `./clseg eval` and `./clseg demo` run it
-# on 2 CPU cores; see README "trainer". The node's own defaults are the thesis's (25 epochs per task
+# on 2 CPU cores; see docs/nodes/trainer.md. The node's own defaults are the thesis's (25 epochs per task
 # at the full training size), which take about an hour per task on such a machine.
 /**:
   ros__parameters:

@@ -8,14 +8,8 @@ Subscribed topics
   the `topics` parameter (each with the type the graph advertises; subscribed once it is seen).
 Published topics
   none.
-Parameters
-  topics (string[], required, read-only)  topics to count.
-  output (string, "", read-only)          JSON file of the totals, rewritten every report and at exit
-                                          ({topic: {type, messages, bytes, arrivals_s}}; arrivals_s: the
-                                          CLOCK_MONOTONIC second each message arrived); "" = none.
-  report_period (double, 5.0)             seconds between log lines with the rates; 0 = off.
-  depth (int, 100, read-only)             QoS history depth of each subscription (reliable).
-"""
+Parameters: the table in clseg_nodes/params/bandwidth.py (the node declares from it; reference page:
+docs/nodes/bandwidth.md)."""
 from __future__ import annotations
 
 import json
@@ -27,16 +21,18 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
-from clseg_nodes.node_runtime import declare, message_class, run
+from clseg_nodes.params.bandwidth import PARAMS
+from clseg_nodes.node_runtime import declare_table, message_class, run
 
 
 class BandwidthNode(Node):
     def __init__(self) -> None:
         super().__init__("bandwidth")
-        self.wanted = [t for t in declare(self, "topics", [""], "Topics to count", read_only=True) if t]
-        out = declare(self, "output", "", "JSON file of the totals ('' = none)", read_only=True)
-        period = declare(self, "report_period", 5.0, "Seconds between rate logs (0 = off)", float_range=(0.0, 3600.0))
-        self.depth = declare(self, "depth", 100, "QoS history depth", read_only=True, int_range=(1, 10000))
+        p = declare_table(self, PARAMS)
+        self.wanted = [t for t in p["topics"] if t]
+        out = p["output"]
+        period = p["report_period"]
+        self.depth = p["depth"]
         if not self.wanted:
             raise ValueError("parameter 'topics' is required, e.g. topics:=[/checkpoints, /pseudo_labels]")
         self.output = Path(out) if out else None

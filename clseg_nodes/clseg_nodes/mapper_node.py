@@ -25,21 +25,8 @@ Services
   ~/save_map (clseg_msgs/SaveMap)    PLY mesh coloured by label + reloadable .npz map.
   ~/load_map (clseg_msgs/LoadMap)    replace the map by a saved one (published as a snapshot).
   ~/reset_map (clseg_msgs/ResetMap)  clear the map.
-Parameters (read-only unless noted)
-  voxel_size (double, 0.05 m), block_resolution (int, 8: with 16 the ray cast skips over thin surfaces), block_count (int, 4000, initial capacity),
-  truncation (double, 4.0 voxels), depth_min (double, 0.1 m), depth_max (double, 5.0 m),
-  r_sub (int, 0 = eq. 4.4: d_voxel * f_x / Z_obj), th_net (double, 0.0), measurement_model (string,
-  "kimera" or "confidence"), p_meas (double, 0.8), confidence_weight (double, 1.0),
-  label_band (int, 1 voxel each side of the surface), max_translation (double, 0.5 m) and
-  max_rotation (double, 30 deg) between consecutive frames, relocalise_after (int, 5: a pose jump
-  confirmed by this many consecutive, mutually consistent frames is accepted as a relocalisation;
-  0 = never), use_ground_truth (bool, false: fuse the
-  frame's ground-truth labels instead of the prediction — the pipeline check),
-  save_dir (string, "maps"), viz_period (double, 2.0 s), report_period (double, 10.0 s),
-  autosave_period (double, 0.0 s = off): every period (when the map changed) and at each task's end,
-  the map is written to save_dir/autosave.npz (+ autosave.json: task, version), atomically, so a
-  crash leaves the previous copy whole; resume (bool, false): at start, load that autosave (a
-  respawned mapper goes on with the map it had, see the launcher's `respawn`).
+Parameters: the table in clseg_nodes/params/mapper.py (the node declares from it; reference page:
+docs/nodes/mapper.md).
 A new subscriber to map_updates (a restarted pseudo-label node) gets a snapshot of the whole map.
 """
 from __future__ import annotations
@@ -59,96 +46,15 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from clseg_core.frames import SensorFrame
 from clseg_core.nyu40 import PALETTE
 from clseg_core.semantic_map import FrameRejected, SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
-from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, msg_to_probabilities, pose_to_T
-from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED, pipeline
-
-# map_updates. The writer's history: transient local keeps all of it for late joiners, where volatile frees
-# what every reader acknowledged (measured, a 4-minute soak: depth 200 held 1.1 GB more in the mapper), so
-# the last 20 (a few MB each): enough for a replica whose DDS match completes after the first updates.
-# The reader's queue is deep (200) for a replica busy ray casting; a replica that joins late gets a snapshot.
-UPDATES_QOS = pipeline(20)
-UPDATES_READER_QOS = pipeline(200)
-
-
-def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
-    """The ROS-free frame of an RGBDFrame message (raises ConversionError for malformed ones)."""
-    color = image_to_array(msg.color)
-    depth = image_to_array(msg.depth)
-    if color.ndim != 3 or depth.ndim != 2 or depth.dtype not in (np.uint16, np.float32):
-        raise ConversionError(f"colour '{msg.color.encoding}' / depth '{msg.depth.encoding}' encodings are not "
-                              "rgb8-like / 16UC1 or 32FC1")
-    labels = image_to_array(msg.ground_truth) if msg.ground_truth.height else None
-    return SensorFrame(stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, color=color, depth=depth,
-                       K=camera_info_K(msg.camera_info), T_map_camera=pose_to_T(msg.camera_to_map), labels=labels)
-
-
-def update_msg(export: dict, header: Header, task_id: int, snapshot: bool) -> MapBlockUpdate:
-    """A MapBlockUpdate from SemanticMap.export_blocks()."""
-    msg = MapBlockUpdate(header=header, map_version=int(export["version"]), task_id=task_id, is_snapshot=snapshot,
-                         voxel_size=float(export["voxel_size"]), block_resolution=int(export["block_resolution"]),
-                         num_classes=int(export["num_classes"]))
-    msg.block_keys = array.array("i", np.ascontiguousarray(export["block_keys"], np.int32).tobytes())
-    msg.tsdf = array.array("f", np.ascontiguousarray(export["tsdf"], np.float32).tobytes())
-    msg.weight = array.array("f", np.ascontiguousarray(export["weight"], np.float32).tobytes())
-    msg.label_voxels = array.array("I", np.ascontiguousarray(export["label_voxels"], np.uint32).tobytes())
-    msg.class_log_probs = array.array("f", np.ascontiguousarray(export["label_logp"], np.float32).tobytes())
-    return msg
-
-
-def touched_export(smap: SemanticMap, keys: np.ndarray) -> dict:
-    """export_blocks() of `keys`, also when there are none (a rejected frame)."""
-    if len(keys):
-        return smap.export_blocks(keys)
-    r = smap.block_resolution
-    return {"block_keys": np.zeros((0, 3), np.int32), "tsdf": np.zeros((0, r, r, r), np.float32),
-            "weight": np.zeros((0, r, r, r), np.float32), "label_voxels": np.zeros(0, np.int64),
-            "label_logp": np.zeros((0, smap.num_classes), np.float32), "version": np.array(smap.version),
-            "voxel_size": np.array(smap.voxel_size), "block_resolution": np.array(r),
-            "num_classes": np.array(smap.num_classes)}
-
-
-def export_from_msg(msg: MapBlockUpdate) -> dict:
-    """SemanticMap.apply_blocks() input from a MapBlockUpdate."""
-    r = msg.block_resolution
-    n = len(msg.block_keys) // 3
-    return {"block_keys": np.frombuffer(msg.block_keys, np.int32).reshape(n, 3),
-            "tsdf": np.frombuffer(msg.tsdf, np.float32).reshape(n, r, r, r),
-            "weight": np.frombuffer(msg.weight, np.float32).reshape(n, r, r, r),
-            "label_voxels": np.frombuffer(msg.label_voxels, np.uint32).astype(np.int64),
-            "label_logp": np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
-            "version": np.array(msg.map_version), "voxel_size": np.array(msg.voxel_size),
-            "block_resolution": np.array(r), "num_classes": np.array(msg.num_classes)}
-
-
-def map_from_params(node: Node) -> SemanticMap:
-    """Declare the map parameters on `node` and build the map (shared by mapper and pseudo_labels)."""
-    ro = {"read_only": True}
-    r_sub = declare(node, "r_sub", 0, "Pixel subsampling (0 = eq. 4.4)", int_range=(0, 64), **ro)
-    return SemanticMap(
-        voxel_size=declare(node, "voxel_size", 0.05, "Voxel edge [m]", float_range=(0.005, 1.0), **ro),
-        block_resolution=declare(node, "block_resolution", 8, "Voxels per block edge", int_range=(4, 32), **ro),
-        block_count=declare(node, "block_count", 4000, "Initial block capacity", int_range=(16, 10**7), **ro),
-        truncation=declare(node, "truncation", 4.0, "TSDF truncation [voxels]", float_range=(1.0, 20.0), **ro),
-        depth_min=declare(node, "depth_min", 0.1, "Minimum depth [m]", float_range=(0.0, 10.0), **ro),
-        depth_max=declare(node, "depth_max", 5.0, "Maximum depth [m]", float_range=(0.1, 50.0), **ro),
-        r_sub=r_sub or None,
-        th_net=declare(node, "th_net", 0.0, "Minimum network confidence to fuse a pixel", float_range=(0.0, 1.0), **ro),
-        measurement_model=declare(node, "measurement_model", "kimera", "'kimera' or 'confidence'", **ro),
-        p_meas=declare(node, "p_meas", 0.8, "Kimera measurement probability", float_range=(0.03, 0.999), **ro),
-        confidence_weight=declare(node, "confidence_weight", 1.0, "Tempering of the network confidence",
-                                  float_range=(0.0, 10.0), **ro),
-        label_band=declare(node, "label_band", 1, "Voxels updated each side of the surface", int_range=(0, 5), **ro),
-        max_translation=declare(node, "max_translation", 0.5, "Pose jump limit [m]", float_range=(0.0, 100.0), **ro),
-        max_rotation_deg=declare(node, "max_rotation", 30.0, "Pose jump limit [deg]", float_range=(0.0, 360.0), **ro),
-        relocalise_after=declare(node, "relocalise_after", 5, "Consistent frames that accept a pose jump (0 = never)",
-                                 int_range=(0, 1000), **ro))
-
+from clseg_nodes.conversions import ConversionError, msg_to_probabilities
+from clseg_nodes.map_conversions import frame_from_msg, touched_export, update_msg
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.params.mapper import PARAMS, map_kwargs
+from clseg_nodes.qos import LATCHED, UPDATES_QOS, pipeline
 
 # Seconds after a task's start event in which frames of the task before count as in flight (dropped, not
 # a switch back): a frame overtaken by the event arrives within a pipeline latency; a recording whose frame
@@ -159,14 +65,12 @@ STALE_WINDOW_S = 2.0
 class MapperNode(Node):
     def __init__(self) -> None:
         super().__init__("mapper")
-        self.map = map_from_params(self)
-        self.use_gt = declare(self, "use_ground_truth", False, "Fuse ground-truth labels (pipeline check)", read_only=True)
-        self.save_dir = Path(declare(self, "save_dir", "maps", "Default directory of ~/save_map"))
-        viz = declare(self, "viz_period", 2.0, "Seconds between point clouds", float_range=(0.1, 3600.0))
-        report = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
-        self.autosave_period = declare(self, "autosave_period", 0.0, "Seconds between autosaves (0 = off)",
-                                       float_range=(0.0, 86400.0), read_only=True)
-        resume = declare(self, "resume", False, "Load save_dir/autosave.npz at start", read_only=True)
+        p = declare_table(self, PARAMS)
+        self.map = SemanticMap(**map_kwargs(p))
+        self.use_gt = p["use_ground_truth"]
+        self.save_dir = Path(p["save_dir"])
+        viz, report, resume = p["viz_period"], p["report_period"], p["resume"]
+        self.autosave_period = p["autosave_period"]
         self.task_id = 0
         # Set when a task's start event switched the map before any frame of that task came: frames of
         # the task before that arrive within STALE_WINDOW_S were in flight when the event overtook them.

@@ -5,13 +5,14 @@ import importlib
 import signal
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from clseg_core.allocator import retain_freed_memory
+from clseg_nodes.params import ParamTable
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -81,6 +82,24 @@ def declare(
             FloatingPointRange(from_value=float_range[0], to_value=float_range[1], step=0.0)
         ]
     return node.declare_parameter(name, default, descriptor).value
+
+
+def declare_table(node: Node, table: ParamTable, only: Iterable[str] | None = None) -> dict[str, Any]:
+    """Declare the parameters of `table` (all, or those named in `only`) with their descriptors and
+    return their values, each checked against its range and choices (ValueError naming it)."""
+    values: dict[str, Any] = {}
+    for p in table:
+        if only is not None and p.name not in only:
+            continue
+        int_range = float_range = None
+        if p.range is not None and isinstance(p.default, int) and not isinstance(p.default, bool):
+            int_range = (int(p.range[0]), int(p.range[1]))
+        elif p.range is not None and isinstance(p.default, float):
+            float_range = (float(p.range[0]), float(p.range[1]))
+        text = p.description + (f" (one of: {', '.join(repr(c) for c in p.choices)})" if p.choices else "")
+        values[p.name] = p.check(declare(node, p.name, p.default, text, read_only=p.read_only,
+                                         int_range=int_range, float_range=float_range))
+    return values
 
 
 def message_class(type_name: str) -> type:

@@ -17,43 +17,8 @@ Subscribed topics
 Published topics
   every recorded topic (its recorded type and QoS), /clock (rosgraph_msgs/Clock), and
   task_events (clseg_msgs/TaskEvent, latched) when the bag has none: one task for the whole bag.
-Parameters
-  bag (string, required, read-only)            bag directory, or a single .mcap / .db3 file.
-  rate (double, 1.0)                           playback speed factor; 0 = as fast as possible.
-  loop (bool, false)                           start again at the end.
-  topics (string[], [] = all)                  topics to play.
-  strict (bool, false)                         exit 1 when a topic plays fewer messages than the recording
-                                               claims (unknown type, unreadable storage); otherwise a
-                                               warning names each such topic and the reason.
-  start_offset (double, 0.0)                   seconds of the bag to skip.
-  start_delay (double, 1.0)                    seconds to wait after start-up so subscribers connect.
-  wait_for_subscribers (bool, false)           before playing, wait until every played topic has a
-                                               subscriber (up to 60 s), so a recorder misses nothing.
-  wait_for_topics (string[], [])               before playing, wait until these topics have a subscriber
-                                               (up to 60 s): the nodes that must see the first frame.
-  wait_for_nodes (string[], [])                before playing, wait until these nodes are in the graph
-                                               with topics of their own (constructed)
-                                               (up to 120 s; the pipeline of a lockstep evaluation).
-  end_delay (double, 0.5)                      seconds to wait after the last message (all reliable
-                                               messages acknowledged first) before exiting.
-  publish_clock (bool, true)                   publish /clock.
-  lockstep (bool, false)                       wait for acknowledgements, see above.
-  lockstep_topic (string, /camera/color/image_raw)   the topic whose messages are frames.
-  lockstep_nodes (string[], [])                nodes that must acknowledge each frame.
-  lockstep_timeout (double, 30.0)              seconds to wait for an acknowledgement, then go on.
-  task_id (int, 1), task_name (string, "")     the task event sent when the bag has none ("" = bag name).
-  task_gate_topic (string, "")                 when set (e.g. /trainer/status): after each task's end event,
-                                               wait until a clseg_msgs/TrainerStatus there reports that task
-                                               trained (last_task_done), so the next task is segmented
-                                               with the adapted network (closed-loop evaluation).
-  task_gate_timeout (double, 7200.0)           seconds to wait for the trainer, then go on with a warning.
-  weights_gate_topic (string, "")              with task_gate_topic, e.g. /segmentation/weights_version: then
-                                               also wait until a std_msgs/UInt64 there shows the checkpoint
-                                               version the trainer reported with the task, i.e. until the
-                                               segmentation node has swapped the new weights in (a swap
-                                               takes ~2 s with onnxruntime; frames sent meanwhile would be
-                                               segmented by the old weights, a timing leak). 60 s at most.
-"""
+Parameters: the table in clseg_nodes/params/player.py (the node declares from it; reference page:
+docs/nodes/player.md)."""
 from __future__ import annotations
 
 import threading
@@ -75,7 +40,8 @@ from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
 from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
-from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
+from clseg_nodes.params.player import PARAMS
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, message_class, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 
@@ -96,38 +62,29 @@ def qos_from_bag(profiles: list) -> QoSProfile:
 class PlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("player")
+        p = declare_table(self, PARAMS)
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
-        self.bag = Path(declare(self, "bag", "", "Bag directory or .mcap/.db3 file", read_only=True))
-        self.rate = declare(self, "rate", 1.0, "Playback speed factor (0 = as fast as possible)",
-                            float_range=(0.0, 1000.0))
-        self.loop = declare(self, "loop", False, "Start again at the end")
-        self.topics = declare(self, "topics", [""], "Topics to play ([] = all)", read_only=True)
-        self.start_offset = declare(self, "start_offset", 0.0, "Seconds of the bag to skip", float_range=(0.0, 1e7))
-        self.start_delay = declare(self, "start_delay", 1.0, "Seconds to wait before playing", float_range=(0.0, 600.0))
-        self.wait_for_subscribers = declare(self, "wait_for_subscribers", False,
-                                            "Wait until every played topic has a subscriber")
-        self.end_delay = declare(self, "end_delay", 0.5, "Seconds to wait after the last message before exiting",
-                                 float_range=(0.0, 600.0))
-        self.wait_for_topics = [t for t in declare(self, "wait_for_topics", [""], "Topics that need a subscriber "
-                                                   "before playing", read_only=True) if t]
-        self.wait_for_nodes = [n.lstrip("/") for n in declare(self, "wait_for_nodes", [""], "Nodes that must be up "
-                                                              "before playing", read_only=True) if n]
-        self.publish_clock = declare(self, "publish_clock", True, "Publish /clock with the bag time")
-        self.lockstep = declare(self, "lockstep", False, "Wait for frame acknowledgements")
-        self.lockstep_topic = declare(self, "lockstep_topic", "/camera/color/image_raw", "Topic whose messages are frames")
-        self.lockstep_nodes = [n for n in declare(self, "lockstep_nodes", [""], "Nodes that acknowledge each frame") if n]
-        self.lockstep_timeout = declare(self, "lockstep_timeout", 30.0, "Seconds to wait for an acknowledgement",
-                                        float_range=(0.1, 3600.0))
-        self.task_id = declare(self, "task_id", 1, "Task id when the bag has no task events", int_range=(0, 2**31 - 1))
-        self.task_name = declare(self, "task_name", "", "Task name when the bag has no task events ('' = bag name)")
-        self.gate_topic = declare(self, "task_gate_topic", "", "TrainerStatus topic to wait on after each task",
-                                  read_only=True)
-        self.gate_timeout = declare(self, "task_gate_timeout", 7200.0, "Seconds to wait for the trainer",
-                                    float_range=(0.0, 1e6))
-        self.weights_gate_topic = declare(self, "weights_gate_topic", "", "UInt64 weights version topic to wait on "
-                                          "after the trainer (task_gate_topic)", read_only=True)
-        self.strict = declare(self, "strict", False, "Fail (exit 1) when any recorded message cannot be played",
-                              read_only=True)
+        self.bag = Path(p["bag"])
+        self.rate = p["rate"]
+        self.loop = p["loop"]
+        self.topics = p["topics"]
+        self.start_offset = p["start_offset"]
+        self.start_delay = p["start_delay"]
+        self.wait_for_subscribers = p["wait_for_subscribers"]
+        self.end_delay = p["end_delay"]
+        self.wait_for_topics = [t for t in p["wait_for_topics"] if t]
+        self.wait_for_nodes = [n.lstrip("/") for n in p["wait_for_nodes"] if n]
+        self.publish_clock = p["publish_clock"]
+        self.lockstep = p["lockstep"]
+        self.lockstep_topic = p["lockstep_topic"]
+        self.lockstep_nodes = [n for n in p["lockstep_nodes"] if n]
+        self.lockstep_timeout = p["lockstep_timeout"]
+        self.task_id = p["task_id"]
+        self.task_name = p["task_name"]
+        self.gate_topic = p["task_gate_topic"]
+        self.gate_timeout = p["task_gate_timeout"]
+        self.weights_gate_topic = p["weights_gate_topic"]
+        self.strict = p["strict"]
         self.topics = [t for t in self.topics if t]
         if not str(self.bag) or str(self.bag) == ".":
             raise ValueError("parameter 'bag' is required: the bag directory or .mcap/.db3 file to play")

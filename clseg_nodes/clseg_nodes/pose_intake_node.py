@@ -28,36 +28,8 @@ Published topics
                                                  reads), published only while someone subscribes.
   frame_acks (clseg_msgs/FrameAck)               dropped frames, acknowledged as dropped.
   odometry/pose (geometry_msgs/PoseStamped)      the estimated camera pose, while odometry is in use.
-Parameters
-  pose_source (string, "tf", read-only)          "tf", "pose_topic" or "odometry".
-  odometry_fallback (bool, true, read-only)      with "tf": estimate poses by odometry when tf has no
-                                                 camera pose for a frame and never had one.
-  odometry_voxel_size (double, 0.02 m, read-only)  voxel of the odometry's own TSDF model.
-  odometry_depth_max (double, 4.0 m, read-only)  depth beyond this is not used for tracking.
-  odometry_min_fitness (double, 0.3, read-only)  a frame whose share of valid pixels with a
-                                                 correspondence is below this is lost.
-  odometry_track_scale (double, 0.5, read-only)  image scale of the model ray cast and the alignment
-                                                 (1.0, 0.5 or 0.25); frames are fused at full size.
-  odometry_features (bool, true, read-only)      start the alignment from the motion of ORB features
-                                                 (PnP + RANSAC on the colour image): large motion, and
-                                                 flat close-ups where depth alone is degenerate.
-  map_frame (string, "map")                      fixed frame of the poses.
-  camera_frame (string, "")                      "" = the colour image's header.frame_id.
-  sync_tolerance_ms (double, 20.0)               colour/depth/prediction stamps further apart are not paired.
-  tf_timeout (double, 1.0)                       seconds a frame waits for its pose in tf.
-  time_jump_tolerance (double, 0.1)              stamps of one stream (or one tf edge) that go back by more
-                                                 than this many seconds (a looping bag, a clock reset) reset
-                                                 sync, tf buffer (static transforms kept), keyframes and
-                                                 odometry, with a warning.
-  with_prediction (bool, true, read-only)        wait for the segmentation probabilities of each frame.
-  with_ground_truth (bool, false, read-only)     attach ground-truth labels (evaluation).
-  with_frame_meta (bool, false, read-only)       take each frame's task id from frame_meta (recordings
-                                                 made by clseg's converters) instead of task events.
-  keyframe_translation (double, 0.0 m), keyframe_rotation (double, 0.0 deg), keyframe_interval (double, 0.0 s)
-                                                 keyframe thresholds (all 0: every frame is a keyframe).
-  keyframes_only (bool, false)                   publish only keyframes.
-  report_period (double, 10.0)                   seconds between drop-count log lines.
-"""
+Parameters: the table in clseg_nodes/params/pose_intake.py (the node declares from it; reference page:
+docs/nodes/pose_intake.md)."""
 from __future__ import annotations
 
 from collections import deque
@@ -78,7 +50,8 @@ from clseg_core.sync import FrameSync, TimeJumpDetector
 from clseg_core.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
-from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.params.pose_intake import PARAMS
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, TF_STATIC, pipeline
 
 if TYPE_CHECKING:
@@ -89,40 +62,22 @@ if TYPE_CHECKING:
 class PoseIntakeNode(Node):
     def __init__(self) -> None:
         super().__init__("pose_intake")
-        self.pose_source = declare(self, "pose_source", "tf", "'tf' or 'pose_topic'", read_only=True)
-        self.map_frame = declare(self, "map_frame", "map", "Fixed frame of the camera poses")
-        self.camera_frame = declare(self, "camera_frame", "", "Camera frame ('' = colour header frame_id)")
-        self.jump_back_ns = int(declare(self, "time_jump_tolerance", 0.1, "Seconds stamps may go back before "
-                                        "sync, tf and keyframes are reset", float_range=(0.0, 3600.0)) * 1e9)
-        tol_ms = declare(self, "sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]",
-                         float_range=(0.0, 1000.0))
-        self.tf_timeout_ns = int(declare(self, "tf_timeout", 1.0, "Seconds a frame waits for its pose",
-                                         float_range=(0.0, 60.0)) * 1e9)
-        self.with_prediction = declare(self, "with_prediction", True, "Pair each frame with the network's "
-                                       "probabilities", read_only=True)
-        self.with_gt = declare(self, "with_ground_truth", False, "Attach ground-truth labels", read_only=True)
-        self.with_meta = declare(self, "with_frame_meta", False, "Task id per frame from frame_meta", read_only=True)
-        self.keyframes = KeyframeSelector(
-            declare(self, "keyframe_translation", 0.0, "Keyframe: min translation [m]", float_range=(0.0, 100.0)),
-            declare(self, "keyframe_rotation", 0.0, "Keyframe: min rotation [deg]", float_range=(0.0, 360.0)),
-            declare(self, "keyframe_interval", 0.0, "Keyframe: min interval [s]", float_range=(0.0, 3600.0)))
-        self.keyframes_only = declare(self, "keyframes_only", False, "Publish only keyframes")
-        period = declare(self, "report_period", 10.0, "Seconds between drop reports", float_range=(0.1, 3600.0))
-        self.odometry_fallback = declare(self, "odometry_fallback", True, "Estimate poses by RGB-D odometry when "
-                                         "tf never has a camera pose", read_only=True)
-        ro = {"read_only": True}
-        self._odometry_args = {
-            "voxel_size": declare(self, "odometry_voxel_size", 0.02, "Odometry model voxel [m]",
-                                  float_range=(0.005, 0.2), **ro),
-            "depth_max": declare(self, "odometry_depth_max", 4.0, "Odometry max depth [m]", float_range=(0.5, 20.0), **ro),
-            "min_fitness": declare(self, "odometry_min_fitness", 0.3, "Odometry: min share of matched pixels",
-                                   float_range=(0.0, 1.0), **ro),
-            "track_scale": declare(self, "odometry_track_scale", 0.5, "Odometry: image scale of the alignment "
-                                   "(1.0, 0.5 or 0.25)", float_range=(0.25, 1.0), **ro),
-            "features": declare(self, "odometry_features", True, "Odometry: start the alignment from ORB "
-                                "feature motion (large motion)", **ro)}
-        if self.pose_source not in ("tf", "pose_topic", "odometry"):
-            raise ValueError(f"pose_source must be 'tf', 'pose_topic' or 'odometry', not '{self.pose_source}'")
+        p = declare_table(self, PARAMS)
+        self.pose_source = p["pose_source"]
+        self.map_frame = p["map_frame"]
+        self.camera_frame = p["camera_frame"]
+        self.jump_back_ns = int(p["time_jump_tolerance"] * 1e9)
+        tol_ms = p["sync_tolerance_ms"]
+        self.tf_timeout_ns = int(p["tf_timeout"] * 1e9)
+        self.with_prediction = p["with_prediction"]
+        self.with_gt = p["with_ground_truth"]
+        self.with_meta = p["with_frame_meta"]
+        self.keyframes = KeyframeSelector(p["keyframe_translation"], p["keyframe_rotation"], p["keyframe_interval"])
+        self.keyframes_only = p["keyframes_only"]
+        period = p["report_period"]
+        self.odometry_fallback = p["odometry_fallback"]
+        self._odometry_args = {k: p[f"odometry_{k}"] for k in ("voxel_size", "depth_max", "min_fitness",
+                                                                "track_scale", "features")}
         self.odometry: RgbdOdometry | None = None
         self.tf_poses_found = 0
 

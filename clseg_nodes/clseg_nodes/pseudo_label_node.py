@@ -23,24 +23,8 @@ Published topics
                                                  0.69 of 1.38 MB at 320x240), published only while someone
                                                  subscribes.
   frame_acks (clseg_msgs/FrameAck)               every frame once it is done here (lockstep replay).
-Parameters
-  mode (string, "online", read-only)             "online", "hindsight" or "both".
-  th_repro (double, 0.0)                         minimum re-projected confidence of a label.
-  refine (bool, true, read-only)                 hindsight refinement with geometric segments and the
-                                                 gravity prior (clseg_core/map_segments.py); false: plain
-                                                 ray cast of the fused voxels.
-  segment_weight (double, 0.3, read-only)        weight of the segment's pooled distribution for the voxels
-                                                 that are not of the segment's dominant class.
-  prior_strength (double, 0.0, read-only)        structural prior (floor / ceiling / wall) in nats; 0 = off
-                                                 (the default: it helps networks that are weak on structure
-                                                 only, see README "Pseudo labels from the map").
-  up_axis (double[3], [0, 0, 1], read-only)      the map's up direction (REP 103: map z is up).
-  refine_2d (string, "", read-only)              a 2D refinement of each label with the colour image
-                                                 (clseg_core/refine_2d.py, thesis ch. 4): "slic" (superpixel
-                                                 soft vote), "flow" (two-view fusion with the previous label
-                                                 by DIS optical flow), "crf" (dense CRF); "" = none.
-  the map parameters of the mapper (voxel_size, block_resolution, ...), which must match its own.
-"""
+Parameters: the table in clseg_nodes/params/pseudo_labels.py (the node declares from it; reference page:
+docs/nodes/pseudo_labels.md)."""
 from __future__ import annotations
 
 from dataclasses import dataclass
@@ -55,12 +39,15 @@ from clseg_core import refine_2d
 from clseg_core.label_quality import depth_agreement
 from clseg_core.map_segments import RefineConfig, refine
 from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
                                      probabilities_to_msg, stamp_ns)
-from clseg_nodes.mapper_node import UPDATES_READER_QOS, export_from_msg, map_from_params
-from clseg_nodes.node_runtime import PipelinePublisher, declare, run
-from clseg_nodes.qos import LATCHED, pipeline
+from clseg_nodes.map_conversions import export_from_msg
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.params.mapper import map_kwargs
+from clseg_nodes.params.pseudo_labels import PARAMS
+from clseg_nodes.qos import LATCHED, UPDATES_READER_QOS, pipeline
 
 MAX_PENDING = 60  # frames waiting for their map update (2 s at 30 Hz; each holds its depth image)
 
@@ -85,26 +72,14 @@ class PseudoLabelNode(Node):
     def __init__(self) -> None:
         super().__init__("pseudo_labels")
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
-        self.mode = declare(self, "mode", "online", "'online', 'hindsight' or 'both'", read_only=True)
-        self.th_repro = declare(self, "th_repro", 0.0, "Minimum re-projected confidence", float_range=(0.0, 1.0))
-        if self.mode not in ("online", "hindsight", "both"):
-            raise ValueError(f"mode must be 'online', 'hindsight' or 'both', not '{self.mode}'")
-        ro = {"read_only": True}
-        d = RefineConfig()
-        self.refine = declare(self, "refine", True, "Hindsight refinement: geometric segments + gravity prior", **ro)
-        self.refine_config = RefineConfig(
-            segment_weight=declare(self, "segment_weight", d.segment_weight, "Weight of the segment distribution",
-                                   float_range=(0.0, 1.0), **ro),
-            prior_strength=declare(self, "prior_strength", d.prior_strength, "Structural prior [nats], 0 = off",
-                                   float_range=(0.0, 20.0), **ro),
-            up=tuple(declare(self, "up_axis", list(d.up), "Up direction of the map frame", **ro)))
-        self.refine_2d = declare(self, "refine_2d", "", "2D refinement of each label: '', 'slic', 'flow' or 'crf'", **ro)
-        if self.refine_2d and self.refine_2d not in refine_2d.METHODS:
-            raise ValueError(f"refine_2d must be '' or one of {', '.join(refine_2d.METHODS)}, not '{self.refine_2d}'")
+        p = declare_table(self, PARAMS)
+        self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
+        self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],
+                                          up=tuple(p["up_axis"]))
         if self.refine_2d == "crf" and not refine_2d.crf_available():
             raise ValueError("refine_2d 'crf' needs pydensecrf2 (in requirements.lock; `./clseg` installs it)")
         self._previous: dict[int, tuple] = {}  # mode -> (colour, top-k ids, probs) of the last label (flow)
-        self.map = map_from_params(self)
+        self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
         self.integrated: dict[int, None] = {}    # stamps whose update arrived before the frame (ordered set)

@@ -20,3 +20,11 @@ def pipeline(depth: int) -> QoSProfile:
     Publishers to these topics must be transient local too: a transient-local reader does not match a
     volatile writer (a volatile reader, e.g. a viewer, matches ours)."""
     return QoSProfile(depth=depth, reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+# map_updates. The writer's history: transient local keeps all of it for late joiners, where volatile frees
+# what every reader acknowledged (measured, a 4-minute soak: depth 200 held 1.1 GB more in the mapper), so
+# the last 20 (a few MB each): enough for a replica whose DDS match completes after the first updates.
+# The reader's queue is deep (200) for a replica busy ray casting; a replica that joins late gets a snapshot.
+UPDATES_QOS = pipeline(20)
+UPDATES_READER_QOS = pipeline(200)

@@ -16,19 +16,8 @@ tell them from messages never meant for it); `first_sequence` says how many ther
 
 Subscribed topics
   the `topics` parameter, or every topic in the graph (discovered on a period) when it is empty.
-Parameters
-  output (string, required, read-only)   bag directory to create (must not exist).
-  topics (string[], [] = all, read-only) topics to record.
-  exclude (string[], [/rosout, /parameter_events], read-only)  topics never recorded.
-  flush_period (double, 1.0)             seconds between flushes to disk.
-  discovery_period (double, 1.0)         seconds between looks for new topics.
-  compression (string, "none", read-only) "zstd": MCAP chunks compressed with zstd (rosbag2's
-                                         `zstd_fast` storage preset does the same); "none". (lz4 is
-                                         read, not written, by the `rosbags` writer.)
-  queue_depth (int, 100, read-only)      subscription queue per topic (latched topics keep 1).
-  ack_topic (string, "")                 when set, acknowledge every message recorded on this topic
-                                         on frame_acks, so that a lockstep player waits for the
-                                         recorder (bag-in / bag-out runs that must drop nothing).
+Parameters: the table in clseg_nodes/params/recorder.py (the node declares from it; reference page:
+docs/nodes/recorder.md).
 Published topics
   frame_acks (clseg_msgs/FrameAck)       only when ack_topic is set.
 """
@@ -46,7 +35,8 @@ from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, W
 from clseg_core.bag_io import header_stamp_ns, typestore
 from clseg_core.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
-from clseg_nodes.node_runtime import PipelinePublisher, declare, message_class, run
+from clseg_nodes.params.recorder import PARAMS
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, message_class, run
 from clseg_nodes.qos import pipeline
 
 _ZERO = QosTime(0, 0)
@@ -55,22 +45,15 @@ _ZERO = QosTime(0, 0)
 class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
-        out = declare(self, "output", "", "Bag directory to create", read_only=True)
-        self.wanted = [t for t in declare(self, "topics", [""], "Topics to record ([] = all)", read_only=True) if t]
-        self.exclude = set(declare(self, "exclude", ["/rosout", "/parameter_events"], "Topics never recorded",
-                                   read_only=True))
-        flush = declare(self, "flush_period", 1.0, "Seconds between flushes to disk", float_range=(0.05, 60.0))
-        discovery = declare(self, "discovery_period", 1.0, "Seconds between looks for new topics",
-                            float_range=(0.05, 60.0))
-        self.ack_topic = declare(self, "ack_topic", "", "Acknowledge messages of this topic on frame_acks",
-                                 read_only=True)
-        self.compression = declare(self, "compression", "none", "MCAP chunk compression: none or zstd",
-                                   read_only=True)
-        self.queue_depth = declare(self, "queue_depth", 100, "Subscription queue per topic", int_range=(1, 100000),
-                                   read_only=True)
-        if self.compression not in ("none", "zstd"):
-            raise ValueError(f"compression must be 'none' or 'zstd', not '{self.compression}' (the rosbags writer "
-                             "compresses MCAP chunks with zstd only)")
+        p = declare_table(self, PARAMS)
+        out = p["output"]
+        self.wanted = [t for t in p["topics"] if t]
+        self.exclude = set(p["exclude"])
+        flush = p["flush_period"]
+        discovery = p["discovery_period"]
+        self.ack_topic = p["ack_topic"]
+        self.compression = p["compression"]
+        self.queue_depth = p["queue_depth"]
         self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100)) if self.ack_topic else None
         if not out:
             raise ValueError("parameter 'output' is required: the bag directory to create")

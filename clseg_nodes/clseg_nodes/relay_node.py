@@ -6,12 +6,8 @@ Subscribed topics
   input (<message_type>)   messages to forward.
 Published topics
   output (<message_type>)  the same messages, byte for byte.
-Parameters
-  message_type (string, required, read-only)  e.g. "sensor_msgs/msg/Image".
-  reliable (bool, true, read-only)            reliable QoS on both sides; false = best effort.
-  depth (int, 10, read-only)                  QoS history depth.
-  report_period (double, 5.0)                 seconds between throughput log lines; 0 = off.
-"""
+Parameters: the table in clseg_nodes/params/relay.py (the node declares from it; reference page:
+docs/nodes/relay.md)."""
 from __future__ import annotations
 
 import time
@@ -20,18 +16,18 @@ from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
-from clseg_nodes.node_runtime import declare, message_class, run
+from clseg_nodes.params.relay import PARAMS
+from clseg_nodes.node_runtime import declare_table, message_class, run
 
 
 class RelayNode(Node):
     def __init__(self) -> None:
         super().__init__("relay")
-        type_name = declare(self, "message_type", "", "Type to relay, e.g. sensor_msgs/msg/Image",
-                            read_only=True)
-        reliable = declare(self, "reliable", True, "Reliable QoS (false: best effort)", read_only=True)
-        depth = declare(self, "depth", 10, "QoS history depth", read_only=True, int_range=(1, 1000))
-        period = declare(self, "report_period", 5.0, "Seconds between throughput logs (0 = off)",
-                         float_range=(0.0, 3600.0))
+        p = declare_table(self, PARAMS)
+        type_name = p["message_type"]
+        reliable = p["reliable"]
+        depth = p["depth"]
+        period = p["report_period"]
         if not type_name:
             raise ValueError("parameter 'message_type' is required, e.g. message_type:=sensor_msgs/msg/Image")
         msg_type = message_class(type_name)

@@ -23,30 +23,8 @@ Published topics (same header as the colour image)
   /diagnostics (diagnostic_msgs/DiagnosticArray)          frames, skipped, malformed, median inference
                                                           and publish time, weights version; every
                                                           report period.
-Parameters
-  checkpoint (string, models/fast_scnn_synth_dr.safetensors, read-only)  initial weights.
-  input_height, input_width (int, 240, 320, read-only)   network input size; 0, 0 = image size.
-  device (string, "cpu", read-only)                       "cpu" or "cuda" (falls back to cpu with a warning).
-  threads (int, 1, read-only)                             torch / onnxruntime intra-op threads.
-  k (int, 3, read-only)                                   classes per pixel in the probabilities.
-  output_scale (double, 0.25, read-only)                  resolution (fraction of the network input) of the
-                                                          per-pixel top-k and of the probabilities message; the
-                                                          labels are nearest-upsampled to the image. 1.0 = full
-                                                          (the top-k then costs more than the network).
-  backend (string, "auto", read-only)                     "onnxruntime", "torch", or "auto": onnxruntime on
-                                                          the CPU with a fixed input size (same labels, about
-                                                          twice the frames/s), torch otherwise (cuda, image size).
-  hmac_key (string, "", read-only)                        a key file path or the name of an environment
-                                                          variable holding the key: checkpoints must then
-                                                          carry a valid HMAC-SHA256 signature.
-  ack_frames (bool, false)                                acknowledge every frame (lockstep replay).
-  report_period (double, 10.0)                            seconds between timing / skip reports.
-  swap_policy (string, "interval", read-only)             which checkpoints are swapped in: "interval" every one
-                                                          the trainer publishes (its checkpoint_interval ones during
-                                                          training too: live use); "task_end" only a task's final
-                                                          weights and manual saves (metric task_end = 1), so that
-                                                          no training-thread timing reaches an evaluation.
-"""
+Parameters: the table in clseg_nodes/params/segmentation.py (the node declares from it; reference page:
+docs/nodes/segmentation.md)."""
 from __future__ import annotations
 
 import threading
@@ -70,7 +48,8 @@ from clseg_core.segmenter import OnnxSegmenter, Segmenter
 from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
 from clseg_core.torch_device import resolve_device
-from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.params.segmentation import PARAMS
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -79,24 +58,20 @@ DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 class SegmentationNode(Node):
     def __init__(self) -> None:
         super().__init__("segmentation")
+        p = declare_table(self, PARAMS)
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
-        ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights (.safetensors)", read_only=True)
-        h = declare(self, "input_height", 240, "Network input height (0 = image size)", read_only=True, int_range=(0, 4096))
-        w = declare(self, "input_width", 320, "Network input width (0 = image size)", read_only=True, int_range=(0, 4096))
-        device = declare(self, "device", "cpu", "'cpu' or 'cuda'", read_only=True)
-        threads = declare(self, "threads", 1, "Intra-op threads", read_only=True, int_range=(1, 64))
-        self.k = declare(self, "k", 3, "Classes per pixel in the probabilities", read_only=True, int_range=(1, 40))
-        scale = declare(self, "output_scale", 0.25, "Top-k resolution as a fraction of the network input",
-                        read_only=True, float_range=(0.05, 1.0))
-        backend = declare(self, "backend", "auto", "'auto', 'torch' or 'onnxruntime'", read_only=True)
-        key_spec = declare(self, "hmac_key", "", "Key file or environment variable name; require signed checkpoints", read_only=True)
-        self.ack_frames = declare(self, "ack_frames", False, "Acknowledge every frame on frame_acks")
-        period = declare(self, "report_period", 10.0, "Seconds between reports", float_range=(0.1, 3600.0))
-        self.swap_policy = declare(self, "swap_policy", "interval", "'interval' or 'task_end'", read_only=True)
-        if self.swap_policy not in ("interval", "task_end"):
-            raise ValueError(f"swap_policy must be 'interval' or 'task_end', not '{self.swap_policy}'")
-        if backend not in ("auto", "torch", "onnxruntime"):
-            raise ValueError(f"backend must be 'auto', 'torch' or 'onnxruntime', not '{backend}'")
+        ckpt = p["checkpoint"]
+        h = p["input_height"]
+        w = p["input_width"]
+        device = p["device"]
+        threads = p["threads"]
+        self.k = p["k"]
+        scale = p["output_scale"]
+        backend = p["backend"]
+        key_spec = p["hmac_key"]
+        self.ack_frames = p["ack_frames"]
+        period = p["report_period"]
+        self.swap_policy = p["swap_policy"]
         device, why = resolve_device(device)
         if why:
             self.get_logger().warning(why)

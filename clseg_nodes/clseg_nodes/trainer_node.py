@@ -26,62 +26,8 @@ Published topics
 Services
   ~/start_task (clseg_msgs/StartTask)           end the current task (it is trained) and begin a new one.
   ~/save_checkpoint (clseg_msgs/SaveCheckpoint) write the current weights and publish them.
-Parameters (read-only)
-  checkpoint (string, shipped checkpoint)        initial weights.
-  output_dir (string, "runs/trainer")            task_NN.safetensors, steps/, buffer/, latest.safetensors,
-                                                 pending/task_NN/ (a task's samples while it trains).
-  resume (bool, true)                            continue from output_dir/latest.safetensors and its buffer;
-                                                 a task whose training a crash interrupted is trained again
-                                                 from its persisted samples (pending/).
-  label_source (string, "pseudo_label")          "pseudo_label" or "ground_truth" (supervised track).
-  pseudo_label_mode (string, "hindsight")        which PseudoLabel.mode to use: "hindsight", "online", "any".
-  min_confidence (double, 0.0)                   pseudo-label pixels below this probability are ignored.
-  budget_epochs (double, 25.0), budget_steps (int, 0), budget_seconds (double, 0.0)
-                                                 training budget per task; the first positive one of
-                                                 steps, seconds, epochs is used (thesis: 25 epochs).
-  batch_size (int, 8), lr_max (double, 0.05), lr_start (double, 1e-5), pct_start (double, 0.3),
-  momentum (double, 0.9), weight_decay (double, 4e-5)   SGD with one OneCycle cycle per task.
-  freeze_bn (bool, false)                        BatchNorm layers keep their running statistics (eval mode)
-                                                 while training: one room's statistics do not replace those
-                                                 of the pre-training set.
-  distill_lambda (double, 0.0)                   weight of KL(network at the task's start || network) over every
-                                                 pixel of every trained image (current and replayed): holds the
-                                                 network where the pseudo labels are silent or repeat its errors.
-  input_height / input_width (int, 240 / 320)    training resolution; crop_height / crop_width (int, 0 =
-                                                 no crop) train on random crops of that size (faster).
-  buffer_task_dependent (bool, true), buffer_size (string, "P-10"), buffer_fill (string, "random"),
-  buffer_sampling (string, "adaptive"), replay_ratio (double, 0.2), replay_augment (bool, true),
-  replay_label_type (string, "stored"), teacher_lambda (double, 1.0)   the replay buffer, see
-                                                 clseg_core/replay_buffer.py ("F-0" = no replay).
-  pretrain_bag (string, "")                      bag with ground truth of the pre-training task: its
-                                                 training frames fill the buffer as task 0.
-  checkpoint_interval (int, 0)                   steps between intermediate checkpoints (0 = task end only).
-  settle_time (double, 2.0)                      seconds without new labels after a task end before training.
-  label_timeout (double, 120.0)                  seconds after a task end to wait for its first label (the
-                                                 hindsight pass refines the map and ray-casts every keyframe
-                                                 first); then a task without labels is skipped (logged).
-  min_samples (int, 4)                           a task with fewer samples is not trained (logged).
-  accept_max_drop (double, 0.02)                 acceptance check before a swap: the new weights of a task are
-                                                 published only if their pixel accuracy on the guard samples of
-                                                 the earlier tasks (task 0 ground truth included) is at most this
-                                                 much below the previous weights'; else they are kept on disk as
-                                                 task_NN.refused.safetensors, the previous weights are restored and
-                                                 published again (logged). 1.0 = always accept.
-  accept_min_gain (double, 0.0)                  the task's own guard frames (its pseudo labels, set aside from its
-                                                 training): the new weights must agree with them at least this much
-                                                 more than the previous weights did, else they are refused the same
-                                                 way: training that does not carry over to the room's other views
-                                                 has not helped. < 0 = off.
-  guard_size (int, 16)                           per task, this many labelled frames (spread over the trajectory;
-                                                 for task 0 from the pretrain_bag frames the buffer did not keep)
-                                                 are set aside, never trained on, and judge the later tasks' new
-                                                 weights (output_dir/guard). 0 = judge on the replay buffer's
-                                                 stored samples, which replay has taught the network by heart.
-  device (string, "cpu", read-only)              torch device of the training: 'cpu', 'cuda', 'cuda:N' (a trainer
-                                                 on a GPU host, docs/two_hosts.md); no GPU: the CPU, with a warning.
-  threads (int, 2), seed (int, 0), status_period (double, 2.0), ack_frames (bool, false),
-  hmac_key (string, "")                          key file or environment variable: sign checkpoints.
-"""
+Parameters: the table in clseg_nodes/params/trainer.py (the node declares from it; reference page:
+docs/nodes/trainer.md)."""
 from __future__ import annotations
 
 import array
@@ -102,7 +48,7 @@ from std_msgs.msg import Header
 from clseg_core.run_events import RunEvents
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
 from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
-from clseg_core.continual import (AcceptanceCheck, Budget, ContinualTrainer, TrainerConfig, ground_truth_samples,
+from clseg_core.continual import (AcceptanceCheck, ContinualTrainer, ground_truth_samples,
                                   split_guard)
 from clseg_core.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.nyu40 import NUM_CLASSES
@@ -112,7 +58,8 @@ from clseg_core.torch_device import resolve_device
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
-from clseg_nodes.node_runtime import PipelinePublisher, declare, run
+from clseg_nodes.params.trainer import PARAMS, core_configs
+from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
@@ -131,68 +78,16 @@ class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer")
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
-        ro = {"read_only": True}
-        from clseg_nodes.segmentation_node import DEFAULT_CHECKPOINT
-        ckpt = declare(self, "checkpoint", str(DEFAULT_CHECKPOINT), "Initial weights", **ro)
-        self.out = Path(declare(self, "output_dir", "runs/trainer", "Checkpoints, buffer and logs", **ro))
-        resume = declare(self, "resume", True, "Continue from output_dir/latest.safetensors", **ro)
-        self.label_source = declare(self, "label_source", "pseudo_label", "'pseudo_label' or 'ground_truth'", **ro)
-        self.pl_mode = declare(self, "pseudo_label_mode", "hindsight", "'hindsight', 'online' or 'any'", **ro)
-        min_conf = declare(self, "min_confidence", 0.0, "Ignore pseudo-label pixels below", float_range=(0.0, 1.0), **ro)
-        epochs = declare(self, "budget_epochs", 25.0, "Epochs per task", float_range=(0.0, 1e4), **ro)
-        steps = declare(self, "budget_steps", 0, "Optimizer steps per task", int_range=(0, 10**9), **ro)
-        seconds = declare(self, "budget_seconds", 0.0, "Seconds per task", float_range=(0.0, 1e7), **ro)
-        h = declare(self, "input_height", 240, "Training height", int_range=(16, 4096), **ro)
-        w = declare(self, "input_width", 320, "Training width", int_range=(16, 4096), **ro)
-        ch = declare(self, "crop_height", 0, "Random crop height (0 = none)", int_range=(0, 4096), **ro)
-        cw = declare(self, "crop_width", 0, "Random crop width (0 = none)", int_range=(0, 4096), **ro)
-        self.threads = declare(self, "threads", 2, "Torch threads of the training thread", int_range=(1, 64), **ro)
-        device = declare(self, "device", "cpu", "Torch device of the training: 'cpu', 'cuda' or 'cuda:N'", **ro)
-        seed = declare(self, "seed", 0, "Random seed", int_range=(0, 2**31 - 1), **ro)
-        config = TrainerConfig(
-            batch_size=declare(self, "batch_size", 8, "Batch size", int_range=(2, 1024), **ro),
-            lr_max=declare(self, "lr_max", 0.05, "Peak learning rate", float_range=(0.0, 10.0), **ro),
-            lr_start=declare(self, "lr_start", 1e-5, "Initial learning rate", float_range=(0.0, 10.0), **ro),
-            pct_start=declare(self, "pct_start", 0.3, "Warm-up fraction", float_range=(0.01, 0.99), **ro),
-            momentum=declare(self, "momentum", 0.9, "SGD momentum", float_range=(0.0, 1.0), **ro),
-            weight_decay=declare(self, "weight_decay", 4e-5, "SGD weight decay", float_range=(0.0, 1.0), **ro),
-            input_size=(h, w), crop_size=(ch, cw) if ch and cw else None, min_confidence=min_conf,
-            freeze_bn=declare(self, "freeze_bn", False, "Keep BatchNorm statistics while training", **ro),
-            distill_lambda=declare(self, "distill_lambda", 0.0, "Weight of distillation from the task's initial "
-                                   "network", float_range=(0.0, 1e3), **ro),
-            seed=seed)
-        buffer_config = BufferConfig(
-            task_dependent=declare(self, "buffer_task_dependent", True, "One memory per task", **ro),
-            size=declare(self, "buffer_size", "P-10", "'P-<percent>' or 'F-<count>'", **ro),
-            fill=declare(self, "buffer_fill", "random", "Filling strategy", **ro),
-            sampling=declare(self, "buffer_sampling", "adaptive", "Sampling strategy", **ro),
-            replay_ratio=declare(self, "replay_ratio", 0.2, "fixed_task / fixed_total ratio", float_range=(0.0, 1.0), **ro),
-            augment=declare(self, "replay_augment", True, "Augment replayed samples", **ro),
-            label_type=declare(self, "replay_label_type", "stored", "'stored', 'hard_teacher', 'soft_teacher'", **ro),
-            teacher_lambda=declare(self, "teacher_lambda", 1.0, "Soft-teacher loss weight", float_range=(0.0, 1e3), **ro))
-        self.pretrain_bag = declare(self, "pretrain_bag", "", "Bag of the pre-training task (ground truth)", **ro)
-        self.interval = declare(self, "checkpoint_interval", 0, "Steps between checkpoints (0 = task end)",
-                                int_range=(0, 10**9), **ro)
-        self.settle = declare(self, "settle_time", 2.0, "Quiet seconds after a task end", float_range=(0.0, 3600.0), **ro)
-        self.label_timeout = declare(self, "label_timeout", 120.0, "Seconds to wait for a task's first label",
-                                     float_range=(0.0, 36000.0), **ro)
-        self.min_samples = declare(self, "min_samples", 4, "Fewest samples to train a task", int_range=(2, 10**6), **ro)
-        self.accept_max_drop = declare(self, "accept_max_drop", 0.02, "Largest accuracy drop on earlier tasks' stored "
-                                       "labels at which a task's new weights are still swapped in (1 = always)",
-                                       float_range=(0.0, 1.0), **ro)
-        self.accept_min_gain = declare(self, "accept_min_gain", 0.0, "Least rise of agreement with the task's own "
-                                       "set-aside pseudo labels at which its weights are swapped in (< 0 = off)",
-                                       float_range=(-1.0, 1.0), **ro)
-        self.guard_size = declare(self, "guard_size", 16, "Per task, labelled frames set aside (never trained on) "
-                                  "to judge later tasks' weights; 0 = judge on the replay buffer", int_range=(0, 10**5), **ro)
-        status_period = declare(self, "status_period", 2.0, "Seconds between status messages", float_range=(0.1, 3600.0), **ro)
-        self.ack_frames = declare(self, "ack_frames", False, "Acknowledge frames on frame_acks")
-        key_spec = declare(self, "hmac_key", "", "Key file or environment variable: sign checkpoints", **ro)
-        if self.label_source not in ("pseudo_label", "ground_truth"):
-            raise ValueError(f"label_source must be 'pseudo_label' or 'ground_truth', not '{self.label_source}'")
-        if self.pl_mode not in ("hindsight", "online", "any"):
-            raise ValueError(f"pseudo_label_mode must be 'hindsight', 'online' or 'any', not '{self.pl_mode}'")
-        self.budget = Budget(steps=steps) if steps else Budget(seconds=seconds) if seconds else Budget(epochs=epochs)
+        p = declare_table(self, PARAMS)
+        config, buffer_config, self.budget = core_configs(p)
+        ckpt, device, seed, key_spec = p["checkpoint"], p["device"], p["seed"], p["hmac_key"]
+        resume, status_period, (h, w) = p["resume"], p["status_period"], (p["input_height"], p["input_width"])
+        self.out = Path(p["output_dir"])
+        self.label_source, self.pl_mode, self.threads = p["label_source"], p["pseudo_label_mode"], p["threads"]
+        self.pretrain_bag, self.interval, self.settle = p["pretrain_bag"], p["checkpoint_interval"], p["settle_time"]
+        self.label_timeout, self.min_samples = p["label_timeout"], p["min_samples"]
+        self.accept_max_drop, self.accept_min_gain = p["accept_max_drop"], p["accept_min_gain"]
+        self.guard_size, self.ack_frames = p["guard_size"], p["ack_frames"]
         self.hmac_key = load_hmac_key(key_spec) if key_spec else None
         self.input_size = (h, w)
 
@@ -260,7 +155,7 @@ class TrainerNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"replay trainer: {self.label_source} labels, budget {self.budget} per task, batch {config.batch_size}, "
-            f"{h}x{w}{f' crops {ch}x{cw}' if config.crop_size else ''}, buffer {buffer_config.size} "
+            f"{h}x{w}{f' crops {config.crop_size[0]}x{config.crop_size[1]}' if config.crop_size else ''}, buffer {buffer_config.size} "
             f"{'task dependent' if buffer_config.task_dependent else 'task independent'}, fill {buffer_config.fill}, "
             f"sampling {buffer_config.sampling}, labels {buffer_config.label_type}, {self.threads} thread(s), "
             f"output {self.out}")

@@ -122,6 +122,7 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples, split_guard
     from clseg_core.replay_buffer import ReplayBuffer
     from clseg_core.segmenter import Segmenter
+    from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_tools.continual_eval import configs_from_settings, load_model, trainer_settings
 
     base = trainer_settings(args.params)
@@ -149,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for vname, kv in variants:
-        p = dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()})  # as the parameter file would type them
-        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p.get("accept_max_drop", 0.02))
+        # as the parameter file would type them; the node's defaults (its table) where absent
+        p = TRAINER_PARAMS.resolve(dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()}))
+        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p["accept_max_drop"])
         for seed in seeds:
             p["seed"] = seed
             tcfg, bcfg, budget = configs_from_settings(p)
@@ -164,13 +166,13 @@ def main(argv: list[str] | None = None) -> int:
                 stored = {id(s) for s in trainer.end_task()}
                 # as the trainer node does: task 0's guard is frames the buffer did not keep (never trained on),
                 # and the room's own guard frames are set aside from its training
-                guard_size = int(p.get("guard_size", 16))
+                guard_size = int(p["guard_size"])
                 guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
                 trainer.begin_task(1)
                 train_part, held = split_guard(labels[name], guard_size)
                 for s in train_part:
                     trainer.add(s)
-                min_gain = float(p.get("accept_min_gain", 0.0))
+                min_gain = float(p["accept_min_gain"])
                 check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
                                         min_gain=min_gain if min_gain >= 0 else None)
                 trainer.train(budget)

@@ -56,6 +56,7 @@ DELEGATES = {
     "synth": ("clseg_tools.synth_cli", "main", "synthetic rooms with exact labels"),
     "train": ("clseg_tools.train_cli", "main", "supervised Fast-SCNN training from bags"),
     "eval": ("clseg_tools.eval_cli", "main", "bag-in / bag-out evaluation"),
+    "docs": ("clseg_tools.node_docs", "main", "write the nodes' parameter tables into docs/nodes/"),
 }
 
 

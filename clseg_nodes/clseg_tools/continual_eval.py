@@ -76,24 +76,10 @@ def trainer_settings(path: Path) -> dict[str, Any]:
 
 
 def configs_from_settings(p: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
-    """TrainerConfig, BufferConfig and Budget from trainer node parameters (the node's defaults where absent)."""
-    crop = (int(p["crop_height"]), int(p["crop_width"])) if p.get("crop_height") and p.get("crop_width") else None
-    trainer = TrainerConfig(batch_size=int(p.get("batch_size", 8)), lr_max=float(p.get("lr_max", 0.05)),
-                            lr_start=float(p.get("lr_start", 1e-5)), pct_start=float(p.get("pct_start", 0.3)),
-                            momentum=float(p.get("momentum", 0.9)), weight_decay=float(p.get("weight_decay", 4e-5)),
-                            input_size=(int(p.get("input_height", 240)), int(p.get("input_width", 320))), crop_size=crop,
-                            min_confidence=float(p.get("min_confidence", 0.0)), freeze_bn=bool(p.get("freeze_bn", False)),
-                            distill_lambda=float(p.get("distill_lambda", 0.0)), seed=int(p.get("seed", 0)))
-    buffer = BufferConfig(task_dependent=bool(p.get("buffer_task_dependent", True)),
-                          size="F-0" if no_replay else str(p.get("buffer_size", "P-10")),
-                          fill=str(p.get("buffer_fill", "random")), sampling=str(p.get("buffer_sampling", "adaptive")),
-                          replay_ratio=float(p.get("replay_ratio", 0.2)), augment=bool(p.get("replay_augment", True)),
-                          label_type=str(p.get("replay_label_type", "stored")),
-                          teacher_lambda=float(p.get("teacher_lambda", 1.0)))
-    steps, seconds = int(p.get("budget_steps", 0)), float(p.get("budget_seconds", 0.0))
-    budget = Budget(steps=steps) if steps else Budget(seconds=seconds) if seconds else \
-        Budget(epochs=float(p.get("budget_epochs", 25.0)))
-    return trainer, buffer, budget
+    """TrainerConfig, BufferConfig and Budget from trainer node parameters (the node's defaults where absent:
+    its parameter table, `clseg_nodes.params.trainer`, which the node itself uses)."""
+    from clseg_nodes.params.trainer import PARAMS, core_configs
+    return core_configs(PARAMS.resolve(p), no_replay)
 
 
 def load_model(checkpoint: Path) -> torch.nn.Module:

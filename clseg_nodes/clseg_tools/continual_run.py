@@ -24,6 +24,7 @@ from clseg_core.bag_io import read_frames
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.metrics import continual_metrics
 from clseg_core.run_events import read_events
+from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
@@ -131,7 +132,7 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
                        keep_trajectory="self_supervised" in tracks)
     modes = {"replay": [False], "none": [True], "both": [True, False]}[args.replay]
     checkpoint = Path(args.checkpoint or DEFAULT_CHECKPOINT)
-    curve_every = int(settings.get("checkpoint_interval", 0))
+    curve_every = int(TRAINER_PARAMS.resolve(settings)["checkpoint_interval"])
     results: list[dict] = []
     joint = None
     if "supervised" in tracks:

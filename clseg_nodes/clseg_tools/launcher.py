@@ -81,6 +81,27 @@ NODE_KEYS = {"name", "executable", "package", "namespace", "params", "parameters
              "respawn", "respawn_delay", "env", "netns"}
 
 
+# Parameters every ROS node has (rclpy declares them itself).
+ROS_BUILTIN_PARAMETERS = {"use_sim_time", "start_type_description_service"}
+
+
+def _check_parameters(spec: NodeSpec, where: str) -> None:
+    """A graph's inline parameters of a clseg node must be in its table, with allowed values: ROS
+    ignores an override of a parameter nobody declares, so a typo would pass unnoticed."""
+    from clseg_nodes.params import NODES, table
+    if spec.package != "clseg_nodes" or spec.executable not in NODES:
+        return
+    t = table(spec.executable)
+    unknown = sorted(set(spec.parameters) - set(t.params) - ROS_BUILTIN_PARAMETERS)
+    if unknown:
+        raise GraphError(f"{where} ({spec.name}): {spec.executable} has no parameter(s) {', '.join(unknown)} "
+                         f"(its parameters: docs/nodes/{spec.executable}.md)")
+    try:
+        t.resolve({k: v for k, v in spec.parameters.items() if k in t})
+    except ValueError as exc:
+        raise GraphError(f"{where} ({spec.name}): {exc}") from exc
+
+
 def load_graph(path: Path) -> Graph:
     """Parse and validate a graph file."""
     try:
@@ -121,6 +142,7 @@ def load_graph(path: Path) -> Graph:
                         respawn_delay=float(raw.get("respawn_delay", 1.0)),
                         env={str(k): str(v) for k, v in (raw.get("env") or {}).items()},
                         netns=str(raw.get("netns") or ""))
+        _check_parameters(spec, where)
         if spec.netns and not Path("/run/netns", spec.netns).exists():
             raise GraphError(f"{where} ({spec.name}): network namespace '{spec.netns}' does not exist "
                              f"(make it with `ip netns add {spec.netns}`)")

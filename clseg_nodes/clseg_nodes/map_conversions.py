@@ -1,0 +1,63 @@
+"""MapBlockUpdate and RGBDFrame <-> the ROS-free map and frame types (the mapper publishes what the
+pseudo-label node's replica applies; one module for the map-update family)."""
+from __future__ import annotations
+
+import array
+
+import numpy as np
+from std_msgs.msg import Header
+
+from clseg_core.frames import SensorFrame
+from clseg_core.semantic_map import SemanticMap
+from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
+from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T
+
+
+def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
+    """The ROS-free frame of an RGBDFrame message (raises ConversionError for malformed ones)."""
+    color = image_to_array(msg.color)
+    depth = image_to_array(msg.depth)
+    if color.ndim != 3 or depth.ndim != 2 or depth.dtype not in (np.uint16, np.float32):
+        raise ConversionError(f"colour '{msg.color.encoding}' / depth '{msg.depth.encoding}' encodings are not "
+                              "rgb8-like / 16UC1 or 32FC1")
+    labels = image_to_array(msg.ground_truth) if msg.ground_truth.height else None
+    return SensorFrame(stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, color=color, depth=depth,
+                       K=camera_info_K(msg.camera_info), T_map_camera=pose_to_T(msg.camera_to_map), labels=labels)
+
+
+def update_msg(export: dict, header: Header, task_id: int, snapshot: bool) -> MapBlockUpdate:
+    """A MapBlockUpdate from SemanticMap.export_blocks()."""
+    msg = MapBlockUpdate(header=header, map_version=int(export["version"]), task_id=task_id, is_snapshot=snapshot,
+                         voxel_size=float(export["voxel_size"]), block_resolution=int(export["block_resolution"]),
+                         num_classes=int(export["num_classes"]))
+    msg.block_keys = array.array("i", np.ascontiguousarray(export["block_keys"], np.int32).tobytes())
+    msg.tsdf = array.array("f", np.ascontiguousarray(export["tsdf"], np.float32).tobytes())
+    msg.weight = array.array("f", np.ascontiguousarray(export["weight"], np.float32).tobytes())
+    msg.label_voxels = array.array("I", np.ascontiguousarray(export["label_voxels"], np.uint32).tobytes())
+    msg.class_log_probs = array.array("f", np.ascontiguousarray(export["label_logp"], np.float32).tobytes())
+    return msg
+
+
+def touched_export(smap: SemanticMap, keys: np.ndarray) -> dict:
+    """export_blocks() of `keys`, also when there are none (a rejected frame)."""
+    if len(keys):
+        return smap.export_blocks(keys)
+    r = smap.block_resolution
+    return {"block_keys": np.zeros((0, 3), np.int32), "tsdf": np.zeros((0, r, r, r), np.float32),
+            "weight": np.zeros((0, r, r, r), np.float32), "label_voxels": np.zeros(0, np.int64),
+            "label_logp": np.zeros((0, smap.num_classes), np.float32), "version": np.array(smap.version),
+            "voxel_size": np.array(smap.voxel_size), "block_resolution": np.array(r),
+            "num_classes": np.array(smap.num_classes)}
+
+
+def export_from_msg(msg: MapBlockUpdate) -> dict:
+    """SemanticMap.apply_blocks() input from a MapBlockUpdate."""
+    r = msg.block_resolution
+    n = len(msg.block_keys) // 3
+    return {"block_keys": np.frombuffer(msg.block_keys, np.int32).reshape(n, 3),
+            "tsdf": np.frombuffer(msg.tsdf, np.float32).reshape(n, r, r, r),
+            "weight": np.frombuffer(msg.weight, np.float32).reshape(n, r, r, r),
+            "label_voxels": np.frombuffer(msg.label_voxels, np.uint32).astype(np.int64),
+            "label_logp": np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
+            "version": np.array(msg.map_version), "voxel_size": np.array(msg.voxel_size),
+            "block_resolution": np.array(r), "num_classes": np.array(msg.num_classes)}

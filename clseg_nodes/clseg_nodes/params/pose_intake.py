@@ -1,0 +1,47 @@
+"""Parameters of clseg_nodes/pose_intake."""
+from clseg_core.keyframes import KeyframeSelector
+from clseg_core.odometry import RgbdOdometry
+from clseg_nodes.params import Param, ParamTable, arg_default
+
+PARAMS = ParamTable("pose_intake", [
+    Param("pose_source", "tf", "Where camera poses come from", read_only=True, choices=("tf", "pose_topic", "odometry"),
+          doc="`tf`: `map_frame` → image frame at the image stamp; `pose_topic`: a `geometry_msgs/PoseStamped` "
+              "on `pose`; `odometry`: estimated by RGB-D odometry."),
+    Param("odometry_fallback", True, "Estimate poses by RGB-D odometry when tf never has a camera pose", read_only=True,
+          doc="With `tf`: when tf has no camera pose for a frame and never had one."),
+    Param("odometry_voxel_size", arg_default(RgbdOdometry, "voxel_size"), "Odometry model voxel [m]",
+          read_only=True, range=(0.005, 0.2)),
+    Param("odometry_depth_max", arg_default(RgbdOdometry, "depth_max"), "Odometry max depth [m]", read_only=True,
+          range=(0.5, 20.0)),
+    Param("odometry_min_fitness", arg_default(RgbdOdometry, "min_fitness"),
+          "Odometry: min share of matched pixels (a frame below is lost)", read_only=True, range=(0.0, 1.0)),
+    Param("odometry_track_scale", arg_default(RgbdOdometry, "track_scale"),
+          "Odometry: image scale of the alignment (1.0, 0.5 or 0.25)", read_only=True, range=(0.25, 1.0),
+          doc="The model is ray-cast and the frame aligned at this scale; frames are still fused at full size."),
+    Param("odometry_features", arg_default(RgbdOdometry, "features"),
+          "Odometry: start the alignment from ORB feature motion (large motion)", read_only=True,
+          doc="OpenCV ORB, PnP + RANSAC with the previous depth: larger motion between frames, and flat close-ups "
+              "where depth alone is degenerate (then the feature motion alone stands when 60+ agree)."),
+    Param("map_frame", "map", "Fixed frame of the camera poses"),
+    Param("camera_frame", "", "Camera frame ('' = colour header frame_id)"),
+    Param("sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]", range=(0.0, 1000.0)),
+    Param("tf_timeout", 1.0, "Seconds (of frame time) a frame waits for its pose", range=(0.0, 60.0)),
+    Param("time_jump_tolerance", 0.1, "Seconds stamps may go back before sync, tf and keyframes are reset",
+          range=(0.0, 3600.0),
+          doc="When the stamps of one stream (or one tf edge) go back by more (a looping bag, a restarted "
+              "recording, a clock reset), sync, tf buffer (static transforms kept), keyframes and odometry are "
+              "reset with a warning; without it every later frame would be dropped as out of order."),
+    Param("with_prediction", True, "Pair each frame with the network's probabilities", read_only=True),
+    Param("with_ground_truth", False, "Attach ground-truth labels", read_only=True),
+    Param("with_frame_meta", False, "Task id per frame from frame_meta", read_only=True,
+          doc="Each frame's task id from `frame_meta` (clseg recordings) instead of task events; adds "
+              "`frame_meta` (`clseg_msgs/FrameMeta`) to the synchronised streams."),
+    Param("keyframe_translation", arg_default(KeyframeSelector, "min_translation_m"), "Keyframe: min translation [m]",
+          range=(0.0, 100.0), doc="All three keyframe thresholds 0: every frame is a keyframe."),
+    Param("keyframe_rotation", arg_default(KeyframeSelector, "min_rotation_deg"), "Keyframe: min rotation [deg]",
+          range=(0.0, 360.0)),
+    Param("keyframe_interval", arg_default(KeyframeSelector, "min_interval_s"), "Keyframe: min interval [s]",
+          range=(0.0, 3600.0)),
+    Param("keyframes_only", False, "Publish only keyframes"),
+    Param("report_period", 10.0, "Seconds between drop reports", range=(0.1, 3600.0)),
+])

@@ -1,0 +1,24 @@
+"""Parameters of clseg_nodes/pseudo_labels: its own, then the map's (the same as the mapper's)."""
+from clseg_core import refine_2d
+from clseg_core.map_segments import RefineConfig
+from clseg_nodes.params import Param, ParamTable, field_default
+from clseg_nodes.params.mapper import MAP
+
+PARAMS = ParamTable("pseudo_labels", [
+    Param("mode", "online", "When labels are made", read_only=True, choices=("online", "hindsight", "both"),
+          doc="`online`: each frame against the map right after it was integrated; `hindsight`: at the end of a "
+              "task every keyframe against the final map, as the thesis does; `both`."),
+    Param("th_repro", 0.0, "Minimum re-projected confidence (below: unlabeled)", range=(0.0, 1.0)),
+    Param("refine", True, "Hindsight refinement: geometric segments + gravity prior", read_only=True),
+    Param("segment_weight", field_default(RefineConfig, "segment_weight"), "Weight of the segment's vote shares",
+          read_only=True, range=(0.0, 1.0)),
+    Param("prior_strength", field_default(RefineConfig, "prior_strength"), "Gravity prior [nats] (0 = off)",
+          read_only=True, range=(0.0, 20.0)),
+    Param("up_axis", [float(x) for x in field_default(RefineConfig, "up")], "Up direction of the map frame",
+          read_only=True, doc="REP 103: `map` z up."),
+    Param("refine_2d", "", "2D refinement of each label with the colour image ('' = none)", read_only=True,
+          choices=("",) + tuple(refine_2d.METHODS),
+          doc="`clseg_core/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
+              "with the previous label by DIS optical flow, `crf` dense CRF (pydensecrf2); measured in "
+              "[benchmarks](../benchmarks.md#2d-refinements)."),
+] + MAP, summary="The map parameters below are the mapper's (the same `params/mapper.yaml`).")

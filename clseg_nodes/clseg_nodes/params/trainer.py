@@ -1,0 +1,114 @@
+"""Parameters of clseg_nodes/trainer, and the core configurations they make (`core_configs`), which the
+node and the ROS-free tools (`./clseg eval`'s supervised track, `bench adapt`) share.
+
+The defaults are the thesis's (25 epochs per task at the full training size: about an hour per task
+on 2 cores); `params/trainer.yaml` is what `./clseg eval` and `./clseg demo` run."""
+from __future__ import annotations
+
+from typing import Any
+
+from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.paths import ROOT
+from clseg_core.continual import Budget, TrainerConfig
+from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES, BufferConfig
+from clseg_nodes.params import Param, ParamTable, field_default
+
+
+def _t(name: str) -> Any:
+    return field_default(TrainerConfig, name)
+
+
+def _b(name: str) -> Any:
+    return field_default(BufferConfig, name)
+
+
+PARAMS = ParamTable("trainer", [
+    Param("checkpoint", str(SHIPPED_CHECKPOINT), "Initial weights (default: the shipped checkpoint)", read_only=True,
+          shown_default=str(SHIPPED_CHECKPOINT.relative_to(ROOT))),
+    Param("output_dir", "runs/trainer", "Checkpoints, buffer and logs", read_only=True),
+    Param("resume", True, "Continue from output_dir/latest.safetensors and its buffer", read_only=True),
+    Param("label_source", "pseudo_label", "What a task is trained on", choices=("pseudo_label", "ground_truth"), read_only=True,
+          doc="`ground_truth`: the frames' own labels (the supervised track)."),
+    Param("pseudo_label_mode", "hindsight", "Which pseudo labels", choices=("hindsight", "online", "any"), read_only=True,
+          doc="`hindsight` reads `pseudo_labels/hindsight`; `online` / `any` read `pseudo_labels`."),
+    Param("min_confidence", _t("min_confidence"), "Ignore pseudo-label pixels below this confidence",
+          range=(0.0, 1.0), read_only=True),
+    Param("budget_epochs", 25.0, "Epochs per task", range=(0.0, 1e4), read_only=True,
+          doc="The first positive of `budget_steps`, `budget_seconds`, `budget_epochs` counts."),
+    Param("budget_steps", 0, "Optimizer steps per task", range=(0, 10**9), read_only=True),
+    Param("budget_seconds", 0.0, "Seconds per task", range=(0.0, 1e7), read_only=True),
+    Param("batch_size", _t("batch_size"), "Batch size", range=(2, 1024), read_only=True),
+    Param("lr_max", _t("lr_max"), "Peak learning rate (OneCycle)", range=(0.0, 10.0), read_only=True),
+    Param("lr_start", _t("lr_start"), "Initial learning rate", range=(0.0, 10.0), read_only=True),
+    Param("pct_start", _t("pct_start"), "Warm-up fraction", range=(0.01, 0.99), read_only=True),
+    Param("momentum", _t("momentum"), "SGD momentum", range=(0.0, 1.0), read_only=True),
+    Param("weight_decay", _t("weight_decay"), "SGD weight decay", range=(0.0, 1.0), read_only=True),
+    Param("input_height", _t("input_size")[0], "Training height", range=(16, 4096), read_only=True),
+    Param("input_width", _t("input_size")[1], "Training width", range=(16, 4096), read_only=True),
+    Param("crop_height", 0, "Random crop height (0 = none)", range=(0, 4096), read_only=True,
+          doc="`params/trainer.yaml` uses 160x224 crops: twice the images/s of full 240x320 frames."),
+    Param("crop_width", 0, "Random crop width (0 = none)", range=(0, 4096), read_only=True),
+    Param("freeze_bn", _t("freeze_bn"), "Keep BatchNorm statistics while training", read_only=True,
+          doc="One room's statistics would replace those of the whole pre-training set."),
+    Param("distill_lambda", _t("distill_lambda"), "Weight of distillation from the task's initial network",
+          range=(0.0, 1e3), read_only=True,
+          doc="KL(network at the task's start ‖ network) on every pixel of every trained image (LwF; the thesis's "
+              "soft-teacher term, here on current and replayed images)."),
+    Param("buffer_task_dependent", _b("task_dependent"), "One memory per task", read_only=True),
+    Param("buffer_size", _b("size"), "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
+          doc="`F-<n>` a fixed count, `F-0` no replay."),
+    Param("buffer_fill", _b("fill"), "Filling strategy", choices=FILL_STRATEGIES, read_only=True),
+    Param("buffer_sampling", _b("sampling"), "Sampling strategy", choices=SAMPLING_STRATEGIES, read_only=True,
+          doc="Decides for every batch slot whether it is replayed and from which task (adaptive: the current and "
+              "every stored task equally likely)."),
+    Param("replay_ratio", _b("replay_ratio"), "Replayed share for the fixed strategies", range=(0.0, 1.0), read_only=True,
+          doc="fixed_task: per stored task; fixed_total: all stored tasks together."),
+    Param("replay_augment", _b("augment"), "Augment replayed samples", read_only=True),
+    Param("replay_label_type", _b("label_type"), "Labels of replayed samples", choices=LABEL_TYPES, read_only=True),
+    Param("teacher_lambda", _b("teacher_lambda"), "Soft-teacher loss weight", range=(0.0, 1e3), read_only=True),
+    Param("pretrain_bag", "", "Bag of the pre-training task (ground truth; '' = none)", read_only=True,
+          doc="Its labelled training frames fill the buffer as task 0."),
+    Param("checkpoint_interval", 0, "Steps between checkpoints (0 = task end only)", range=(0, 10**9), read_only=True),
+    Param("settle_time", 2.0, "Quiet seconds after a task end before training", range=(0.0, 3600.0), read_only=True),
+    Param("label_timeout", 120.0, "Seconds to wait for a task's first label", range=(0.0, 36000.0), read_only=True,
+          doc="After the task's end: the hindsight pass refines the map and ray-casts first."),
+    Param("min_samples", 4, "Fewest samples to train a task", range=(2, 10**6), read_only=True),
+    Param("accept_max_drop", 0.02, "Largest accuracy drop on earlier tasks' guard frames at which a task's new "
+          "weights are still swapped in (1 = always)", range=(0.0, 1.0), read_only=True,
+          doc="The acceptance check, see below."),
+    Param("accept_min_gain", 0.0, "Least rise of agreement with the task's own set-aside pseudo labels at which "
+          "its weights are swapped in (< 0 = off)", range=(-1.0, 1.0), read_only=True),
+    Param("guard_size", 16, "Per task, labelled frames set aside (never trained on) to judge later tasks' weights; "
+          "0 = judge on the replay buffer", range=(0, 10**5), read_only=True),
+    Param("device", "cpu", "Torch device of the training: 'cpu', 'cuda' or 'cuda:N'", read_only=True,
+          doc="E.g. a trainer host with a GPU, see [two_hosts.md](../two_hosts.md); without one it falls back to "
+              "the CPU with a warning."),
+    Param("threads", 2, "Torch threads of the training thread", range=(1, 64), read_only=True),
+    Param("seed", _t("seed"), "Random seed (buffer, crops, augmentation, batch order)", range=(0, 2**31 - 1), read_only=True),
+    Param("status_period", 2.0, "Seconds between status messages", range=(0.1, 3600.0), read_only=True),
+    Param("hmac_key", "", "Key file or environment variable: sign checkpoints ('' = unsigned)", read_only=True),
+    Param("ack_frames", False, "Acknowledge frames on frame_acks"),
+], summary="All read-only but `ack_frames`. The defaults are the thesis's; `params/trainer.yaml` is what "
+           "`./clseg eval` and `./clseg demo` use on 2 cores (150 steps of 160x224 crops, lr_max 0.003, "
+           "freeze_bn, distill_lambda 1, min_confidence 0.7).")
+
+
+def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
+    """TrainerConfig, BufferConfig and Budget from resolved trainer parameters (`PARAMS.resolve`)."""
+    v = values
+    crop = (int(v["crop_height"]), int(v["crop_width"])) if v["crop_height"] and v["crop_width"] else None
+    trainer = TrainerConfig(batch_size=int(v["batch_size"]), lr_max=float(v["lr_max"]), lr_start=float(v["lr_start"]),
+                            pct_start=float(v["pct_start"]), momentum=float(v["momentum"]),
+                            weight_decay=float(v["weight_decay"]),
+                            input_size=(int(v["input_height"]), int(v["input_width"])), crop_size=crop,
+                            min_confidence=float(v["min_confidence"]), freeze_bn=bool(v["freeze_bn"]),
+                            distill_lambda=float(v["distill_lambda"]), seed=int(v["seed"]))
+    buffer = BufferConfig(task_dependent=bool(v["buffer_task_dependent"]),
+                          size="F-0" if no_replay else str(v["buffer_size"]), fill=str(v["buffer_fill"]),
+                          sampling=str(v["buffer_sampling"]), replay_ratio=float(v["replay_ratio"]),
+                          augment=bool(v["replay_augment"]), label_type=str(v["replay_label_type"]),
+                          teacher_lambda=float(v["teacher_lambda"]))
+    steps, seconds = int(v["budget_steps"]), float(v["budget_seconds"])
+    budget = Budget(steps=steps) if steps else Budget(seconds=seconds) if seconds else \
+        Budget(epochs=float(v["budget_epochs"]))
+    return trainer, buffer, budget

@@ -1,0 +1,103 @@
+"""The Foxglove bridge node over DDS and its WebSocket server: a real client (the `websockets`
+library, speaking the foxglove.websocket.v1 protocol as the Foxglove app does) subscribes to the
+channels and receives exactly the Foxglove messages of what the graph published."""
+from __future__ import annotations
+
+import json
+import re
+import struct
+import time
+
+import numpy as np
+import yaml
+from rclpy.qos import QoSProfile
+from websockets.sync.client import connect
+
+from clseg_msgs.msg import PseudoLabel
+from clseg_nodes import foxglove_conversions as fc
+from clseg_nodes.conversions import array_to_image
+from clseg_tools.foxglove_layout import LAYOUT_FILE, layout_json
+from ros_helpers import SpinningNode, launched
+from sensor_msgs.msg import Image, PointCloud2, PointField
+from std_msgs.msg import Header
+
+
+def _graph(tmp_path):
+    path = tmp_path / "foxglove_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": "foxglove_test", "nodes": [
+        {"name": "foxglove_bridge", "executable": "foxglove_bridge",
+         "parameters": {"port": 0, "max_image_rate": 0.0}}]}}))
+    return path
+
+
+def _messages():
+    header = Header(frame_id="camera")
+    header.stamp.sec, header.stamp.nanosec = 12, 345
+    rng = np.random.default_rng(0)
+    colour = array_to_image(rng.integers(0, 255, (6, 8, 3), dtype=np.uint8), "rgb8", header)
+    labels = rng.integers(0, 41, (6, 8), dtype=np.uint8)
+    pl = PseudoLabel(header=header, label=array_to_image(labels, "mono8", header),
+                     confidence=array_to_image(rng.random((6, 8), dtype=np.float32), "32FC1", header))
+    pts = np.zeros(5, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4"), ("label", "<u4")])
+    pts["x"], pts["rgb"], pts["label"] = np.arange(5), 0x102030, 7
+    cloud = PointCloud2(header=Header(frame_id="map", stamp=header.stamp), height=1, width=5, point_step=20,
+                        row_step=100, is_dense=True, fields=[
+                            PointField(name=n, offset=4 * i, datatype=PointField.FLOAT32 if i < 3 else PointField.UINT32,
+                                       count=1) for i, n in enumerate(["x", "y", "z", "rgb", "label"])])
+    cloud.data = pts.tobytes()
+    expected = {"/camera/color/image_raw": fc.colour_image(colour).encode(),
+                "/pseudo_labels": fc.label_image(pl.label).encode(),
+                "/pseudo_labels/confidence": fc.confidence_image(pl.confidence).encode(),
+                "/semantic_map/cloud": fc.map_cloud(cloud).encode()}
+    return colour, pl, cloud, expected
+
+
+def test_a_websocket_client_receives_the_graph_as_foxglove_messages(tmp_path):
+    colour, pl, cloud, expected = _messages()
+    probe = SpinningNode("foxglove_probe")
+    pubs = {"image": probe.node.create_publisher(Image, "/color/image_raw", QoSProfile(depth=2)),
+            "pl": probe.node.create_publisher(PseudoLabel, "/pseudo_labels", QoSProfile(depth=2)),
+            "cloud": probe.node.create_publisher(PointCloud2, "/semantic_map/cloud", QoSProfile(depth=2))}
+    try:
+        with launched(_graph(tmp_path)) as g:
+            g.wait_for_line("Foxglove WebSocket server on ws://", 60)
+            port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", g.output).group(1))
+            with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1"], open_timeout=10) as ws:
+                channels: dict[int, str] = {}
+                deadline = time.monotonic() + 20
+                while set(expected) - set(channels.values()) and time.monotonic() < deadline:
+                    msg = ws.recv(timeout=10)
+                    if isinstance(msg, str) and json.loads(msg).get("op") == "advertise":
+                        channels.update({c["id"]: c["topic"] for c in json.loads(msg)["channels"]})
+                assert set(expected) <= set(channels.values()), channels
+                assert {"/segmentation/labels", "/segmentation/overlay"} <= set(channels.values())
+                subs = {i + 1: cid for i, cid in enumerate(cid for cid, t in channels.items() if t in expected)}
+                ws.send(json.dumps({"op": "subscribe",
+                                    "subscriptions": [{"id": sid, "channelId": cid} for sid, cid in subs.items()]}))
+                received: dict[str, tuple[int, bytes]] = {}
+                deadline = time.monotonic() + 60
+                while len(received) < len(expected) and time.monotonic() < deadline:
+                    pubs["image"].publish(colour)
+                    pubs["pl"].publish(pl)
+                    pubs["cloud"].publish(cloud)
+                    try:
+                        msg = ws.recv(timeout=0.5)
+                    except TimeoutError:
+                        continue
+                    if isinstance(msg, bytes) and msg[0] == 1:   # opcode 1: message data
+                        sid, log_time = struct.unpack_from("<IQ", msg, 1)
+                        received[channels[subs[sid]]] = (log_time, msg[13:])
+        for topic, payload in expected.items():
+            assert topic in received, (topic, sorted(received), g.output[-3000:])
+            log_time, data = received[topic]
+            assert log_time == 12 * 10**9 + 345
+            assert data == payload, topic
+    finally:
+        probe.close()
+
+
+def test_the_shipped_layout_is_the_generated_one():
+    assert LAYOUT_FILE.read_text() == layout_json(), "run python -m clseg_tools.foxglove_layout"
+    panels = json.dumps(json.loads(LAYOUT_FILE.read_text()))
+    for topic in ("/camera/color/image_raw", "/segmentation/labels", "/pseudo_labels", "/semantic_map/cloud"):
+        assert topic in panels
