@@ -1,5 +1,5 @@
 """The Foxglove bridge node over DDS and its WebSocket server: a real client (the `websockets`
-library, speaking the foxglove.websocket.v1 protocol as the Foxglove app does) subscribes to the
+library, speaking the SDK's foxglove.sdk.v1 WebSocket protocol as the Foxglove app does) subscribes to the
 channels and receives exactly the Foxglove messages of what the graph published."""
 from __future__ import annotations
 
@@ -9,13 +9,15 @@ import struct
 import time
 
 import numpy as np
+import pytest
 import yaml
 from rclpy.qos import QoSProfile
 from websockets.sync.client import connect
 
 from clseg_msgs.msg import PseudoLabel
 from clseg_nodes import foxglove_conversions as fc
-from clseg_nodes.conversions import array_to_image
+from clseg_core.nyu40 import PALETTE
+from clseg_nodes.conversions import ConversionError, array_to_image
 from clseg_tools.foxglove_layout import LAYOUT_FILE, layout_json
 from ros_helpers import SpinningNode, launched
 from sensor_msgs.msg import Image, PointCloud2, PointField
@@ -62,7 +64,7 @@ def test_a_websocket_client_receives_the_graph_as_foxglove_messages(tmp_path):
         with launched(_graph(tmp_path)) as g:
             g.wait_for_line("Foxglove WebSocket server on ws://", 60)
             port = int(re.search(r"ws://127\.0\.0\.1:(\d+)", g.output).group(1))
-            with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.websocket.v1"], open_timeout=10) as ws:
+            with connect(f"ws://127.0.0.1:{port}", subprotocols=["foxglove.sdk.v1"], open_timeout=10) as ws:
                 channels: dict[int, str] = {}
                 deadline = time.monotonic() + 20
                 while set(expected) - set(channels.values()) and time.monotonic() < deadline:
@@ -94,6 +96,22 @@ def test_a_websocket_client_receives_the_graph_as_foxglove_messages(tmp_path):
             assert data == payload, topic
     finally:
         probe.close()
+
+
+def test_conversions_colour_labels_with_the_palette_and_unpack_the_cloud_colours():
+    colour, pl, cloud, _ = _messages()
+    labels = np.frombuffer(bytes(pl.label.data), np.uint8).reshape(6, 8)
+    assert np.array_equal(fc.label_colours(pl.label), PALETTE[labels])
+    pts = fc.cloud_points(cloud)
+    assert (pts["red"] == 0x10).all() and (pts["green"] == 0x20).all() and (pts["blue"] == 0x30).all()
+    assert (pts["alpha"] == 255).all() and np.array_equal(pts["x"], np.arange(5)) and (pts["label"] == 7).all()
+    bgr = array_to_image(np.zeros((2, 2, 3), np.uint8), "bgr8", colour.header)
+    assert fc.colour_image(bgr).encode()   # bgr8 is accepted (converted)
+    with pytest.raises(ConversionError, match="not mono8"):
+        fc.label_colours(colour)
+    bad = PointCloud2(fields=cloud.fields[:3], point_step=12)
+    with pytest.raises(ConversionError, match="not the mapper's"):
+        fc.cloud_points(bad)
 
 
 def test_the_shipped_layout_is_the_generated_one():

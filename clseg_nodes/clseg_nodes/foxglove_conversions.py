@@ -43,12 +43,17 @@ def colour_image(msg: Image) -> RawImage:
     return raw_image(arr[..., :3], "rgb8", msg.header)
 
 
-def label_image(msg: Image) -> RawImage:
-    """A mono8 NYU40 label image as rgb8 in the class palette (0 = unlabeled: black)."""
+def label_colours(msg: Image) -> np.ndarray:
+    """A mono8 NYU40 label image as H x W x 3 uint8 in the class palette (ids past 40 as 40)."""
     labels = image_to_array(msg)
     if labels.ndim != 2 or labels.dtype != np.uint8:
         raise ConversionError(f"label image encoding '{msg.encoding}' is not mono8")
-    return raw_image(PALETTE[np.minimum(labels, len(PALETTE) - 1)], "rgb8", msg.header)
+    return PALETTE[np.minimum(labels, len(PALETTE) - 1)]
+
+
+def label_image(msg: Image) -> RawImage:
+    """A mono8 NYU40 label image as rgb8 in the class palette (0 = unlabeled)."""
+    return raw_image(label_colours(msg), "rgb8", msg.header)
 
 
 def confidence_image(msg: Image) -> RawImage:
@@ -59,9 +64,9 @@ def confidence_image(msg: Image) -> RawImage:
     return raw_image((np.clip(np.nan_to_num(conf), 0.0, 1.0) * 255).astype(np.uint8), "mono8", msg.header)
 
 
-def map_cloud(msg: PointCloud2) -> PointCloud:
-    """The mapper's semantic_map/cloud (x y z float32, rgb packed uint32, label uint32) as a Foxglove
-    PointCloud with separate colour fields."""
+def cloud_points(msg: PointCloud2) -> np.ndarray:
+    """The mapper's semantic_map/cloud (x y z float32, rgb packed uint32, label uint32) as CLOUD_DTYPE
+    points (separate colour channels, alpha 255)."""
     names = [f.name for f in msg.fields]
     if names[:5] != ["x", "y", "z", "rgb", "label"] or msg.point_step != 20:
         raise ConversionError(f"cloud fields {names} (point_step {msg.point_step}) are not the mapper's x y z rgb label")
@@ -73,5 +78,10 @@ def map_cloud(msg: PointCloud2) -> PointCloud:
     out["red"], out["green"], out["blue"] = (src["rgb"] >> 16) & 255, (src["rgb"] >> 8) & 255, src["rgb"] & 255
     out["alpha"] = 255
     out["label"] = src["label"]
+    return out
+
+
+def map_cloud(msg: PointCloud2) -> PointCloud:
+    """The mapper's cloud as a Foxglove PointCloud with separate colour fields (what the 3D panel colours by)."""
     return PointCloud(timestamp=timestamp(msg.header), frame_id=msg.header.frame_id, point_stride=CLOUD_DTYPE.itemsize,
-                      fields=CLOUD_FIELDS, data=out.tobytes())
+                      fields=CLOUD_FIELDS, data=cloud_points(msg).tobytes())
