@@ -126,3 +126,59 @@ def test_a_node_refuses_a_value_its_table_does_not_allow(ros):
             declare_table(node, table("pseudo_labels"))
     finally:
         node.destroy_node()
+
+
+def test_table_defaults_agree_with_the_core_classes():
+    """The tables write the core's defaults as values (importing the core would load torch / Open3D in
+    the launcher); here they must agree with the classes they stand for."""
+    from clseg_core import refine_2d
+    from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+    from clseg_core.keyframes import KeyframeSelector
+    from clseg_core.map_segments import RefineConfig
+    from clseg_core.odometry import RgbdOdometry
+    from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
+    from clseg_core.semantic_map import SemanticMap
+    from clseg_nodes.params import arg_default, field_default
+    from clseg_nodes.params.mapper import MAP
+    pairs = []
+    for p in MAP:
+        if p.name not in ("block_count", "r_sub"):   # node choices of their own (4000 blocks; 0 = eq. 4.4)
+            pairs.append((p.default, arg_default(SemanticMap, "max_rotation_deg" if p.name == "max_rotation" else p.name)))
+    pi, pl, tr = table("pose_intake"), table("pseudo_labels"), table("trainer")
+    for name in ("voxel_size", "depth_max", "min_fitness", "track_scale", "features"):
+        pairs.append((pi[f"odometry_{name}"].default, arg_default(RgbdOdometry, name)))
+    for name, arg in (("translation", "min_translation_m"), ("rotation", "min_rotation_deg"),
+                      ("interval", "min_interval_s")):
+        pairs.append((pi[f"keyframe_{name}"].default, arg_default(KeyframeSelector, arg)))
+    pairs += [(pl["segment_weight"].default, field_default(RefineConfig, "segment_weight")),
+              (pl["prior_strength"].default, field_default(RefineConfig, "prior_strength")),
+              (tuple(pl["up_axis"].default), field_default(RefineConfig, "up")),
+              (pl["refine_2d"].choices, ("",) + tuple(refine_2d.METHODS)),
+              (tr["buffer_fill"].choices, FILL_STRATEGIES), (tr["buffer_sampling"].choices, SAMPLING_STRATEGIES),
+              (tr["replay_label_type"].choices, LABEL_TYPES),
+              (table("segmentation")["checkpoint"].default, str(SHIPPED_CHECKPOINT)),
+              (tr["checkpoint"].default, str(SHIPPED_CHECKPOINT))]
+    for name, field in (("min_confidence", "min_confidence"), ("batch_size", "batch_size"), ("lr_max", "lr_max"),
+                        ("lr_start", "lr_start"), ("pct_start", "pct_start"), ("momentum", "momentum"),
+                        ("weight_decay", "weight_decay"), ("freeze_bn", "freeze_bn"),
+                        ("distill_lambda", "distill_lambda"), ("seed", "seed")):
+        pairs.append((tr[name].default, field_default(TrainerConfig, field)))
+    pairs.append(((tr["input_height"].default, tr["input_width"].default), field_default(TrainerConfig, "input_size")))
+    for name, field in (("buffer_task_dependent", "task_dependent"), ("buffer_size", "size"), ("buffer_fill", "fill"),
+                        ("buffer_sampling", "sampling"), ("replay_ratio", "replay_ratio"),
+                        ("replay_augment", "augment"), ("replay_label_type", "label_type"),
+                        ("teacher_lambda", "teacher_lambda")):
+        pairs.append((tr[name].default, field_default(BufferConfig, field)))
+    wrong = [(a, b) for a, b in pairs if a != b or type(a) is not type(b)]
+    assert not wrong and len(pairs) >= 45, wrong
+
+
+def test_the_tables_import_nothing_heavy():
+    """The launcher checks every graph against the tables: they must not load torch, Open3D or rclpy."""
+    import subprocess
+    import sys
+    code = ("import sys; from clseg_nodes.params import NODES, table; [table(n) for n in NODES]; "
+            "heavy = [m for m in ('torch', 'open3d', 'rclpy', 'cv2', 'numpy') if m in sys.modules]; "
+            "print(heavy); sys.exit(1 if heavy else 0)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

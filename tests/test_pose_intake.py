@@ -22,8 +22,10 @@ def graph(tmp_path, bag, out):
          "remappings": {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
                         "color/camera_info": "/camera/color/camera_info"}},
         {"name": "player", "executable": "player",
+         # wait_for_nodes, not a fixed delay: the first frame's camera messages are volatile, so a pose
+         # intake still starting when they go out would never see them
          "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["recorder"],
-                        "lockstep_timeout": 10.0, "start_delay": 3.0}},
+                        "lockstep_timeout": 10.0, "start_delay": 0.5, "wait_for_nodes": ["pose_intake", "recorder"]}},
     ]
     path = tmp_path / "intake_graph.yaml"
     path.write_text(yaml.safe_dump({"graph": {"name": "intake", "use_sim_time": True, "nodes": nodes}}))

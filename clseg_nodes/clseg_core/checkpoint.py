@@ -29,12 +29,11 @@ import torch
 from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
-from clseg_core.paths import ROOT
+#: The pre-trained network the project ships (README, "The shipped checkpoint"): every node, tool
+#: and test that needs "the default weights" takes them from here (defined in clseg_core.paths).
+from clseg_core.paths import SHIPPED_CHECKPOINT  # noqa: F401  (re-exported)
 
 FORMAT = "clseg-weights/1"
-#: The pre-trained network the project ships (README, "The shipped checkpoint"): every node, tool
-#: and test that needs "the default weights" takes them from here.
-SHIPPED_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_dr.safetensors"
 OPTIM_FORMAT = "clseg-optimizer/1"
 MAX_HEADER_BYTES = 16 * 1024 * 1024  # a Fast-SCNN header is ~30 kB; anything huge is not ours
 _DTYPE_BYTES = {"F64": 8, "F32": 4, "F16": 2, "BF16": 2, "I64": 8, "I32": 4, "I16": 2, "I8": 1, "U8": 1,

@@ -1,7 +1,5 @@
 """Parameters of clseg_nodes/pose_intake."""
-from clseg_core.keyframes import KeyframeSelector
-from clseg_core.odometry import RgbdOdometry
-from clseg_nodes.params import Param, ParamTable, arg_default
+from clseg_nodes.params import Param, ParamTable
 
 PARAMS = ParamTable("pose_intake", [
     Param("pose_source", "tf", "Where camera poses come from", read_only=True, choices=("tf", "pose_topic", "odometry"),
@@ -9,16 +7,16 @@ PARAMS = ParamTable("pose_intake", [
               "on `pose`; `odometry`: estimated by RGB-D odometry."),
     Param("odometry_fallback", True, "Estimate poses by RGB-D odometry when tf never has a camera pose", read_only=True,
           doc="With `tf`: when tf has no camera pose for a frame and never had one."),
-    Param("odometry_voxel_size", arg_default(RgbdOdometry, "voxel_size"), "Odometry model voxel [m]",
+    Param("odometry_voxel_size", 0.02, "Odometry model voxel [m]",
           read_only=True, range=(0.005, 0.2)),
-    Param("odometry_depth_max", arg_default(RgbdOdometry, "depth_max"), "Odometry max depth [m]", read_only=True,
+    Param("odometry_depth_max", 4.0, "Odometry max depth [m]", read_only=True,
           range=(0.5, 20.0)),
-    Param("odometry_min_fitness", arg_default(RgbdOdometry, "min_fitness"),
+    Param("odometry_min_fitness", 0.3,
           "Odometry: min share of matched pixels (a frame below is lost)", read_only=True, range=(0.0, 1.0)),
-    Param("odometry_track_scale", arg_default(RgbdOdometry, "track_scale"),
+    Param("odometry_track_scale", 0.5,
           "Odometry: image scale of the alignment (1.0, 0.5 or 0.25)", read_only=True, range=(0.25, 1.0),
           doc="The model is ray-cast and the frame aligned at this scale; frames are still fused at full size."),
-    Param("odometry_features", arg_default(RgbdOdometry, "features"),
+    Param("odometry_features", True,
           "Odometry: start the alignment from ORB feature motion (large motion)", read_only=True,
           doc="OpenCV ORB, PnP + RANSAC with the previous depth: larger motion between frames, and flat close-ups "
               "where depth alone is degenerate (then the feature motion alone stands when 60+ agree)."),
@@ -36,11 +34,11 @@ PARAMS = ParamTable("pose_intake", [
     Param("with_frame_meta", False, "Task id per frame from frame_meta", read_only=True,
           doc="Each frame's task id from `frame_meta` (clseg recordings) instead of task events; adds "
               "`frame_meta` (`clseg_msgs/FrameMeta`) to the synchronised streams."),
-    Param("keyframe_translation", arg_default(KeyframeSelector, "min_translation_m"), "Keyframe: min translation [m]",
+    Param("keyframe_translation", 0.0, "Keyframe: min translation [m]",
           range=(0.0, 100.0), doc="All three keyframe thresholds 0: every frame is a keyframe."),
-    Param("keyframe_rotation", arg_default(KeyframeSelector, "min_rotation_deg"), "Keyframe: min rotation [deg]",
+    Param("keyframe_rotation", 0.0, "Keyframe: min rotation [deg]",
           range=(0.0, 360.0)),
-    Param("keyframe_interval", arg_default(KeyframeSelector, "min_interval_s"), "Keyframe: min interval [s]",
+    Param("keyframe_interval", 0.0, "Keyframe: min interval [s]",
           range=(0.0, 3600.0)),
     Param("keyframes_only", False, "Publish only keyframes"),
     Param("report_period", 10.0, "Seconds between drop reports", range=(0.1, 3600.0)),

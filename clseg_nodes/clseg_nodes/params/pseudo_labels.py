@@ -1,7 +1,5 @@
 """Parameters of clseg_nodes/pseudo_labels: its own, then the map's (the same as the mapper's)."""
-from clseg_core import refine_2d
-from clseg_core.map_segments import RefineConfig
-from clseg_nodes.params import Param, ParamTable, field_default
+from clseg_nodes.params import Param, ParamTable
 from clseg_nodes.params.mapper import MAP
 
 PARAMS = ParamTable("pseudo_labels", [
@@ -10,14 +8,14 @@ PARAMS = ParamTable("pseudo_labels", [
               "task every keyframe against the final map, as the thesis does; `both`."),
     Param("th_repro", 0.0, "Minimum re-projected confidence (below: unlabeled)", range=(0.0, 1.0)),
     Param("refine", True, "Hindsight refinement: geometric segments + gravity prior", read_only=True),
-    Param("segment_weight", field_default(RefineConfig, "segment_weight"), "Weight of the segment's vote shares",
+    Param("segment_weight", 0.3, "Weight of the segment's vote shares",
           read_only=True, range=(0.0, 1.0)),
-    Param("prior_strength", field_default(RefineConfig, "prior_strength"), "Gravity prior [nats] (0 = off)",
+    Param("prior_strength", 0.0, "Gravity prior [nats] (0 = off)",
           read_only=True, range=(0.0, 20.0)),
-    Param("up_axis", [float(x) for x in field_default(RefineConfig, "up")], "Up direction of the map frame",
+    Param("up_axis", [0.0, 0.0, 1.0], "Up direction of the map frame",
           read_only=True, doc="REP 103: `map` z up."),
     Param("refine_2d", "", "2D refinement of each label with the colour image ('' = none)", read_only=True,
-          choices=("",) + tuple(refine_2d.METHODS),
+          choices=("", "slic", "flow", "crf"),
           doc="`clseg_core/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
               "with the previous label by DIS optical flow, `crf` dense CRF (pydensecrf2); measured in "
               "[benchmarks](../benchmarks.md#2d-refinements)."),

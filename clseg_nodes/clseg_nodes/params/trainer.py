@@ -5,22 +5,14 @@ The defaults are the thesis's (25 epochs per task at the full training size: abo
 on 2 cores); `params/trainer.yaml` is what `./clseg eval` and `./clseg demo` run."""
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.paths import ROOT
-from clseg_core.continual import Budget, TrainerConfig
-from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES, BufferConfig
-from clseg_nodes.params import Param, ParamTable, field_default
+from clseg_core.paths import ROOT, SHIPPED_CHECKPOINT
+from clseg_nodes.params import Param, ParamTable
 
-
-def _t(name: str) -> Any:
-    return field_default(TrainerConfig, name)
-
-
-def _b(name: str) -> Any:
-    return field_default(BufferConfig, name)
-
+if TYPE_CHECKING:
+    from clseg_core.continual import Budget, TrainerConfig
+    from clseg_core.replay_buffer import BufferConfig
 
 PARAMS = ParamTable("trainer", [
     Param("checkpoint", str(SHIPPED_CHECKPOINT), "Initial weights (default: the shipped checkpoint)", read_only=True,
@@ -31,41 +23,44 @@ PARAMS = ParamTable("trainer", [
           doc="`ground_truth`: the frames' own labels (the supervised track)."),
     Param("pseudo_label_mode", "hindsight", "Which pseudo labels", choices=("hindsight", "online", "any"), read_only=True,
           doc="`hindsight` reads `pseudo_labels/hindsight`; `online` / `any` read `pseudo_labels`."),
-    Param("min_confidence", _t("min_confidence"), "Ignore pseudo-label pixels below this confidence",
+    Param("min_confidence", 0.0, "Ignore pseudo-label pixels below this confidence",
           range=(0.0, 1.0), read_only=True),
     Param("budget_epochs", 25.0, "Epochs per task", range=(0.0, 1e4), read_only=True,
           doc="The first positive of `budget_steps`, `budget_seconds`, `budget_epochs` counts."),
     Param("budget_steps", 0, "Optimizer steps per task", range=(0, 10**9), read_only=True),
     Param("budget_seconds", 0.0, "Seconds per task", range=(0.0, 1e7), read_only=True),
-    Param("batch_size", _t("batch_size"), "Batch size", range=(2, 1024), read_only=True),
-    Param("lr_max", _t("lr_max"), "Peak learning rate (OneCycle)", range=(0.0, 10.0), read_only=True),
-    Param("lr_start", _t("lr_start"), "Initial learning rate", range=(0.0, 10.0), read_only=True),
-    Param("pct_start", _t("pct_start"), "Warm-up fraction", range=(0.01, 0.99), read_only=True),
-    Param("momentum", _t("momentum"), "SGD momentum", range=(0.0, 1.0), read_only=True),
-    Param("weight_decay", _t("weight_decay"), "SGD weight decay", range=(0.0, 1.0), read_only=True),
-    Param("input_height", _t("input_size")[0], "Training height", range=(16, 4096), read_only=True),
-    Param("input_width", _t("input_size")[1], "Training width", range=(16, 4096), read_only=True),
+    Param("batch_size", 8, "Batch size", range=(2, 1024), read_only=True),
+    Param("lr_max", 0.05, "Peak learning rate (OneCycle)", range=(0.0, 10.0), read_only=True),
+    Param("lr_start", 1e-5, "Initial learning rate", range=(0.0, 10.0), read_only=True),
+    Param("pct_start", 0.3, "Warm-up fraction", range=(0.01, 0.99), read_only=True),
+    Param("momentum", 0.9, "SGD momentum", range=(0.0, 1.0), read_only=True),
+    Param("weight_decay", 4e-5, "SGD weight decay", range=(0.0, 1.0), read_only=True),
+    Param("input_height", 240, "Training height", range=(16, 4096), read_only=True),
+    Param("input_width", 320, "Training width", range=(16, 4096), read_only=True),
     Param("crop_height", 0, "Random crop height (0 = none)", range=(0, 4096), read_only=True,
           doc="`params/trainer.yaml` uses 160x224 crops: twice the images/s of full 240x320 frames."),
     Param("crop_width", 0, "Random crop width (0 = none)", range=(0, 4096), read_only=True),
-    Param("freeze_bn", _t("freeze_bn"), "Keep BatchNorm statistics while training", read_only=True,
+    Param("freeze_bn", False, "Keep BatchNorm statistics while training", read_only=True,
           doc="One room's statistics would replace those of the whole pre-training set."),
-    Param("distill_lambda", _t("distill_lambda"), "Weight of distillation from the task's initial network",
+    Param("distill_lambda", 0.0, "Weight of distillation from the task's initial network",
           range=(0.0, 1e3), read_only=True,
           doc="KL(network at the task's start ‖ network) on every pixel of every trained image (LwF; the thesis's "
               "soft-teacher term, here on current and replayed images)."),
-    Param("buffer_task_dependent", _b("task_dependent"), "One memory per task", read_only=True),
-    Param("buffer_size", _b("size"), "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
+    Param("buffer_task_dependent", True, "One memory per task", read_only=True),
+    Param("buffer_size", "P-10", "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
           doc="`F-<n>` a fixed count, `F-0` no replay."),
-    Param("buffer_fill", _b("fill"), "Filling strategy", choices=FILL_STRATEGIES, read_only=True),
-    Param("buffer_sampling", _b("sampling"), "Sampling strategy", choices=SAMPLING_STRATEGIES, read_only=True,
+    Param("buffer_fill", "random", "Filling strategy", read_only=True,
+          choices=("random", "highest_loss", "lowest_loss", "highest_uncertainty", "lowest_uncertainty", "coverage",
+                   "label_stats")),
+    Param("buffer_sampling", "adaptive", "Sampling strategy", choices=("adaptive", "fixed_task", "fixed_total"),
+          read_only=True,
           doc="Decides for every batch slot whether it is replayed and from which task (adaptive: the current and "
               "every stored task equally likely)."),
-    Param("replay_ratio", _b("replay_ratio"), "Replayed share for the fixed strategies", range=(0.0, 1.0), read_only=True,
+    Param("replay_ratio", 0.2, "Replayed share for the fixed strategies", range=(0.0, 1.0), read_only=True,
           doc="fixed_task: per stored task; fixed_total: all stored tasks together."),
-    Param("replay_augment", _b("augment"), "Augment replayed samples", read_only=True),
-    Param("replay_label_type", _b("label_type"), "Labels of replayed samples", choices=LABEL_TYPES, read_only=True),
-    Param("teacher_lambda", _b("teacher_lambda"), "Soft-teacher loss weight", range=(0.0, 1e3), read_only=True),
+    Param("replay_augment", True, "Augment replayed samples", read_only=True),
+    Param("replay_label_type", "stored", "Labels of replayed samples", choices=("stored", "hard_teacher", "soft_teacher"), read_only=True),
+    Param("teacher_lambda", 1.0, "Soft-teacher loss weight", range=(0.0, 1e3), read_only=True),
     Param("pretrain_bag", "", "Bag of the pre-training task (ground truth; '' = none)", read_only=True,
           doc="Its labelled training frames fill the buffer as task 0."),
     Param("checkpoint_interval", 0, "Steps between checkpoints (0 = task end only)", range=(0, 10**9), read_only=True),
@@ -84,7 +79,7 @@ PARAMS = ParamTable("trainer", [
           doc="E.g. a trainer host with a GPU, see [two_hosts.md](../two_hosts.md); without one it falls back to "
               "the CPU with a warning."),
     Param("threads", 2, "Torch threads of the training thread", range=(1, 64), read_only=True),
-    Param("seed", _t("seed"), "Random seed (buffer, crops, augmentation, batch order)", range=(0, 2**31 - 1), read_only=True),
+    Param("seed", 0, "Random seed (buffer, crops, augmentation, batch order)", range=(0, 2**31 - 1), read_only=True),
     Param("status_period", 2.0, "Seconds between status messages", range=(0.1, 3600.0), read_only=True),
     Param("hmac_key", "", "Key file or environment variable: sign checkpoints ('' = unsigned)", read_only=True),
     Param("ack_frames", False, "Acknowledge frames on frame_acks"),
@@ -95,6 +90,8 @@ PARAMS = ParamTable("trainer", [
 
 def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
     """TrainerConfig, BufferConfig and Budget from resolved trainer parameters (`PARAMS.resolve`)."""
+    from clseg_core.continual import Budget, TrainerConfig   # torch: only where configs are made
+    from clseg_core.replay_buffer import BufferConfig
     v = values
     crop = (int(v["crop_height"]), int(v["crop_width"])) if v["crop_height"] and v["crop_width"] else None
     trainer = TrainerConfig(batch_size=int(v["batch_size"]), lr_max=float(v["lr_max"]), lr_start=float(v["lr_start"]),
