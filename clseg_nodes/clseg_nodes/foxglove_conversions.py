@@ -22,10 +22,6 @@ def timestamp(header) -> Timestamp:
     return Timestamp(sec=int(header.stamp.sec), nsec=int(header.stamp.nanosec))
 
 
-def stamp_ns(header) -> int:
-    return int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
-
-
 def raw_image(arr: np.ndarray, encoding: str, header) -> RawImage:
     """A RawImage of an H x W (x C) uint8 / float32 array, stamped and framed like `header`."""
     arr = np.ascontiguousarray(arr)

@@ -30,7 +30,7 @@ from sensor_msgs.msg import Image, PointCloud2
 
 from clseg_msgs.msg import PseudoLabel
 from clseg_nodes import foxglove_conversions as fc
-from clseg_nodes.conversions import ConversionError
+from clseg_nodes.conversions import ConversionError, stamp_ns
 from clseg_nodes.node_runtime import declare_table, run
 from clseg_nodes.params.foxglove_bridge import PARAMS
 
@@ -73,7 +73,7 @@ class FoxgloveBridgeNode(Node):
         return True
 
     def _log(self, channel: str, message: Any, header) -> None:
-        self.channels[channel].log(message, log_time=fc.stamp_ns(header))
+        self.channels[channel].log(message, log_time=stamp_ns(header.stamp))
         self.counts[channel] = self.counts.get(channel, 0) + 1
 
     def _forward(self, channel: str, convert: Callable[[Any], Any], limit: bool = True) -> Callable[[Any], None]:

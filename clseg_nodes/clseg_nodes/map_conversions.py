@@ -10,7 +10,7 @@ from std_msgs.msg import Header
 from clseg_core.frames import SensorFrame
 from clseg_core.semantic_map import SemanticMap
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
-from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T
+from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
 
 
 def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
@@ -21,7 +21,7 @@ def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
         raise ConversionError(f"colour '{msg.color.encoding}' / depth '{msg.depth.encoding}' encodings are not "
                               "rgb8-like / 16UC1 or 32FC1")
     labels = image_to_array(msg.ground_truth) if msg.ground_truth.height else None
-    return SensorFrame(stamp_ns=msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec, color=color, depth=depth,
+    return SensorFrame(stamp_ns=stamp_ns(msg.header.stamp), color=color, depth=depth,
                        K=camera_info_K(msg.camera_info), T_map_camera=pose_to_T(msg.camera_to_map), labels=labels)
 
 

@@ -5,7 +5,7 @@ import importlib
 import signal
 import sys
 import time
-from typing import Any, Callable, Iterable
+from typing import Any, Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -84,13 +84,11 @@ def declare(
     return node.declare_parameter(name, default, descriptor).value
 
 
-def declare_table(node: Node, table: ParamTable, only: Iterable[str] | None = None) -> dict[str, Any]:
-    """Declare the parameters of `table` (all, or those named in `only`) with their descriptors and
-    return their values, each checked against its range and choices (ValueError naming it)."""
+def declare_table(node: Node, table: ParamTable) -> dict[str, Any]:
+    """Declare every parameter of `table` with its descriptor and return the values, each checked
+    against its range and choices (ValueError naming it)."""
     values: dict[str, Any] = {}
     for p in table:
-        if only is not None and p.name not in only:
-            continue
         int_range = float_range = None
         if p.range is not None and isinstance(p.default, int) and not isinstance(p.default, bool):
             int_range = (int(p.range[0]), int(p.range[1]))

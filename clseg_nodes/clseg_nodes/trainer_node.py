@@ -81,7 +81,7 @@ class TrainerNode(Node):
         p = declare_table(self, PARAMS)
         config, buffer_config, self.budget = core_configs(p)
         ckpt, device, seed, key_spec = p["checkpoint"], p["device"], p["seed"], p["hmac_key"]
-        resume, status_period, (h, w) = p["resume"], p["status_period"], (p["input_height"], p["input_width"])
+        resume, status_period = p["resume"], p["status_period"]
         self.out = Path(p["output_dir"])
         self.label_source, self.pl_mode, self.threads = p["label_source"], p["pseudo_label_mode"], p["threads"]
         self.pretrain_bag, self.interval, self.settle = p["pretrain_bag"], p["checkpoint_interval"], p["settle_time"]
@@ -89,7 +89,7 @@ class TrainerNode(Node):
         self.accept_max_drop, self.accept_min_gain = p["accept_max_drop"], p["accept_min_gain"]
         self.guard_size, self.ack_frames = p["guard_size"], p["ack_frames"]
         self.hmac_key = load_hmac_key(key_spec) if key_spec else None
-        self.input_size = (h, w)
+        self.input_size = config.input_size
 
         torch.set_num_threads(self.threads)
         device, why = resolve_device(device)
@@ -155,7 +155,7 @@ class TrainerNode(Node):
         self._worker.start()
         self.get_logger().info(
             f"replay trainer: {self.label_source} labels, budget {self.budget} per task, batch {config.batch_size}, "
-            f"{h}x{w}{f' crops {config.crop_size[0]}x{config.crop_size[1]}' if config.crop_size else ''}, buffer {buffer_config.size} "
+            f"{self.input_size[0]}x{self.input_size[1]}{f' crops {config.crop_size[0]}x{config.crop_size[1]}' if config.crop_size else ''}, buffer {buffer_config.size} "
             f"{'task dependent' if buffer_config.task_dependent else 'task independent'}, fill {buffer_config.fill}, "
             f"sampling {buffer_config.sampling}, labels {buffer_config.label_type}, {self.threads} thread(s), "
             f"output {self.out}")

@@ -91,15 +91,10 @@ def _check_parameters(spec: NodeSpec, where: str) -> None:
     from clseg_nodes.params import NODES, table
     if spec.package != "clseg_nodes" or spec.executable not in NODES:
         return
-    t = table(spec.executable)
-    unknown = sorted(set(spec.parameters) - set(t.params) - ROS_BUILTIN_PARAMETERS)
-    if unknown:
-        raise GraphError(f"{where} ({spec.name}): {spec.executable} has no parameter(s) {', '.join(unknown)} "
-                         f"(its parameters: docs/nodes/{spec.executable}.md)")
-    try:
-        t.resolve({k: v for k, v in spec.parameters.items() if k in t})
+    try:   # unknown names, values out of range or not among the choices
+        table(spec.executable).resolve({k: v for k, v in spec.parameters.items() if k not in ROS_BUILTIN_PARAMETERS})
     except ValueError as exc:
-        raise GraphError(f"{where} ({spec.name}): {exc}") from exc
+        raise GraphError(f"{where} ({spec.name}): {exc} (docs/nodes/{spec.executable}.md)") from exc
 
 
 def load_graph(path: Path) -> Graph:
