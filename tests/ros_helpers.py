@@ -82,6 +82,18 @@ class LaunchedGraph:
         if not any(text in line for line in self.lines):
             raise AssertionError(f"launcher exited ({self.proc.returncode}) before printing '{text}':\n{self.output}")
 
+    def wait(self, timeout: float) -> int:
+        """The launcher's exit code once it has exited on its own; on a timeout an AssertionError with its
+        output so far and the node processes still alive, so that a hang says where it is."""
+        try:
+            code = self.proc.wait(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            alive = [p for p in self.pids() if pid_alive(p)]
+            raise AssertionError(f"launcher still running after {timeout:.0f} s; node pids alive: {alive}; "
+                                 f"output so far:\n{self.output}") from None
+        self._reader.join(timeout=5)
+        return code
+
     def stop(self, sig: int = signal.SIGINT, timeout: float = 30.0) -> int:
         if self.proc.poll() is None:
             self.proc.send_signal(sig)

@@ -82,8 +82,7 @@ def test_player_plays_every_message(tmp_path, variants, name):
 
 def _play(tmp_path, bag, **params):
     with launched(graph_file(tmp_path, {"bag": str(bag), "rate": 0.0, "start_delay": 0.0, **params}, None)) as g:
-        code = g.proc.wait(timeout=120)
-        g._reader.join(timeout=5)
+        code = g.wait(120)
     return code, g.output
 
 

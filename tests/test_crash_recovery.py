@@ -57,8 +57,7 @@ def test_mapper_and_pseudo_labels_come_back_with_their_map(tmp_path):
         os.kill(_pid(g, "pseudo_labels"), signal.SIGKILL)
         g.wait_for_line("node /pseudo_labels exited with code -9", 30)
         g.wait_for_line("a new map_updates subscriber: sent a snapshot", 120)
-        code = g.proc.wait(timeout=240)  # the player ends the graph (required) at the end of the bag
-        g._reader.join(timeout=5)
+        code = g.wait(240)  # the player ends the graph (required) at the end of the bag
     assert code == 0, g.output
     assert resumed_at > 0
     ts = typestore()

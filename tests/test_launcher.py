@@ -7,10 +7,14 @@ import signal
 import threading
 
 import pytest
+import rclpy
+import rclpy.context
 import yaml
+from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from clseg_msgs.msg import TaskEvent
+from clseg_nodes.node_runtime import _half_built_node
 from clseg_tools.launcher import GraphError, load_graph
 from ros_helpers import ROOT, SpinningNode, launched, pid_alive, wait_for
 
@@ -65,13 +69,36 @@ def test_node_that_fails_at_start_is_named(tmp_path):
     graph = write_graph(tmp_path, [relay("good", "/c/in", "/c/out"),
                                    relay("broken", "/c/in", "/c/out2", message_type="no_such_pkg/msg/Nope")])
     with launched(graph) as g:
-        code = g.proc.wait(timeout=60)
-        g._reader.join(timeout=5)
+        code = g.wait(60)
     assert code == 1, g.output
     assert "node /broken died with exit code 1" in g.output
     assert "unknown message type 'no_such_pkg/msg/Nope'" in g.output  # the node's own reason, prefixed
     assert "[broken" in g.output
     assert not [p for p in g.pids() if pid_alive(p)]
+
+
+def test_a_node_whose_constructor_raised_is_found_for_destruction():
+    """node_runtime.run destroys a half-built node itself instead of leaving its DDS entities to the
+    interpreter's exit (where the launcher test above once waited over 60 s for the process to end)."""
+    context = rclpy.context.Context()
+    rclpy.init(context=context)
+    try:
+        class Broken(Node):
+            def __init__(self) -> None:
+                super().__init__("broken_constructor", context=context)
+                self.pub = self.create_publisher(TaskEvent, "/broken/out", QoSProfile(depth=1))
+                raise ValueError("no such thing")
+
+        with pytest.raises(ValueError) as raised:
+            Broken()
+        half_built = _half_built_node(raised.value)
+        assert isinstance(half_built, Broken)
+        assert half_built.pub in list(half_built.publishers)
+        Node.destroy_node(half_built)
+        assert list(half_built.publishers) == []
+    finally:
+        rclpy.shutdown(context=context)
+    assert _half_built_node(ValueError("raised outside any node")) is None
 
 
 def test_node_killed_while_running_is_named_and_the_rest_stopped(tmp_path):
@@ -81,8 +108,7 @@ def test_node_killed_while_running_is_named_and_the_rest_stopped(tmp_path):
         g.wait_for_line("[bystander", 60)
         victim_pid, bystander_pid = g.pids()
         os.kill(victim_pid, signal.SIGKILL)
-        code = g.proc.wait(timeout=60)
-        g._reader.join(timeout=5)
+        code = g.wait(60)
     assert code == 1, g.output
     assert "node /victim died with exit code -9 (killed by SIGKILL)" in g.output
     assert not pid_alive(bystander_pid)
@@ -92,8 +118,7 @@ def test_invalid_graph_file_is_refused_before_anything_starts(tmp_path):
     bad = tmp_path / "bad_graph.yaml"
     bad.write_text("/**:\n  ros__parameters: {a: 1}\n")
     with launched(bad) as g:
-        code = g.proc.wait(timeout=30)
-        g._reader.join(timeout=5)
+        code = g.wait(30)
     assert code == 2
     assert "needs a top-level 'graph:' mapping" in g.output
     assert "started" not in g.output

@@ -42,8 +42,7 @@ def play_and_record(tmp_path, bag, lockstep: bool, rate: float):
         player.update(lockstep=True, lockstep_nodes=["recorder"])
         recorder["ack_topic"] = COLOR
     with launched(graph_file(tmp_path, player, recorder)) as g:
-        code = g.proc.wait(timeout=300)
-        g._reader.join(timeout=5)
+        code = g.wait(300)
     assert code == 0, g.output
     return out, g.output
 
@@ -124,8 +123,7 @@ def test_player_refuses_a_truncated_bag_with_a_clear_error(tmp_path):
     mcap = next(bag.glob("*.mcap"))
     mcap.write_bytes(mcap.read_bytes()[:2000])
     with launched(graph_file(tmp_path, {"bag": str(bag)}, None)) as g:
-        code = g.proc.wait(timeout=60)
-        g._reader.join(timeout=5)
+        code = g.wait(60)
     assert code == 1
     assert f"bag {bag} cannot be opened" in g.output and "./clseg bag repair" in g.output
 
@@ -133,8 +131,7 @@ def test_player_refuses_a_truncated_bag_with_a_clear_error(tmp_path):
 def test_player_names_missing_topics(tmp_path):
     bag = write_random_bag(tmp_path / "src", n=3)
     with launched(graph_file(tmp_path, {"bag": str(bag), "topics": ["/nope"]}, None)) as g:
-        code = g.proc.wait(timeout=60)
-        g._reader.join(timeout=5)
+        code = g.wait(60)
     assert code == 1 and "has no topics ['/nope']" in g.output
 
 

@@ -35,8 +35,7 @@ def graph(tmp_path, bag, out):
 def run_graph(tmp_path, bag):
     out = tmp_path / "frames_out"
     with launched(graph(tmp_path, bag, out)) as g:
-        code = g.proc.wait(timeout=300)
-        g._reader.join(timeout=5)
+        code = g.wait(300)
     assert code == 0, g.output
     return out, g.output
 

@@ -93,8 +93,7 @@ def test_every_frame_is_labelled_like_the_core_and_hot_swap_drops_nothing(tmp_pa
         with launched(graph(tmp_path, bag, ckpt, tmp_path / "out", rate=0.15)) as g:
             wait_for(lambda: len(seen) >= 6, 120, f"6 label images\n{g.output}")
             pub.publish(checkpoint_msg(b, version=2))
-            code = g.proc.wait(timeout=300)
-            g._reader.join(timeout=5)
+            code = g.wait(300)
         assert code == 0, g.output
     finally:
         node.close()

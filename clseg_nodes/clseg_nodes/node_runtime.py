@@ -118,6 +118,20 @@ def _interrupt(signum: int, _frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def _half_built_node(exc: BaseException) -> Node | None:
+    """The Node whose constructor raised `exc`, found in the traceback (the outermost frame whose `self`
+    is a Node). Its DDS participant, publishers and timers exist already; destroying it before
+    rclpy.shutdown instead of leaving it to the interpreter's exit keeps a failed start as quick and as
+    clean as a normal stop."""
+    tb = exc.__traceback__
+    while tb is not None:
+        candidate = tb.tb_frame.f_locals.get("self")
+        if isinstance(candidate, Node):
+            return candidate
+        tb = tb.tb_next
+    return None
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Initialise rclpy, spin the node until Ctrl-C / SIGTERM, always destroy it.
 
@@ -132,6 +146,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     node: Node | None = None
+    half_built: Node | None = None
     code = 0
     try:
         node = node_factory()
@@ -150,11 +165,15 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         if node is not None:
             node.get_logger().fatal(f"{type(exc).__name__}: {exc}")
         else:
-            print(f"[FATAL] node failed to start: {type(exc).__name__}: {exc}", file=sys.stderr)
+            print(f"[FATAL] node failed to start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            half_built = _half_built_node(exc)
         code = 1
     finally:
         if node is not None:
             node.destroy_node()
+        if half_built is not None:
+            # Node's own destroy_node: a subclass's override may use attributes its constructor never set.
+            Node.destroy_node(half_built)
         if rclpy.ok():
             rclpy.shutdown()
     return code
