@@ -4,8 +4,13 @@ shift (other palettes, textures, lighting, furniture styles) for adaptation.
 
     bags/sample/source   task 0 (pre-training): styles source_a and source_b, 4 rooms
     bags/sample/target   tasks 1 and 2: target_refurnished and target_night, one new room each
-                         (partial shifts: the pre-trained network is 60-70 % accurate there; the full
-                         shifts target_warm / target_dark leave it below 20 %, see synth.py)
+                         (partial shifts, styles the pre-training bank never holds)
+
+The target rooms are chosen so that the demo has something to adapt to: the shipped network's accuracy
+varies more from room to room (58-89 % over rooms 20-31 of each target style, every 4th frame) than
+from style to style (77.9 % / 71.8 % over those twelve rooms), and the sample takes seed 21 of both
+styles, the first seed from 20 on where it is below 70 % on each (67.4 % and 62.7 %). Recipe version 3
+used rooms 19 and 15, where it is 78.8 % and 79.1 %: little left to adapt.
 """
 from __future__ import annotations
 
@@ -16,7 +21,7 @@ from typing import Callable
 
 from clseg_core.converters import Scene, write_scenes
 
-SAMPLE_VERSION = 3  # bump when the recipe changes, so that an old generated sample is rebuilt
+SAMPLE_VERSION = 4  # bump when the recipe changes, so that an old generated sample is rebuilt
 FPS = 30.0
 
 
@@ -34,7 +39,7 @@ class SceneSpec:
 
 SOURCE = [SceneSpec("source_a", 1, 150, 0), SceneSpec("source_a", 2, 150, 0),
           SceneSpec("source_b", 3, 150, 0), SceneSpec("source_b", 4, 150, 0)]
-TARGET = [SceneSpec("target_refurnished", 19, 200, 1), SceneSpec("target_night", 15, 200, 2)]
+TARGET = [SceneSpec("target_refurnished", 21, 200, 1), SceneSpec("target_night", 21, 200, 2)]
 SIZE = (320, 240)
 
 

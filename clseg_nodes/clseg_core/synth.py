@@ -347,9 +347,10 @@ def _derive(base: str, other: str, name: str, fields: tuple[str, ...], descripti
     return replace(b, name=name, description=description, **{f: getattr(o, f) for f in fields})
 
 
-# Partial shifts (the bundled sample's targets): the shipped network is about 60-70 % accurate on
-# them, the regime where fusing its predictions in a map and retraining can help. On the full
-# shifts above it is below 20 %, too wrong for self-supervision to start from.
+# Partial shifts (the bundled sample's targets): one of a source style's appearance groups replaced by
+# target_dark's. The shipped checkpoint (models/fast_scnn_synth_dr) is 58-89 % accurate on their rooms
+# (77.9 % / 71.8 % over rooms 20-31), the regime where fusing its predictions in a map and retraining
+# can help; see clseg_core/sample.py for the rooms the sample uses.
 STYLES["target_refurnished"] = _derive(
     "source_a", "target_dark", "target_refurnished", ("hard", "soft", "accent", "appliance"),
     "A source_a flat refurnished: its walls, floors and light, with target_dark's black / white-gloss "
