@@ -121,3 +121,24 @@ def test_label_free_figures():
     assert abs(med - 0.255) < 1e-6 and inl == 0.5  # pixels with both depths: (0,0) 1 cm, (0,1) 50 cm
     assert all(np.isnan(depth_agreement(np.zeros((2, 2)), measured)))
     assert agreement(np.array([1, 2, 3]), np.array([1, 0, 4])) == (1, 2)
+
+
+def test_tf_buffer_keeps_only_its_cache_time_behind_the_newest_transform():
+    from clseg_core.tf_buffer import TfLookupError
+    tf = TfBuffer(cache_ns=10_000 * MS)
+    tf.add("base", "camera", 0, np.eye(4), static=True)
+    period = 33 * MS                      # 30 Hz for 10 minutes
+    for i in range(18_000):
+        tf.add("map", "base", i * period, pose_to_matrix(np.array([i * 0.001, 0, 0]), np.array([0, 0, 0, 1.0])))
+    newest = 17_999 * period
+    assert len(tf) <= 1 + 10_000 // 33 + 2            # one static + 10 s of the 30 Hz edge
+    assert tf.lookup("map", "base", newest - 5_000 * MS)[0, 3] == pytest.approx((17_999 - 5_000 / 33) * 0.001)
+    assert np.allclose(tf.lookup("base", "camera", 0), np.eye(4))  # static transforms are never dropped
+    with pytest.raises(TfLookupError, match="before the first"):
+        tf.lookup("map", "base", newest - 11_000 * MS)
+    unbounded = TfBuffer()
+    for i in range(1000):
+        unbounded.add("map", "base", i * period, np.eye(4))
+    assert len(unbounded) == 1000
+    with pytest.raises(ValueError, match="cache_ns"):
+        TfBuffer(cache_ns=0)

@@ -61,9 +61,17 @@ def _matrix(t: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 
 class TfBuffer:
-    """Transforms parent -> child (p_parent = T @ p_child) over time; static ones hold forever."""
+    """Transforms parent -> child (p_parent = T @ p_child) over time; static ones hold forever.
 
-    def __init__(self) -> None:
+    ``cache_ns``: how far behind the newest transform of an edge older ones are kept (tf2's Buffer
+    ``cache_time``, 10 s there). None keeps everything (converting a whole recording); a node must set
+    it, or a 30 Hz tf stream grows the buffer by about 25 MB an hour.
+    """
+
+    def __init__(self, cache_ns: int | None = None) -> None:
+        if cache_ns is not None and cache_ns <= 0:
+            raise ValueError(f"cache_ns must be positive or None, got {cache_ns}")
+        self.cache_ns = cache_ns
         self._edges: dict[str, _Edge] = {}
 
     def add(self, parent: str, child: str, stamp_ns: int, T: np.ndarray, static: bool = False) -> None:
@@ -82,10 +90,17 @@ class TfBuffer:
             edge.stamps.insert(i, stamp_ns)
             edge.translations.insert(i, t)
             edge.rotations.insert(i, q)
+        if self.cache_ns is not None and edge.stamps[-1] - edge.stamps[0] > self.cache_ns:
+            k = bisect.bisect_left(edge.stamps, edge.stamps[-1] - self.cache_ns)
+            del edge.stamps[:k], edge.translations[:k], edge.rotations[:k]
 
     def clear(self, keep_static: bool = True) -> None:
         """Forget the transforms over time (a bag loop or a clock jump); static ones stay unless asked."""
         self._edges = {c: e for c, e in self._edges.items() if keep_static and e.static}
+
+    def __len__(self) -> int:
+        """Transforms held, all edges together."""
+        return sum(len(e.stamps) for e in self._edges.values())
 
     def newest_stamp(self) -> int:
         """Stamp of the newest non-static transform (0 if none)."""

@@ -86,7 +86,10 @@ class PoseIntakeNode(Node):
         if self.pose_source == "pose_topic":
             others.append("pose")
         self.sync = FrameSync("color", others, int(tol_ms * 1e6), on_drop=lambda _s, color, why: self._ack_dropped(color, why))
-        self.tf = TfBuffer()
+        if p["tf_cache_time"] <= p["tf_timeout"]:
+            raise ValueError(f"tf_cache_time ({p['tf_cache_time']} s) must exceed tf_timeout ({p['tf_timeout']} s): "
+                             "a frame waiting for its pose needs the transforms around its stamp")
+        self.tf = TfBuffer(cache_ns=int(p["tf_cache_time"] * 1e9))
         self.jumps = TimeJumpDetector(self.jump_back_ns)
         self.time_jumps = 0
         self.task_id = 0

@@ -24,6 +24,11 @@ PARAMS = ParamTable("pose_intake", [
     Param("camera_frame", "", "Camera frame ('' = colour header frame_id)"),
     Param("sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]", range=(0.0, 1000.0)),
     Param("tf_timeout", 1.0, "Seconds (of frame time) a frame waits for its pose", range=(0.0, 60.0)),
+    Param("tf_cache_time", 10.0, "Seconds of transforms kept behind the newest one of each tf edge",
+          range=(0.1, 3600.0),
+          doc="As tf2's Buffer cache_time (also 10 s there): older transforms are dropped, so that a long run "
+              "does not grow the buffer (about 25 MB an hour at 30 Hz otherwise). Must exceed tf_timeout: a "
+              "frame older than the cache behind the newest transform cannot get its pose."),
     Param("time_jump_tolerance", 0.1, "Seconds stamps may go back before sync, tf and keyframes are reset",
           range=(0.0, 3600.0),
           doc="When the stamps of one stream (or one tf edge) go back by more (a looping bag, a restarted "
