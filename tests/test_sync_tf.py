@@ -142,3 +142,21 @@ def test_tf_buffer_keeps_only_its_cache_time_behind_the_newest_transform():
     assert len(unbounded) == 1000
     with pytest.raises(ValueError, match="cache_ns"):
         TfBuffer(cache_ns=0)
+
+
+def test_after_a_jump_late_messages_of_the_old_timeline_are_stale_not_a_second_jump():
+    from clseg_core.sync import TimeJumpDetector
+    d = TimeJumpDetector(tolerance_ns=100 * MS)
+    for k in range(400):                                   # a 13.3 s bag at 30 Hz
+        for key in ("color", "tf camera", "prediction"):
+            assert not d.stale(key, k * 33 * MS)
+            d.check(key, k * 33 * MS)
+    assert d.check("color", 0) > 13_000 * MS               # the loop starts again
+    assert d.stale("prediction", 13_150 * MS)              # the old loop's last prediction, late
+    assert d.stale("tf camera", 13_180 * MS)
+    assert not d.stale("tf camera", 33 * MS)               # the new loop's transforms are not
+    assert d.check("tf camera", 33 * MS) == 0
+    assert not d.stale("tf camera", 13_180 * MS)           # once the edge is on the new timeline, a
+    assert d.check("tf camera", 66 * MS) == 0              # stamp far back is a jump again, as before
+    fresh = TimeJumpDetector(tolerance_ns=100 * MS)
+    assert not fresh.stale("color", 5_000 * MS)            # nothing is stale before any jump

@@ -83,17 +83,33 @@ class TimeJumpDetector:
     """Sees stamps go back: per key (a stream, a tf edge), the newest stamp so far; a stamp more than
     `tolerance_ns` older than it is a jump (a looping bag, a restarted recording, a clock reset).
     Messages of one stream from one publisher arrive in order, so anything beyond a small
-    tolerance is not reordering."""
+    tolerance is not reordering.
+
+    Across streams there is no order: when one stream has jumped, another may still deliver a few
+    messages of the old timeline (the segmentation node's last predictions, a tf message in flight).
+    :meth:`stale` tells those apart, so that they are dropped instead of being taken for a second
+    jump, which would reset everything the new timeline has gathered so far."""
 
     def __init__(self, tolerance_ns: int) -> None:
         self.tolerance_ns = tolerance_ns
         self.newest: dict[str, int] = {}
+        self._old_newest: int | None = None   # newest stamp of the timeline before the last jump
+        self._jumped_to = 0                   # the stamp that jumped
 
     def check(self, key: str, stamp_ns: int) -> int:
         """How far back `stamp_ns` jumped (ns; 0 = no jump). After a jump every key starts afresh."""
         newest = self.newest.get(key, 0)
         if newest - stamp_ns > self.tolerance_ns:
+            self._old_newest = max(self.newest.values())
+            self._jumped_to = stamp_ns
             self.newest = {key: stamp_ns}
             return newest - stamp_ns
         self.newest[key] = max(newest, stamp_ns)
         return 0
+
+    def stale(self, key: str, stamp_ns: int) -> bool:
+        """True for a message of the timeline before the last jump: its key has not been seen since
+        the jump and its stamp is nearer the old timeline's newest stamp than the stamp that jumped."""
+        if self._old_newest is None or key in self.newest:
+            return False
+        return stamp_ns - self._jumped_to > self._old_newest - stamp_ns

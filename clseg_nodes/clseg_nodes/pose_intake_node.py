@@ -92,6 +92,8 @@ class PoseIntakeNode(Node):
         self.tf = TfBuffer(cache_ns=int(p["tf_cache_time"] * 1e9))
         self.jumps = TimeJumpDetector(self.jump_back_ns)
         self.time_jumps = 0
+        self.stale_messages = 0   # messages of the old timeline that arrived after a jump, dropped
+        self.stale_reported = 0
         self.task_id = 0
         self.frame_index = 0
         self.published = 0
@@ -138,14 +140,22 @@ class PoseIntakeNode(Node):
             self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        for tr in msg.transforms if not static else []:
+        transforms = list(msg.transforms)
+        if not static:
             # per edge: transforms of one edge come from one publisher, in order (edges of different
             # publishers, e.g. a SLAM's map -> odom behind odometry's odom -> base, lag each other)
-            key = f"tf {tr.child_frame_id}"
-            jump = self.jumps.check(key, stamp_ns(tr.header.stamp))
-            if jump:
-                self._time_jumped(key, jump)
-        for tr in msg.transforms:
+            fresh = []
+            for tr in transforms:
+                key, stamp = f"tf {tr.child_frame_id}", stamp_ns(tr.header.stamp)
+                if self.jumps.stale(key, stamp):
+                    self.stale_messages += 1   # the old timeline's, after a jump: not a pose of the new one
+                    continue
+                jump = self.jumps.check(key, stamp)
+                if jump:
+                    self._time_jumped(key, jump)
+                fresh.append(tr)
+            transforms = fresh
+        for tr in transforms:
             self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp_ns(tr.header.stamp), self._tf_matrix(tr), static)
         self._retry_tf()
 
@@ -156,6 +166,11 @@ class PoseIntakeNode(Node):
 
     def _add(self, stream: str, msg) -> None:
         stamp = stamp_ns(msg.header.stamp)
+        if self.jumps.stale(stream, stamp):
+            self.stale_messages += 1   # sent before a jump (e.g. a late prediction), arrived after it
+            if stream == "color":
+                self._ack_dropped(msg, "sent before a time jump")
+            return
         jump = self.jumps.check(stream, stamp)
         if jump:
             self._time_jumped(stream, jump)
@@ -300,6 +315,10 @@ class PoseIntakeNode(Node):
             self.get_logger().warning(f"{self.published} frames published; dropped since last report: "
                                       + ", ".join(f"{n} ({r})" for r, n in sorted(new.items())))
             self.dropped_reported = dict(self.sync.dropped)
+        if self.stale_messages > self.stale_reported:
+            self.get_logger().info(f"{self.stale_messages - self.stale_reported} messages sent before a time jump "
+                                   "and received after it dropped (the old timeline's)")
+            self.stale_reported = self.stale_messages
         if self.odometry is not None and self.odometry.frames:
             self.get_logger().info(f"odometry (ESTIMATED poses): {self.odometry.frames} frames of this task, "
                                    f"{self.odometry.lost} lost")

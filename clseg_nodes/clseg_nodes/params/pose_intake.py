@@ -33,7 +33,9 @@ PARAMS = ParamTable("pose_intake", [
           range=(0.0, 3600.0),
           doc="When the stamps of one stream (or one tf edge) go back by more (a looping bag, a restarted "
               "recording, a clock reset), sync, tf buffer (static transforms kept), keyframes and odometry are "
-              "reset with a warning; without it every later frame would be dropped as out of order."),
+              "reset with a warning; without it every later frame would be dropped as out of order. "
+              "Messages of the old timeline that arrive after the jump (a late prediction or transform) are "
+              "dropped and counted, not taken for a second jump."),
     Param("with_prediction", True, "Pair each frame with the network's probabilities", read_only=True),
     Param("with_ground_truth", False, "Attach ground-truth labels", read_only=True),
     Param("with_frame_meta", False, "Task id per frame from frame_meta", read_only=True,
