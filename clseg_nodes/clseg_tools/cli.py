@@ -57,6 +57,11 @@ DELEGATES = {
     "train": ("clseg_tools.train_cli", "main", "supervised Fast-SCNN training from bags"),
     "eval": ("clseg_tools.eval_cli", "main", "bag-in / bag-out evaluation"),
     "docs": ("clseg_tools.node_docs", "main", "write the nodes' parameter tables into docs/nodes/"),
+    # ros2cli's verbs over rclpy (ros2cli is not on PyPI); docs/ros_cli.md
+    "topic": ("clseg_tools.ros_cli.topic", "main", "ros2 topic: list / info / echo / hz / bw / pub"),
+    "node": ("clseg_tools.ros_cli.node", "main", "ros2 node: list / info"),
+    "param": ("clseg_tools.ros_cli.param", "main", "ros2 param: list / get / set / describe / dump"),
+    "service": ("clseg_tools.ros_cli.service", "main", "ros2 service: list / type / call"),
 }
 
 
