@@ -158,5 +158,9 @@ def test_after_a_jump_late_messages_of_the_old_timeline_are_stale_not_a_second_j
     assert d.check("tf camera", 33 * MS) == 0
     assert not d.stale("tf camera", 13_180 * MS)           # once the edge is on the new timeline, a
     assert d.check("tf camera", 66 * MS) == 0              # stamp far back is a jump again, as before
+    assert not d.stale("depth", 150 * MS)                  # a stream a little ahead of the new timeline
+    for k in range(3, 300):                                # the new loop goes on past the middle ...
+        d.check("color", k * 33 * MS)
+    assert not d.stale("camera_info", 9_900 * MS)          # ... where a stream silent until now is not shut out
     fresh = TimeJumpDetector(tolerance_ns=100 * MS)
     assert not fresh.stale("color", 5_000 * MS)            # nothing is stale before any jump

@@ -109,7 +109,10 @@ class TimeJumpDetector:
 
     def stale(self, key: str, stamp_ns: int) -> bool:
         """True for a message of the timeline before the last jump: its key has not been seen since
-        the jump and its stamp is nearer the old timeline's newest stamp than the stamp that jumped."""
+        the jump, its stamp is ahead of the new timeline by more than the tolerance and nearer the old
+        timeline's newest stamp than the stamp that jumped. (Once the new timeline has got that far,
+        nothing is stale, so a stream that was silent for a while is never shut out.)"""
         if self._old_newest is None or key in self.newest:
             return False
-        return stamp_ns - self._jumped_to > self._old_newest - stamp_ns
+        return (stamp_ns > max(self.newest.values()) + self.tolerance_ns
+                and stamp_ns - self._jumped_to > self._old_newest - stamp_ns)
