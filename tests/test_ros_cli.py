@@ -231,9 +231,16 @@ def _frame(f, index: int) -> RGBDFrame:
     return msg
 
 
+def test_saving_a_map_without_a_surface_writes_the_map_and_says_there_is_no_mesh(graph):
+    target = graph.tmp / "empty_map"
+    r = clseg("service", "call", "/mapper/save_map", "clseg_msgs/srv/SaveMap", f"{{path: {target}}}")
+    assert r.returncode == 0, f"{r.stdout}\n{r.stderr}\nthe graph:\n{graph.launched.output}"
+    assert "success=True" in r.stdout and "no mesh: the map has no surface to mesh yet" in r.stdout, r.stdout
+    assert target.with_suffix(".npz").is_file() and not target.with_suffix(".ply").exists()
+
+
 def test_service_call_saves_the_map(graph):
-    # A few frames first: the mapper fails on a map without a mesh (empty, or a single frame whose
-    # surfaces are below the weight threshold).
+    # A few frames first, so that the map has a surface to mesh.
     n = graph.test.node
     updates: list[MapBlockUpdate] = []
     n.create_subscription(MapBlockUpdate, "/map_updates", updates.append, pipeline(20))

@@ -232,15 +232,23 @@ class MapperNode(Node):
         try:
             base.parent.mkdir(parents=True, exist_ok=True)
             npz = self.map.save(base.with_suffix(".npz"))
-            ply = base.with_suffix(".ply")
-            self.map.export_mesh(ply)
         except OSError as exc:
             res.success, res.message = False, f"could not write the map to {base}: {exc}"
             self.get_logger().error(res.message)
             return res
-        res.success, res.files = True, [str(npz), str(ply)]
+        res.success, res.files = True, [str(npz)]
         res.message = f"saved {self.map.block_count} blocks (version {self.map.version})"
-        self.get_logger().info(f"{res.message} to {npz} and {ply}")
+        # The mesh is a view of the map for people; a map with no surface yet (empty, or every voxel
+        # below the weight threshold) has none, and that must not fail the save or kill the node.
+        ply = base.with_suffix(".ply")
+        try:
+            self.map.export_mesh(ply)
+            res.files.append(str(ply))
+        except OSError as exc:
+            res.message += f"; no mesh: could not write {ply}: {exc}"
+        except (ValueError, RuntimeError) as exc:
+            res.message += f"; no mesh: the map has no surface to mesh yet ({exc})"
+        self.get_logger().info(f"{res.message}; files: {', '.join(res.files)}")
         return res
 
     def _load(self, req: LoadMap.Request, res: LoadMap.Response) -> LoadMap.Response:
