@@ -1,12 +1,13 @@
-"""Hindsight refinement of the semantic map: geometric segments and the gravity prior (clseg_core.map_segments)."""
+"""Hindsight refinement of the semantic map: geometric segments and the gravity prior (clseg_core.mapping.segments, clseg_core.mapping.priors)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from clseg_core.map_segments import L_CEILING, L_FLOOR, L_WALL, RefineConfig, connected_components, refine, voxel_shares
+from clseg_core.mapping.priors import L_CEILING, L_FLOOR, L_WALL
+from clseg_core.mapping.segments import RefineConfig, connected_components, refine, voxel_shares
 from clseg_core.nyu40 import class_id
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.synth import generate_scene
 
 L_SOFA = class_id("sofa")

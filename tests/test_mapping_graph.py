@@ -10,8 +10,8 @@ import yaml
 from clseg_core import converters as cv
 from clseg_core.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
 from clseg_core.sample import SceneSpec, synth_scenes
-from clseg_core.map_segments import RefineConfig, refine
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.segments import RefineConfig, refine
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.srv import SaveMap
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
 

@@ -134,10 +134,10 @@ def test_table_defaults_agree_with_the_core_classes():
     from clseg_core import refine_2d
     from clseg_core.checkpoint import SHIPPED_CHECKPOINT
     from clseg_core.keyframes import KeyframeSelector
-    from clseg_core.map_segments import RefineConfig
+    from clseg_core.mapping.segments import RefineConfig
     from clseg_core.odometry import RgbdOdometry
     from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
-    from clseg_core.semantic_map import SemanticMap
+    from clseg_core.mapping.semantic_map import SemanticMap
     from clseg_nodes.params import arg_default, field_default
     from clseg_nodes.params.mapper import MAP
     pairs = []

@@ -14,7 +14,8 @@ import numpy as np
 import pytest
 
 from clseg_core.frames import SensorFrame
-from clseg_core.semantic_map import FrameRejected, SemanticMap
+from clseg_core.mapping.admission import FrameRejected
+from clseg_core.mapping.semantic_map import SemanticMap
 
 W, H = 320, 240
 

@@ -8,7 +8,7 @@ import numpy as np
 from std_msgs.msg import Header
 
 from clseg_core.frames import SensorFrame
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
 

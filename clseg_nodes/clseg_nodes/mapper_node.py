@@ -47,7 +47,8 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
 from clseg_core.nyu40 import PALETTE
-from clseg_core.semantic_map import FrameRejected, SemanticMap
+from clseg_core.mapping.admission import FrameRejected
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, msg_to_probabilities

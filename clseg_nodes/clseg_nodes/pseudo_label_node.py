@@ -37,9 +37,9 @@ from std_msgs.msg import Header
 from clseg_core.run_events import RunEvents
 from clseg_core import refine_2d
 from clseg_core.label_quality import depth_agreement
-from clseg_core.map_segments import RefineConfig, refine
+from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
                                      probabilities_to_msg, stamp_ns)

@@ -4,7 +4,7 @@ making anything else worse. This is where the trainer's parameters are chosen (o
 
 Per room (task) of the bags, once: the pre-trained network segments the room's training frames, the
 frames are fused into a SemanticMap (params/mapper.yaml's 5 cm Kimera map), refined with geometric
-segments (clseg_core.map_segments, the pseudo-label node's default) and every training frame is
+segments (clseg_core.mapping.segments, the pseudo-label node's default) and every training frame is
 ray-cast into a hindsight pseudo label (top-3), as the pseudo-label node publishes them. Then per
 variant (trainer parameters over params/trainer.yaml) and seed: from the pre-trained weights, task 0's
 ground truth (the replay bag's training frames) fills the replay buffer, the room is trained as task 1
@@ -32,11 +32,11 @@ import yaml
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.map_segments import RefineConfig, refine
+from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
 from clseg_core.replay_buffer import Sample, make_sample
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.training import FrameSet, evaluate_frames, load_splits
 from clseg_core.paths import ROOT
 

@@ -34,7 +34,8 @@ import torch
 
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.frames import SensorFrame
-from clseg_core.semantic_map import SemanticMap, _rigid_inverse
+from clseg_core.mapping.camera import rigid_inverse
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
@@ -161,9 +162,9 @@ def report(ds: Dataset, res: dict) -> None:
 def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
     """Open3D ray_cast alone on the finished map: which outputs cost what; the two map tweaks."""
     import open3d.core as o3c
-    keys = m._active_keys()
+    keys = m.grid.active_keys()
     f0 = ds.frames[0]
-    m._ensure_fragments(int(keys.shape[0]), f0.width, f0.height)
+    m.grid.ensure_fragments(int(keys.shape[0]), f0.width, f0.height)
 
     def timed(attrs: list[str], shift: bool = True) -> tuple[float, float]:
         ts, diffs = [], []
@@ -171,12 +172,12 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
             T = f.T_map_camera.copy()
             if shift:
                 T[:3, 3] += 0.5 * m.voxel_size
-            args = (keys, o3c.Tensor(f.K), o3c.Tensor(_rigid_inverse(T)), f.width, f.height, attrs, 1.0,
+            args = (keys, o3c.Tensor(f.K), o3c.Tensor(rigid_inverse(T)), f.width, f.height, attrs, 1.0,
                     m.depth_min, m.depth_max, m.weight_threshold, m.truncation, m.range_map_down_factor)
             best = None
             for _ in range(repeats):
                 t0 = time.perf_counter()
-                out = m._vbg.ray_cast(*args)
+                out = m.grid.vbg.ray_cast(*args)
                 dt = (time.perf_counter() - t0) * 1e3
                 best = dt if best is None else min(best, dt)
             ts.append(best)
@@ -194,7 +195,7 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
     t, dd = timed(["depth"], shift=False)
     print(f"     depth, camera NOT shifted by +half a voxel {t:6.1f} ms   depth diff {dd:.1f} mm "
           f"(Open3D samples the TSDF at floor(), the shift makes it round())")
-    tsdf, weight = m._attr("tsdf"), m._attr("weight")
+    tsdf, weight = m.grid.attr("tsdf"), m.grid.attr("weight")
     unobserved = weight == 0
     tsdf[unobserved] = 0.0                                 # Open3D's own initial state
     t, dd = timed(["depth"])

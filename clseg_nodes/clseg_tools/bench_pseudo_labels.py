@@ -3,7 +3,7 @@
 For each room (task) of the bags: the network segments every frame, the frames are fused into a
 fresh SemanticMap per (voxel size, measurement model), and every frame is ray-cast against the
 final map (hindsight) as it is, with geometric segments, with the gravity prior, and with both
-(clseg_core.map_segments). Prints one table: network Acc / mIoU, and per variant dense Acc / mIoU
+(clseg_core.mapping.segments). Prints one table: network Acc / mIoU, and per variant dense Acc / mIoU
 (unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
 GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
 and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
@@ -27,10 +27,10 @@ from clseg_core import refine_2d
 from clseg_core.allocator import retain_freed_memory
 from clseg_core.bag_io import read_frames
 from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.map_segments import RefineConfig, refine
+from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.metrics import ConfusionMatrix
 from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.semantic_map import SemanticMap
+from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_tools.evaluate import Scores
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT

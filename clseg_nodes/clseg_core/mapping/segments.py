@@ -1,4 +1,4 @@
-"""Geometric segments of the semantic map and a structural prior from gravity (hindsight refinement).
+"""Hindsight refinement of the semantic map: geometric segments, their pooled evidence, the refined table.
 
 The network's errors repeat from every view (a striped wall is "sofa" from every side), so voting
 over views cannot fix them; the map knows what the network does not: which surface points belong to
@@ -20,16 +20,9 @@ second class table for the ray cast (:meth:`SemanticMap.raycast` ``table=``):
    posterior saturates (hundreds of nats after a few dozen views), which would make any pooling or
    prior powerless; shares say "60 % of the views said sofa". Smoothed by ``smoothing``. A segment's
    distribution is the area-weighted mean of its points' shares.
-4. Structural prior (``prior_strength`` nats; 0 = off, the default): with the map's up axis (``up``; REP 103:
-   ``map`` z is up), horizontal segments facing up (TSDF normals point into the observed free space)
-   at the lowest such height with at least ``floor_min_area`` m^2 support ``floor``, facing down at
-   the highest such height ``ceiling``, vertical segments of at least ``wall_min_area`` m^2 and a
-   vertical extent of at least ``wall_min_height`` m support ``wall``. It is added to the segment's
-   log-distribution of its split rows (5.), never a hard overwrite: a row flips to the structural
-   class only if its evidence for that class times e^prior_strength beats its best class. Assumptions (say when they do not hold): the up axis is known
-   to within ``horizontal_tol_deg``; the lowest large upward surface is the floor (the map has seen
-   some floor); walls are planar and vertical; a large wardrobe front or door with some wall votes
-   can be taken for wall.
+4. Structural prior (``prior_strength`` nats; 0 = off, the default; `priors`): per segment the
+   structural class (floor, ceiling, wall) it supports from gravity. It is added to the segment's
+   log-distribution of its split rows (5.), never a hard overwrite.
 5. Rows whose views agree -- own best share at least ``keep_share`` of at least ``keep_min_votes``
    votes (kimera; the confidence model has no vote count) -- keep their class: the refinement
    decides only where the evidence is split (a consistently seen floor mat on the floor, a curtain
@@ -39,6 +32,11 @@ second class table for the ray cast (:meth:`SemanticMap.raycast` ``table=``):
    with ``w = segment_weight``. Rows off the surface or in small segments keep their own shares.
    The top-3 of the result is the refined table; the segment confidence (the segment's share of the
    row's label) is reported beside it.
+
+Owns the refinement's configuration (RefineConfig, the prior's fields included) and result; reads
+the map (grid surface, class table, lookup rule) and writes nothing to it. The gravity prior is
+`priors`: what the map's geometry says about a segment's class, apart from how segments are found
+and fused.
 
 No ROS imports. Cost: one pass over the surface points per hindsight pass (see bench_pseudo_labels).
 """
@@ -52,10 +50,10 @@ import numpy as np
 import open3d.core as o3c
 import torch
 
-from clseg_core.nyu40 import NUM_CLASSES, class_id
-
-L_WALL, L_FLOOR, L_CEILING = class_id("wall"), class_id("floor"), class_id("ceiling")
-TOP_K = 3
+from clseg_core.mapping.classes import TOP_K
+from clseg_core.mapping.priors import structural_prior
+from clseg_core.mapping.raycast import lookup_rows
+from clseg_core.nyu40 import NUM_CLASSES
 
 
 @dataclass(frozen=True)
@@ -146,12 +144,12 @@ def voxel_shares(smap, rows: int, temper: float) -> tuple[np.ndarray, np.ndarray
     are the vote counts (some class always has none); their shares are a calibrated "what fraction
     of the views said c", which Kimera's posterior (saturated after a few dozen views) is not.
     confidence: the log-probabilities tempered to a range of `temper` nats and normalised."""
-    lp = smap._logp[:rows].astype(np.float64)
+    lp = smap.classes.logp[:rows].astype(np.float64)
     fin = np.isfinite(lp)
     mn = np.where(fin, lp, np.inf).min(1, keepdims=True)
     mx = np.where(fin, lp, -np.inf).max(1, keepdims=True)
     if smap.measurement_model == "kimera":
-        counts = np.where(fin, (lp - mn) / smap._kimera_delta, 0.0)
+        counts = np.where(fin, (lp - mn) / smap.model.kimera_delta, 0.0)
         tot = counts.sum(1, keepdims=True)
         uniform = np.where(fin, 1.0, 0.0) / fin.sum(1, keepdims=True)
         return np.where(tot > 1e-9, counts / np.maximum(tot, 1e-12), uniform), tot[:, 0]
@@ -166,7 +164,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     n_rows = smap.labeled_voxel_count
     if n_rows == 0 or smap.block_count == 0:
         return None
-    pcd = smap._vbg.extract_point_cloud(smap.weight_threshold)
+    pcd = smap.grid.vbg.extract_point_cloud(smap.weight_threshold)
     if "positions" not in pcd.point or "normals" not in pcd.point or pcd.point.positions.shape[0] == 0:
         return None
     pts = pcd.point.positions.numpy().astype(np.float32)
@@ -178,7 +176,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     pts, nrm = pts[order], nrm[order]
     nrm /= np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-9)
     v = pts * np.float32(1.0 / smap.voxel_size)
-    rows = smap._point_rows(v[:, 0], v[:, 1], v[:, 2])
+    rows = lookup_rows(smap.grid, v[:, 0], v[:, 1], v[:, 2])
     keep = rows >= 0
     pts, nrm, v, rows = pts[keep], nrm[keep], v[keep], rows[keep].astype(np.int64)
     n = len(pts)
@@ -193,7 +191,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     log_own[:, 0] = -np.inf
     fused = log_own.copy()
     seg_of_row = np.full(n_rows, -1, np.int64)
-    seg_conf = np.zeros(smap._top_ids.shape[1], np.float32)     # laid out like the table (+ sentinel)
+    seg_conf = np.zeros(smap.classes.top_ids.shape[1], np.float32)     # laid out like the table (+ sentinel)
     structural = {"floor": 0, "ceiling": 0, "wall": 0}
     n_seg = 0
     if config.segments and n > 1:
@@ -222,14 +220,14 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         # -- structural prior
         prior_term = np.zeros_like(log_S)
         if config.prior_strength > 0:
-            prior = _structural_prior(pts, nrm, seg, counts, smap.voxel_size, config, structural)
+            prior = structural_prior(pts, nrm, seg, counts, smap.voxel_size, config, structural)
             prior_term = config.prior_strength * prior
         big = counts >= config.min_segment_points
         # the rows a ray cast reads on this surface: the nearest labelled voxel of each surface point
         # and of the points one voxel off along its normal (the label band on both sides)
         for k in (-1.0, 1.0):
             q = v + np.float32(k) * nrm
-            rk = smap._point_rows(q[:, 0], q[:, 1], q[:, 2]).astype(np.int64)
+            rk = lookup_rows(smap.grid, q[:, 0], q[:, 1], q[:, 2]).astype(np.int64)
             hit = rk >= 0
             seg_of_row[rk[hit]] = seg[hit]
         seg_of_row[rows] = seg          # a row reached by several points takes the last one's segment
@@ -251,52 +249,11 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     prob = np.exp(fused - m)
     prob /= prob.sum(1, keepdims=True)
     order = np.argsort(-prob, axis=1)[:, :TOP_K]
-    top_ids = np.zeros((TOP_K, smap._top_ids.shape[1]), np.uint8)
-    top_probs = np.zeros((TOP_K, smap._top_probs.shape[1]), np.float32)
+    top_ids = np.zeros((TOP_K, smap.classes.top_ids.shape[1]), np.uint8)
+    top_probs = np.zeros((TOP_K, smap.classes.top_probs.shape[1]), np.float32)
     top_ids[:, :n_rows] = order.T.astype(np.uint8)
     top_probs[:, :n_rows] = np.take_along_axis(prob, order, 1).T.astype(np.float32)
     if n_seg:
         seg_conf[r_seg] = S[seg_of_row[r_seg], top_ids[0, r_seg]]
     return Refinement(top_ids=top_ids, top_probs=top_probs, segment_of_row=seg_of_row, segment_conf=seg_conf,
                       segments=n_seg, structural=structural, points=n, ms=(time.perf_counter() - t0) * 1e3)
-
-
-def _structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: np.ndarray, voxel: float,
-                      config: RefineConfig, found: dict[str, int]) -> np.ndarray:
-    """n_seg x C indicator (0/1) of the structural class each segment supports (see module doc)."""
-    n_seg = len(counts)
-    up = np.asarray(config.up, np.float64)
-    up /= np.linalg.norm(up)
-    ns = np.zeros((n_seg, 3))
-    np.add.at(ns, seg, nrm.astype(np.float64))
-    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-9)
-    # The TSDF normal points out of the surface towards the free space the camera saw it from, so
-    # a floor's normal points up, a ceiling's down.
-    nz = ns @ up
-    h = pts.astype(np.float64) @ up
-    order = np.argsort(seg, kind="stable")
-    bounds = np.concatenate([[0], np.cumsum(counts)])
-    hs = h[order]
-    lo = np.array([np.percentile(hs[bounds[s]:bounds[s + 1]], 5) for s in range(n_seg)])
-    hi = np.array([np.percentile(hs[bounds[s]:bounds[s + 1]], 95) for s in range(n_seg)])
-    med = np.array([np.median(hs[bounds[s]:bounds[s + 1]]) for s in range(n_seg)])
-    area = counts * voxel * voxel          # about one zero-crossing point per voxel face of a surface
-    cos_h = math.cos(math.radians(config.horizontal_tol_deg))
-    sin_v = math.sin(math.radians(config.horizontal_tol_deg))
-    prior = np.zeros((n_seg, NUM_CLASSES))
-    up_face = (nz >= cos_h) & (area >= config.floor_min_area)
-    down_face = (nz <= -cos_h) & (area >= config.floor_min_area)
-    if up_face.any():
-        h_floor = med[up_face].min()
-        floor = (nz >= cos_h) & (np.abs(med - h_floor) <= config.level_band_m)
-        prior[floor, L_FLOOR] = 1.0
-        found["floor"] = int(floor.sum())
-    if down_face.any():
-        h_ceil = med[down_face].max()
-        ceil = (nz <= -cos_h) & (np.abs(med - h_ceil) <= config.level_band_m)
-        prior[ceil, L_CEILING] = 1.0
-        found["ceiling"] = int(ceil.sum())
-    wall = (np.abs(nz) <= sin_v) & (area >= config.wall_min_area) & ((hi - lo) >= config.wall_min_height)
-    prior[wall, L_WALL] = 1.0
-    found["wall"] = int(wall.sum())
-    return prior

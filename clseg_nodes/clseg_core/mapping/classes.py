@@ -1,0 +1,121 @@
+"""Class storage of the map: the class table (per labelled voxel a distribution over the label space).
+
+Owns the label space conventions and the table, not how it is updated (`measurement`) or read
+(`raycast`, `segments`):
+
+* the table is a compact numpy array ``(labelled voxels, NUM_CLASSES)`` of log-probabilities (up to
+  a per-row constant), plus a cache of each row's top-3 class ids and probabilities that is
+  refreshed for the rows an integration touched, so a ray cast gathers 3 ids + 3 probabilities per
+  pixel instead of 41 floats. Only voxels near observed surfaces get a row (the grid's ``slot``
+  attribute is row + 1): ~12 B per allocated voxel + 179 B per labelled voxel instead of 170 B per
+  allocated voxel for a dense table;
+* class 0 ("unlabeled") is not part of the distribution: its log-probability is -inf; a new row
+  starts uniform over the NUM_REAL classes 1..40.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from clseg_core.nyu40 import NUM_CLASSES
+
+TOP_K = 3
+NUM_REAL = NUM_CLASSES - 1          # classes 1..40
+
+
+class ClassTable:
+    """Rows of log-probabilities with their top-k cache; grows by doubling (initial `capacity` rows)."""
+
+    def __init__(self, capacity: int) -> None:
+        self.n_rows = 0
+        self._alloc(capacity)
+
+    @property
+    def capacity(self) -> int:
+        return self.logp.shape[0]
+
+    def _alloc(self, cap: int, keep: int = 0) -> None:
+        """(Re)allocate the class table for cap rows, keeping the first `keep` rows.
+
+        The top-k cache is class-major (TOP_K x cap + 1) with a zero sentinel column at the end, so
+        that row -1 ("no label") gathers id 0 / probability 0 without masking.
+        """
+        logp = np.zeros((cap, NUM_CLASSES), np.float32)
+        ids = np.zeros((TOP_K, cap + 1), np.uint8)
+        probs = np.zeros((TOP_K, cap + 1), np.float32)
+        if keep:
+            logp[:keep] = self.logp[:keep]
+            ids[:, :keep] = self.top_ids[:, :keep]
+            probs[:, :keep] = self.top_probs[:, :keep]
+        self.logp, self.top_ids, self.top_probs = logp, ids, probs
+        self._dirty = np.zeros(cap, bool)
+
+    def _ensure_capacity(self, n: int) -> None:
+        cap = self.logp.shape[0]
+        if n > cap:
+            self._alloc(max(2 * cap, n), keep=self.n_rows)
+
+    def rows_for(self, slot_flat: np.ndarray, lin: np.ndarray) -> tuple[np.ndarray, int]:
+        """Class-table rows of linear voxel indices (into the grid's flat ``slot`` buffer, which is
+        written for new voxels), creating rows (uniform prior) for new voxels."""
+        s = slot_flat[lin]
+        new = s == 0
+        n_new = 0
+        if new.any():
+            new_lin = np.unique(lin[new])
+            n_new = int(new_lin.size)
+            first = self.n_rows
+            self._ensure_capacity(first + n_new)
+            slot_flat[new_lin] = np.arange(first + 1, first + n_new + 1, dtype=np.int32)
+            self.logp[first:first + n_new] = -math.log(NUM_REAL)
+            self.logp[first:first + n_new, 0] = -np.inf
+            self.n_rows += n_new
+            s = slot_flat[lin]
+        return s.astype(np.int64) - 1, n_new
+
+    def refresh_rows(self, rows: np.ndarray) -> None:
+        """Recompute the top-k cache of class-table rows (and keep their log values bounded).
+
+        Rows hold log-probabilities up to a per-row constant; normalising here would cost a second
+        pass over 41 floats a row, so only rows whose maximum drifted above 1e3 are re-based.
+        The top-k search packs each probability with its class id into one int32 (probabilities are
+        >= 0, so their float bits sort like ints; the 6 low mantissa bits carry the id): a top-k is
+        then k vectorised max passes instead of a (slow) per-row sort.
+        """
+        if rows.size == 0:
+            return
+        G = np.ascontiguousarray(self.logp[rows].T)            # C x n: reductions run along rows
+        m = G.max(0)
+        E = np.exp(G - m)
+        tot = E.sum(0)
+        E /= tot
+        key = (E.view(np.int32) & np.int32(~63)) | np.arange(NUM_CLASSES, dtype=np.int32)[:, None]
+        for j in range(TOP_K):
+            best = key.max(0)
+            self.top_ids[j, rows] = (best & 63).astype(np.uint8)
+            self.top_probs[j, rows] = (best & np.int32(~63)).view(np.float32)
+            if j + 1 < TOP_K:
+                np.putmask(key, key == best, -1)
+        big = m > 1e3
+        if big.any():
+            self.logp[rows[big]] -= (m[big] + np.log(tot[big]))[:, None]
+
+    def refresh_touched(self, rows: np.ndarray) -> None:
+        """refresh_rows of the distinct rows among `rows` (in row order), e.g. after a class update."""
+        self._dirty[rows] = True
+        touched = np.flatnonzero(self._dirty[:self.n_rows])
+        self._dirty[touched] = False
+        self.refresh_rows(touched)
+
+    def normalised_logp(self, rows: np.ndarray) -> np.ndarray:
+        lp = self.logp[rows].astype(np.float64)
+        m = lp.max(1, keepdims=True)
+        return (lp - (m + np.log(np.exp(lp - m).sum(1, keepdims=True)))).astype(np.float32)
+
+    def distributions(self, rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(probabilities N x NUM_CLASSES float32, top-1 labels uint8) of existing rows."""
+        lp = self.logp[rows]
+        lp = lp - lp.max(1, keepdims=True)
+        e = np.exp(lp)
+        return e / e.sum(1, keepdims=True), self.top_ids[0, rows]

@@ -1,0 +1,71 @@
+"""A structural prior from gravity for the hindsight refinement (`segments`): which segments are
+floor, ceiling or wall.
+
+Structural prior (``prior_strength`` nats; 0 = off, the default): with the map's up axis (``up``;
+REP 103: ``map`` z is up), horizontal segments facing up (TSDF normals point into the observed free
+space) at the lowest such height with at least ``floor_min_area`` m^2 support ``floor``, facing down
+at the highest such height ``ceiling``, vertical segments of at least ``wall_min_area`` m^2 and a
+vertical extent of at least ``wall_min_height`` m support ``wall``. It is added to the segment's
+log-distribution of its split rows (`segments`, step 5), never a hard overwrite: a row flips to the
+structural class only if its evidence for that class times e^prior_strength beats its best class.
+Assumptions (say when they do not hold): the up axis is known to within ``horizontal_tol_deg``; the
+lowest large upward surface is the floor (the map has seen some floor); walls are planar and
+vertical; a large wardrobe front or door with some wall votes can be taken for wall.
+
+Owns only that geometric judgement (segment normals, heights, areas -> a class indicator per
+segment); `segments` finds the segments and weighs the prior in (``prior_strength``).
+"""
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING
+
+import numpy as np
+
+from clseg_core.nyu40 import NUM_CLASSES, class_id
+
+if TYPE_CHECKING:
+    from clseg_core.mapping.segments import RefineConfig
+
+L_WALL, L_FLOOR, L_CEILING = class_id("wall"), class_id("floor"), class_id("ceiling")
+
+
+def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: np.ndarray, voxel: float,
+                     config: RefineConfig, found: dict[str, int]) -> np.ndarray:
+    """n_seg x C indicator (0/1) of the structural class each segment supports (see module doc)."""
+    n_seg = len(counts)
+    up = np.asarray(config.up, np.float64)
+    up /= np.linalg.norm(up)
+    ns = np.zeros((n_seg, 3))
+    np.add.at(ns, seg, nrm.astype(np.float64))
+    ns /= np.maximum(np.linalg.norm(ns, axis=1, keepdims=True), 1e-9)
+    # The TSDF normal points out of the surface towards the free space the camera saw it from, so
+    # a floor's normal points up, a ceiling's down.
+    nz = ns @ up
+    h = pts.astype(np.float64) @ up
+    order = np.argsort(seg, kind="stable")
+    bounds = np.concatenate([[0], np.cumsum(counts)])
+    hs = h[order]
+    lo = np.array([np.percentile(hs[bounds[s]:bounds[s + 1]], 5) for s in range(n_seg)])
+    hi = np.array([np.percentile(hs[bounds[s]:bounds[s + 1]], 95) for s in range(n_seg)])
+    med = np.array([np.median(hs[bounds[s]:bounds[s + 1]]) for s in range(n_seg)])
+    area = counts * voxel * voxel          # about one zero-crossing point per voxel face of a surface
+    cos_h = math.cos(math.radians(config.horizontal_tol_deg))
+    sin_v = math.sin(math.radians(config.horizontal_tol_deg))
+    prior = np.zeros((n_seg, NUM_CLASSES))
+    up_face = (nz >= cos_h) & (area >= config.floor_min_area)
+    down_face = (nz <= -cos_h) & (area >= config.floor_min_area)
+    if up_face.any():
+        h_floor = med[up_face].min()
+        floor = (nz >= cos_h) & (np.abs(med - h_floor) <= config.level_band_m)
+        prior[floor, L_FLOOR] = 1.0
+        found["floor"] = int(floor.sum())
+    if down_face.any():
+        h_ceil = med[down_face].max()
+        ceil = (nz <= -cos_h) & (np.abs(med - h_ceil) <= config.level_band_m)
+        prior[ceil, L_CEILING] = 1.0
+        found["ceiling"] = int(ceil.sum())
+    wall = (np.abs(nz) <= sin_v) & (area >= config.wall_min_area) & ((hi - lo) >= config.wall_min_height)
+    prior[wall, L_WALL] = 1.0
+    found["wall"] = int(wall.sum())
+    return prior
