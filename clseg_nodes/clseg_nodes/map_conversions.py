@@ -1,5 +1,6 @@
 """MapBlockUpdate and RGBDFrame <-> the ROS-free map and frame types (the mapper publishes what the
-pseudo-label node's replica applies; one module for the map-update family)."""
+pseudo-label node's replica applies; one module for the map-update family). The map side is
+clseg_core.mapping.export.BlockExport."""
 from __future__ import annotations
 
 import array
@@ -8,7 +9,7 @@ import numpy as np
 from std_msgs.msg import Header
 
 from clseg_core.frames import SensorFrame
-from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.export import BlockExport
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
 
@@ -25,39 +26,27 @@ def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
                        K=camera_info_K(msg.camera_info), T_map_camera=pose_to_T(msg.camera_to_map), labels=labels)
 
 
-def update_msg(export: dict, header: Header, task_id: int, snapshot: bool) -> MapBlockUpdate:
-    """A MapBlockUpdate from SemanticMap.export_blocks()."""
-    msg = MapBlockUpdate(header=header, map_version=int(export["version"]), task_id=task_id, is_snapshot=snapshot,
-                         voxel_size=float(export["voxel_size"]), block_resolution=int(export["block_resolution"]),
-                         num_classes=int(export["num_classes"]))
-    msg.block_keys = array.array("i", np.ascontiguousarray(export["block_keys"], np.int32).tobytes())
-    msg.tsdf = array.array("f", np.ascontiguousarray(export["tsdf"], np.float32).tobytes())
-    msg.weight = array.array("f", np.ascontiguousarray(export["weight"], np.float32).tobytes())
-    msg.label_voxels = array.array("I", np.ascontiguousarray(export["label_voxels"], np.uint32).tobytes())
-    msg.class_log_probs = array.array("f", np.ascontiguousarray(export["label_logp"], np.float32).tobytes())
+def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool) -> MapBlockUpdate:
+    """A MapBlockUpdate from SemanticMap.export_blocks() (colour is not sent)."""
+    msg = MapBlockUpdate(header=header, map_version=int(export.version), task_id=task_id, is_snapshot=snapshot,
+                         voxel_size=float(export.voxel_size), block_resolution=int(export.block_resolution),
+                         num_classes=int(export.num_classes))
+    msg.block_keys = array.array("i", np.ascontiguousarray(export.block_keys, np.int32).tobytes())
+    msg.tsdf = array.array("f", np.ascontiguousarray(export.tsdf, np.float32).tobytes())
+    msg.weight = array.array("f", np.ascontiguousarray(export.weight, np.float32).tobytes())
+    msg.label_voxels = array.array("I", np.ascontiguousarray(export.label_voxels, np.uint32).tobytes())
+    msg.class_log_probs = array.array("f", np.ascontiguousarray(export.label_logp, np.float32).tobytes())
     return msg
 
 
-def touched_export(smap: SemanticMap, keys: np.ndarray) -> dict:
-    """export_blocks() of `keys`, also when there are none (a rejected frame)."""
-    if len(keys):
-        return smap.export_blocks(keys)
-    r = smap.block_resolution
-    return {"block_keys": np.zeros((0, 3), np.int32), "tsdf": np.zeros((0, r, r, r), np.float32),
-            "weight": np.zeros((0, r, r, r), np.float32), "label_voxels": np.zeros(0, np.int64),
-            "label_logp": np.zeros((0, smap.num_classes), np.float32), "version": np.array(smap.version),
-            "voxel_size": np.array(smap.voxel_size), "block_resolution": np.array(r),
-            "num_classes": np.array(smap.num_classes)}
-
-
-def export_from_msg(msg: MapBlockUpdate) -> dict:
+def export_from_msg(msg: MapBlockUpdate) -> BlockExport:
     """SemanticMap.apply_blocks() input from a MapBlockUpdate."""
     r = msg.block_resolution
     n = len(msg.block_keys) // 3
-    return {"block_keys": np.frombuffer(msg.block_keys, np.int32).reshape(n, 3),
-            "tsdf": np.frombuffer(msg.tsdf, np.float32).reshape(n, r, r, r),
-            "weight": np.frombuffer(msg.weight, np.float32).reshape(n, r, r, r),
-            "label_voxels": np.frombuffer(msg.label_voxels, np.uint32).astype(np.int64),
-            "label_logp": np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
-            "version": np.array(msg.map_version), "voxel_size": np.array(msg.voxel_size),
-            "block_resolution": np.array(r), "num_classes": np.array(msg.num_classes)}
+    return BlockExport(block_keys=np.frombuffer(msg.block_keys, np.int32).reshape(n, 3),
+                       tsdf=np.frombuffer(msg.tsdf, np.float32).reshape(n, r, r, r),
+                       weight=np.frombuffer(msg.weight, np.float32).reshape(n, r, r, r),
+                       label_voxels=np.frombuffer(msg.label_voxels, np.uint32).astype(np.int64),
+                       label_logp=np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
+                       version=int(msg.map_version), voxel_size=float(msg.voxel_size), block_resolution=int(r),
+                       num_classes=int(msg.num_classes))

@@ -52,7 +52,7 @@ from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, msg_to_probabilities
-from clseg_nodes.map_conversions import frame_from_msg, touched_export, update_msg
+from clseg_nodes.map_conversions import frame_from_msg, update_msg
 from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.params.mapper import PARAMS, map_kwargs
 from clseg_nodes.qos import LATCHED, UPDATES_QOS, pipeline
@@ -177,7 +177,7 @@ class MapperNode(Node):
     def _clear(self, why: str) -> None:
         self.map.reset()
         header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
-        self.pub_updates.publish(update_msg(touched_export(self.map, np.zeros((0, 3))), header, self.task_id,
+        self.pub_updates.publish(update_msg(self.map.export_blocks(np.zeros((0, 3))), header, self.task_id,
                                             snapshot=True))
         self.get_logger().info(f"map cleared: {why}")
 
@@ -221,9 +221,9 @@ class MapperNode(Node):
             self.get_logger().warning(f"frame {msg.frame_index} rejected: {exc}")
             self.pub_ack.publish(FrameAck(header=msg.color.header, frame_index=msg.frame_index,
                                           node_name=self.get_fully_qualified_name(), dropped=True, reason=str(exc)))
-            export = touched_export(self.map, np.zeros((0, 3)))
+            export = self.map.export_blocks(np.zeros((0, 3)))
         else:
-            export = touched_export(self.map, self.map.blocks_touched_since(version))
+            export = self.map.export_blocks(self.map.blocks_touched_since(version))
         header = Header(frame_id="map", stamp=msg.header.stamp)
         self.pub_updates.publish(update_msg(export, header, self.task_id, snapshot=False))
 
@@ -271,13 +271,7 @@ class MapperNode(Node):
     def _publish_cloud(self) -> None:
         if self.pub_cloud.get_subscription_count() == 0 or self.map.block_count == 0:
             return
-        ex = self.map.export_blocks()
-        r = int(ex["block_resolution"])
-        lv = ex["label_voxels"]
-        n, rest = lv // r**3, lv % r**3
-        zyx = np.stack([rest // (r * r), (rest // r) % r, rest % r], axis=1)
-        xyz = (ex["block_keys"][n] * r + zyx[:, ::-1] + 0.5) * float(ex["voxel_size"])
-        labels = ex["label_logp"].argmax(axis=1).astype(np.uint8)
+        xyz, labels = self.map.export_blocks().labelled_voxel_centres()
         rgb = PALETTE[labels].astype(np.uint32)
         packed = np.zeros(len(xyz), dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<u4"), ("label", "<u4")])
         packed["x"], packed["y"], packed["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
