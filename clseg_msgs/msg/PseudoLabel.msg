@@ -20,7 +20,7 @@ ClassProbabilities top_k        # top-3 classes and probabilities of the voxel e
                                 # the hindsight refinement, when it is on)
 sensor_msgs/Image segment_confidence  # 32FC1, probability of the label's class in the pooled
                                 # distribution of the geometric segment the ray hit (hindsight
-                                # refinement, clseg_core/map_segments.py); empty (0 x 0) when the
+                                # refinement, clseg_core/mapping/segments.py); empty (0 x 0) when the
                                 # refinement is off or for online labels; 0 off any segment
 
 float32 labelled_ratio          # fraction of pixels with a label (not 0), in [0, 1]
