@@ -139,7 +139,7 @@ def test_table_defaults_agree_with_the_core_classes():
     from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
     from clseg_core.mapping.semantic_map import SemanticMap
     from clseg_nodes.params import arg_default, field_default
-    from clseg_nodes.params.mapper import MAP
+    from clseg_nodes.params.semantic_map import MAP
     pairs = []
     for p in MAP:
         if p.name not in ("block_count", "r_sub"):   # node choices of their own (4000 blocks; 0 = eq. 4.4)

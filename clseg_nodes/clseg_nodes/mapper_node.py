@@ -54,7 +54,8 @@ from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions import ConversionError, msg_to_probabilities
 from clseg_nodes.map_conversions import frame_from_msg, update_msg
 from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
-from clseg_nodes.params.mapper import PARAMS, map_kwargs
+from clseg_nodes.params.mapper import PARAMS
+from clseg_nodes.params.semantic_map import map_kwargs
 from clseg_nodes.qos import LATCHED, UPDATES_QOS, pipeline
 
 # Seconds after a task's start event in which frames of the task before count as in flight (dropped, not

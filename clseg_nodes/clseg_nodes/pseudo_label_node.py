@@ -45,7 +45,7 @@ from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_met
                                      probabilities_to_msg, stamp_ns)
 from clseg_nodes.map_conversions import export_from_msg
 from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
-from clseg_nodes.params.mapper import map_kwargs
+from clseg_nodes.params.semantic_map import map_kwargs
 from clseg_nodes.params.pseudo_labels import PARAMS
 from clseg_nodes.qos import LATCHED, UPDATES_READER_QOS, pipeline
 

@@ -1,6 +1,6 @@
 """Parameters of clseg_nodes/pseudo_labels: its own, then the map's (the same as the mapper's)."""
 from clseg_nodes.params import Param, ParamTable
-from clseg_nodes.params.mapper import MAP
+from clseg_nodes.params.semantic_map import MAP
 
 PARAMS = ParamTable("pseudo_labels", [
     Param("mode", "online", "When labels are made", read_only=True, choices=("online", "hindsight", "both"),
