@@ -134,12 +134,12 @@ def test_table_defaults_agree_with_the_core_classes():
     from clseg_core import refine_2d
     from clseg_core.checkpoint import SHIPPED_CHECKPOINT
     from clseg_core.keyframes import KeyframeSelector
-    from clseg_core.map_segments import RefineConfig
+    from clseg_core.mapping.segments import RefineConfig
     from clseg_core.odometry import RgbdOdometry
     from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
-    from clseg_core.semantic_map import SemanticMap
+    from clseg_core.mapping.semantic_map import SemanticMap
     from clseg_nodes.params import arg_default, field_default
-    from clseg_nodes.params.mapper import MAP
+    from clseg_nodes.params.semantic_map import MAP
     pairs = []
     for p in MAP:
         if p.name not in ("block_count", "r_sub"):   # node choices of their own (4000 blocks; 0 = eq. 4.4)
