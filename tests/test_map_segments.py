@@ -60,7 +60,7 @@ def test_ground_truth_survives_the_refinement(room_frames):
     for f in room_frames:
         smap.integrate(f, labels=f.labels)
     plain = _raycast_acc(smap, room_frames)
-    r = refine(smap, RefineConfig(prior_strength=3.0))
+    r = refine(smap, RefineConfig(prior_strength=3.0, prior_wall=1.0))
     assert r is not None and r.segments > 10 and r.structural["floor"] >= 1 and r.structural["wall"] >= 1
     refined = _raycast_acc(smap, room_frames, r.table)
     assert plain > 0.9
@@ -82,9 +82,12 @@ def test_prior_recovers_walls_the_network_calls_sofa(room_frames):
     assert walls_plain < 0.2 and floor_plain < 0.2          # the majority of the votes is wrong
     no_prior = refine(smap, RefineConfig(prior_strength=0.0))
     assert _raycast_acc(smap, room_frames, no_prior.table, mask_class=L_WALL) < 0.2   # pooling alone: no
-    r = refine(smap, RefineConfig(prior_strength=3.0))
+    r = refine(smap, RefineConfig(prior_strength=3.0, prior_wall=1.0))
     assert _raycast_acc(smap, room_frames, r.table, mask_class=L_WALL) > 0.7
     assert _raycast_acc(smap, room_frames, r.table, mask_class=L_FLOOR) > 0.8
+    default = refine(smap, RefineConfig())          # floor and ceiling only: the walls stay as voted
+    assert _raycast_acc(smap, room_frames, default.table, mask_class=L_FLOOR) > 0.8
+    assert _raycast_acc(smap, room_frames, default.table, mask_class=L_WALL) < 0.2
     # objects that were labelled right stay right
     objects = [f for f in room_frames]
     acc_obj_plain = _objects_acc(smap, objects, None)

@@ -152,6 +152,9 @@ def test_table_defaults_agree_with_the_core_classes():
         pairs.append((pi[f"keyframe_{name}"].default, arg_default(KeyframeSelector, arg)))
     pairs += [(pl["segment_weight"].default, field_default(RefineConfig, "segment_weight")),
               (pl["prior_strength"].default, field_default(RefineConfig, "prior_strength")),
+              (pl["prior_floor"].default, field_default(RefineConfig, "prior_floor")),
+              (pl["prior_ceiling"].default, field_default(RefineConfig, "prior_ceiling")),
+              (pl["prior_wall"].default, field_default(RefineConfig, "prior_wall")),
               (tuple(pl["up_axis"].default), field_default(RefineConfig, "up")),
               (pl["refine_2d"].choices, ("",) + tuple(refine_2d.METHODS)),
               (tr["buffer_fill"].choices, FILL_STRATEGIES), (tr["buffer_sampling"].choices, SAMPLING_STRATEGIES),

@@ -75,7 +75,8 @@ class PseudoLabelNode(Node):
         p = declare_table(self, PARAMS)
         self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
         self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],
-                                          up=tuple(p["up_axis"]))
+                                          prior_floor=p["prior_floor"], prior_ceiling=p["prior_ceiling"],
+                                          prior_wall=p["prior_wall"], up=tuple(p["up_axis"]))
         if self.refine_2d == "crf" and not refine_2d.crf_available():
             raise ValueError("refine_2d 'crf' needs pydensecrf2 (in requirements.lock; `./clseg` installs it)")
         self._previous: dict[int, tuple] = {}  # mode -> (colour, top-k ids, probs) of the last label (flow)

@@ -57,7 +57,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--voxel-sizes", default="0.05")
     ap.add_argument("--models", default="kimera")
     ap.add_argument("--gt-check", action="store_true", help="also push the ground truth through map + ray cast")
-    ap.add_argument("--prior-strength", type=float, default=3.0, help="of the +prior variant")
+    ap.add_argument("--prior-strength", type=float, default=RefineConfig.prior_strength, help="of the +prior variant")
     ap.add_argument("--segment-weight", type=float, default=RefineConfig.segment_weight)
     ap.add_argument("--temper", type=float, default=RefineConfig.temper)
     ap.add_argument("--keep-share", type=float, default=RefineConfig.keep_share)

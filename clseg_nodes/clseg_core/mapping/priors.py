@@ -1,7 +1,8 @@
 """A structural prior from gravity for the hindsight refinement (`segments`): which segments are
 floor, ceiling or wall.
 
-Structural prior (``prior_strength`` nats; 0 = off, the default): with the map's up axis (``up``;
+Structural prior (``prior_strength`` nats, 6 by default; 0 = off; each class's share of it
+``prior_floor`` / ``prior_ceiling`` / ``prior_wall``, 1 / 1 / 0 by default): with the map's up axis (``up``;
 REP 103: ``map`` z is up), horizontal segments facing up (TSDF normals point into the observed free
 space) at the lowest such height with at least ``floor_min_area`` m^2 support ``floor``, facing down
 at the highest such height ``ceiling``, vertical segments of at least ``wall_min_area`` m^2 and a
@@ -32,7 +33,8 @@ L_WALL, L_FLOOR, L_CEILING = class_id("wall"), class_id("floor"), class_id("ceil
 
 def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: np.ndarray, voxel: float,
                      config: RefineConfig, found: dict[str, int]) -> np.ndarray:
-    """n_seg x C indicator (0/1) of the structural class each segment supports (see module doc)."""
+    """n_seg x C: the structural class each segment supports, weighted by prior_floor / prior_ceiling /
+    prior_wall (1 = the full prior_strength; see module doc)."""
     n_seg = len(counts)
     up = np.asarray(config.up, np.float64)
     up /= np.linalg.norm(up)
@@ -58,14 +60,14 @@ def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: 
     if up_face.any():
         h_floor = med[up_face].min()
         floor = (nz >= cos_h) & (np.abs(med - h_floor) <= config.level_band_m)
-        prior[floor, L_FLOOR] = 1.0
+        prior[floor, L_FLOOR] = config.prior_floor
         found["floor"] = int(floor.sum())
     if down_face.any():
         h_ceil = med[down_face].max()
         ceil = (nz <= -cos_h) & (np.abs(med - h_ceil) <= config.level_band_m)
-        prior[ceil, L_CEILING] = 1.0
+        prior[ceil, L_CEILING] = config.prior_ceiling
         found["ceiling"] = int(ceil.sum())
     wall = (np.abs(nz) <= sin_v) & (area >= config.wall_min_area) & ((hi - lo) >= config.wall_min_height)
-    prior[wall, L_WALL] = 1.0
+    prior[wall, L_WALL] = config.prior_wall
     found["wall"] = int(wall.sum())
     return prior

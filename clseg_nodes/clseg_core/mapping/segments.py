@@ -20,15 +20,17 @@ second class table for the ray cast (:meth:`SemanticMap.raycast` ``table=``):
    posterior saturates (hundreds of nats after a few dozen views), which would make any pooling or
    prior powerless; shares say "60 % of the views said sofa". Smoothed by ``smoothing``. A segment's
    distribution is the area-weighted mean of its points' shares.
-4. Structural prior (``prior_strength`` nats; 0 = off, the default; `priors`): per segment the
-   structural class (floor, ceiling, wall) it supports from gravity. It is added to the segment's
+4. Structural prior (``prior_strength`` nats, 6 by default; 0 = off; `priors`): per segment the
+   structural class (floor, ceiling, wall) it supports from gravity, each weighted by its share
+   ``prior_floor`` / ``prior_ceiling`` / ``prior_wall`` (1 / 1 / 0 by default: the wall term pulls
+   windows, doors and pictures coplanar with a wall to `wall`). It is added to the segment's
    log-distribution of its split rows (5.), never a hard overwrite.
 5. Rows whose views agree -- own best share at least ``keep_share`` of at least ``keep_min_votes``
    votes (kimera; the confidence model has no vote count) -- keep their class: the refinement
    decides only where the evidence is split (a consistently seen floor mat on the floor, a curtain
    before a wall stay what the views say). The other rows of a segment of at least
    ``min_segment_points`` points are fused with their segment,
-   ``log p = (1 - w) log own + w log segment + prior_strength * [structural class of the segment]``
+   ``log p = (1 - w) log own + w log segment + prior_strength * share * [structural class of the segment]``
    with ``w = segment_weight``. Rows off the surface or in small segments keep their own shares.
    The top-3 of the result is the refined table; the segment confidence (the segment's share of the
    row's label) is reported beside it.
@@ -69,7 +71,10 @@ class RefineConfig:
     smoothing: float = 0.02
     keep_share: float = 0.9
     keep_min_votes: float = 10.0
-    prior_strength: float = 0.0       # off by default: measured to help weak networks only (README)
+    prior_strength: float = 6.0       # nats; on the tune rooms 6 and 12 are alike (README)
+    prior_floor: float = 1.0          # per structural class, the share of prior_strength it gets:
+    prior_ceiling: float = 1.0        # floor and ceiling on, the wall off by default (on the tune rooms the
+    prior_wall: float = 0.0           # wall term cost 1.2-2.4 points: windows, doors, pictures go to wall)
     up: tuple[float, float, float] = (0.0, 0.0, 1.0)
     horizontal_tol_deg: float = 15.0
     floor_min_area: float = 0.5
@@ -88,6 +93,9 @@ class RefineConfig:
             raise ValueError(f"temper must be > 0, got {self.temper}")
         if self.prior_strength < 0:
             raise ValueError(f"prior_strength must be >= 0, got {self.prior_strength}")
+        for name in ("prior_floor", "prior_ceiling", "prior_wall"):
+            if not 0.0 <= getattr(self, name) <= 1.0:
+                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)}")
         if np.linalg.norm(self.up) < 1e-6:
             raise ValueError("up must be a non-zero vector")
 

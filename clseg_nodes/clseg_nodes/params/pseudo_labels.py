@@ -10,8 +10,16 @@ PARAMS = ParamTable("pseudo_labels", [
     Param("refine", True, "Hindsight refinement: geometric segments + gravity prior", read_only=True),
     Param("segment_weight", 0.3, "Weight of the segment's vote shares",
           read_only=True, range=(0.0, 1.0)),
-    Param("prior_strength", 0.0, "Gravity prior [nats] (0 = off)",
-          read_only=True, range=(0.0, 20.0)),
+    Param("prior_strength", 6.0, "Gravity prior [nats] (0 = off)",
+          read_only=True, range=(0.0, 20.0),
+          doc="Floor-level upward surfaces support `floor`, ceiling-level downward ones `ceiling`, large vertical "
+              "planes `wall` (`clseg_core/mapping/priors.py` says exactly what it assumes), each with its share "
+              "below; added to the segment's evidence where the views disagree, never a hard overwrite."),
+    Param("prior_floor", 1.0, "Share of prior_strength for floor surfaces", read_only=True, range=(0.0, 1.0)),
+    Param("prior_ceiling", 1.0, "Share of prior_strength for ceiling surfaces", read_only=True, range=(0.0, 1.0)),
+    Param("prior_wall", 0.0, "Share of prior_strength for wall planes", read_only=True, range=(0.0, 1.0),
+          doc="Off by default: on the tune rooms it cost 1.2-2.4 points (windows, doors and pictures coplanar "
+              "with a wall were pulled to `wall`); it helps networks that miss walls."),
     Param("up_axis", [0.0, 0.0, 1.0], "Up direction of the map frame",
           read_only=True, doc="REP 103: `map` z up."),
     Param("refine_2d", "", "2D refinement of each label with the colour image ('' = none)", read_only=True,
