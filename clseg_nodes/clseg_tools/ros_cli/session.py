@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import os
 import signal
+import threading
 import sys
 import time
 from collections.abc import Callable
@@ -112,10 +113,15 @@ class CliNode:
             time.sleep(0.05)
         return True
 
+    def spin_once(self, timeout_sec: float) -> None:
+        """One executor step, then end the verb if Ctrl-C / SIGTERM came meanwhile."""
+        self.executor.spin_once(timeout_sec=timeout_sec)
+        check_interrupted()
+
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
         while (left := deadline - time.monotonic()) > 0:
-            self.executor.spin_once(timeout_sec=min(left, 0.1))
+            self.spin_once(min(left, 0.1))
 
     def wait_future(self, future: Any, timeout: float, what: str, client: Any = None) -> Any:
         """The future's result, spinning meanwhile; CliError naming `what` after `timeout` s, or as soon
@@ -131,7 +137,7 @@ class CliNode:
                 if not client.service_is_ready():
                     raise CliError(f"the server of {client.srv_name} left the graph before it answered "
                                    "(did the node die? see its log)")
-            self.executor.spin_once(timeout_sec=0.1)
+            self.spin_once(0.1)
         return future.result()
 
     def topic_types(self, include_hidden: bool = False) -> dict[str, list[str]]:
@@ -229,8 +235,22 @@ def describe_qos(qos: QoSProfile) -> str:
     return f"{qos.reliability.name.lower()}, {qos.durability.name.lower()}, depth {qos.depth}"
 
 
+_INTERRUPTED = threading.Event()
+
+
 def _interrupt(signum: int, _frame: object) -> None:
+    # Also remembered, so that the verb ends at its next spin (CliNode.spin_once) even where the
+    # KeyboardInterrupt is lost: one full test run in the background on a loaded machine saw an echo
+    # print on for 20 s after SIGINT (not reproduced since; most likely the exception raised inside
+    # rclpy's executor while it ran the subscription callback).
+    _INTERRUPTED.set()
     raise KeyboardInterrupt
+
+
+def check_interrupted() -> None:
+    """Raise KeyboardInterrupt if SIGINT / SIGTERM arrived, even if its exception was swallowed."""
+    if _INTERRUPTED.is_set():
+        raise KeyboardInterrupt
 
 
 # --- running a verb --------------------------------------------------------------------------
@@ -239,6 +259,9 @@ def run_verb(fn: Callable[[argparse.Namespace], int], args: argparse.Namespace, 
     verb (echo, hz, bw, pub) with 0 as ros2cli does, any other with 130, and so does SIGTERM (`timeout 5
     ./clseg topic hz ...`, a script's kill); a closed pipe (`| head`) ends quietly."""
     signal.signal(signal.SIGTERM, _interrupt)
+    # Installed even where SIGINT came in ignored (a process a non-interactive shell started in the
+    # background inherits SIG_IGN, and Python then leaves it so): `kill -INT` ends a verb everywhere.
+    signal.signal(signal.SIGINT, _interrupt)
     try:
         return fn(args)
     except (CliError, InterfaceError) as exc:

@@ -114,7 +114,7 @@ def cmd_echo(args: argparse.Namespace) -> int:
         cli.node.create_subscription(cls, topic, on_message, qos)
         deadline = time.monotonic() + args.timeout if args.timeout else math.inf
         while not (args.once and received) and time.monotonic() < deadline:
-            cli.executor.spin_once(timeout_sec=0.1)
+            cli.spin_once(0.1)
         if not received:
             raise CliError(f"no message on {topic} within {args.timeout:g} s (QoS {describe_qos(qos)})")
     return 0
@@ -176,7 +176,7 @@ def _measure(args: argparse.Namespace, lines: str) -> int:
         end = time.monotonic() + args.duration if args.duration else math.inf
         next_print, seen = time.monotonic() + PRINT_PERIOD_S, 0
         while time.monotonic() < end:
-            cli.executor.spin_once(timeout_sec=0.05)
+            cli.spin_once(0.05)
             if time.monotonic() >= next_print:
                 next_print += PRINT_PERIOD_S
                 text = getattr(window, lines)() if window.total > seen else None
@@ -218,7 +218,7 @@ def cmd_pub(args: argparse.Namespace) -> int:
         if wait:
             print(f"Waiting for at least {wait} matching subscription(s)...", flush=True)
             while pub.get_subscription_count() < wait:
-                cli.executor.spin_once(timeout_sec=0.1)
+                cli.spin_once(0.1)
         print("publisher: beginning loop", flush=True)
         count, next_at = 0, time.monotonic()
         while True:
@@ -230,7 +230,7 @@ def cmd_pub(args: argparse.Namespace) -> int:
                 break
             next_at += 1.0 / args.rate
             while (left := next_at - time.monotonic()) > 0:
-                cli.executor.spin_once(timeout_sec=min(left, 0.1))
+                cli.spin_once(min(left, 0.1))
         pub.wait_for_all_acked(Duration(seconds=args.keep_alive))  # delivered before the process ends
     return 0
 
