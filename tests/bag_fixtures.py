@@ -5,8 +5,8 @@ from pathlib import Path
 
 import numpy as np
 
-from clseg_core.bag_io import FrameBagWriter, SPLIT_TEST, SPLIT_TRAIN, EVENT_END, EVENT_START
-from clseg_core.frames import SensorFrame
+from clseg_core.io.bag_io import FrameBagWriter, SPLIT_TEST, SPLIT_TRAIN, EVENT_END, EVENT_START
+from clseg_core.common.frames import SensorFrame
 
 ROOT = Path(__file__).resolve().parents[1]
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"

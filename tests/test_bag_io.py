@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from bag_fixtures import random_frames, write_random_bag
-from clseg_core.bag_io import BagError, FrameBagWriter, header_stamp_ns, read_frames, typestore
-from clseg_core.bag_tools import compare, info
+from clseg_core.io.bag_io import BagError, FrameBagWriter, header_stamp_ns, read_frames, typestore
+from clseg_core.io.bag_tools import compare, info
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])

@@ -6,8 +6,8 @@ from __future__ import annotations
 import pytest
 
 from bag_fixtures import write_random_bag
-from clseg_core.bag_io import BagError, open_reader, read_frames
-from clseg_core.bag_tools import compare, info
+from clseg_core.io.bag_io import BagError, open_reader, read_frames
+from clseg_core.io.bag_tools import compare, info
 from clseg_tools import broken_bags
 from test_player_recorder import graph_file, play_and_record
 from ros_helpers import launched

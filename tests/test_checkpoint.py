@@ -8,10 +8,10 @@ from pathlib import Path
 import pytest
 import torch
 
-from clseg_core.checkpoint import (CheckpointError, CheckpointMeta, checkpoint_bytes, load_checkpoint,
+from clseg_core.learning.checkpoint import (CheckpointError, CheckpointMeta, checkpoint_bytes, load_checkpoint,
                                    load_checkpoint_bytes, load_hmac_key, load_optimizer_state, model_shapes,
                                    optimizer_state_path, save_checkpoint, save_optimizer_state, sha256_hex, sign)
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
 
 META = CheckpointMeta(ARCHITECTURE, 41, version=7, task_id=2, training_step=1234, metrics={"val_acc": 0.61})
 

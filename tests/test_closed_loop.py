@@ -9,9 +9,9 @@ import re
 import pytest
 import yaml
 
-from clseg_core import converters as cv
-from clseg_core.sample import SceneSpec, synth_scenes
-from clseg_core.run_events import read_events
+from clseg_core.io import converters as cv
+from clseg_core.sim.sample import SceneSpec, synth_scenes
+from clseg_core.common.run_events import read_events
 from clseg_tools import eval_cli
 from ros_helpers import ROOT
 
@@ -55,7 +55,7 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     assert len(R) == 2 and len(R[0]) == 2  # pre-trained row + after task 1; columns task 0, task 1
     assert R[1][1] > R[0][1] + 1.0, R  # adapted beats pre-trained on the new room's test frames
     assert run["graph"]["tasks"]["1"]["pseudo_hindsight"]["labelled_ratio"] > 0.5
-    # the trainer's figures come from the run's events (clseg_core.run_events), not from its log lines
+    # the trainer's figures come from the run's events (clseg_core.common.run_events), not from its log lines
     training = run["training"]
     assert training["images_per_s"]["1"] > 0 and training["latency_last_label_s"]["1"] >= 0, training
     assert training["swap_after_publish_s"] and min(training["swap_after_publish_s"].values()) >= 0, training

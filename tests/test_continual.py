@@ -5,13 +5,13 @@ import numpy as np
 import pytest
 import torch
 
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, one_cycle_lr
-from clseg_core.fast_scnn import build_model
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, make_sample
-from clseg_core.synth import generate_scene
-from clseg_core.training import FrameSet, evaluate_frames
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.learning.continual import Budget, ContinualTrainer, TrainerConfig, one_cycle_lr
+from clseg_core.learning.fast_scnn import build_model
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import BufferConfig, ReplayBuffer, make_sample
+from clseg_core.sim.synth import generate_scene
+from clseg_core.learning.training import FrameSet, evaluate_frames
 from clseg_tools.continual_eval import load_model
 
 SHIPPED = SHIPPED_CHECKPOINT
@@ -99,7 +99,7 @@ def test_teacher_labels_come_from_the_frozen_network(label_type, one_torch_threa
     while not flags.any():
         x, y, flags, _ = trainer._batch()
     with torch.no_grad():
-        from clseg_core.segmenter import normalize
+        from clseg_core.learning.segmenter import normalize
         logits = trainer.model(normalize(x))
         loss = trainer._loss(logits, normalize(x), y, flags)
     assert torch.isfinite(loss)
@@ -190,7 +190,7 @@ def test_distillation_holds_the_network_near_its_start(one_torch_thread):
 
 
 def test_acceptance_check_refuses_forgetting_and_rolls_back(one_torch_thread):
-    from clseg_core.continual import AcceptanceCheck
+    from clseg_core.learning.continual import AcceptanceCheck
     # no replay draws (ratio 0), so that training on task 1 alone forgets task 0
     buffer = ReplayBuffer(BufferConfig(size="F-4", sampling="fixed_total", replay_ratio=0.0), seed=0)
     trainer = ContinualTrainer(build_model(NUM_CLASSES), buffer,
@@ -235,7 +235,7 @@ def test_seeds_summary_gives_mean_and_sd():
 def test_acceptance_check_on_the_tasks_own_set_aside_labels(one_torch_thread):
     """Weights that learnt the task agree more with its set-aside frames (accepted); set-aside frames
     that training does not carry over to (here: labelled another class) refuse them, naming why."""
-    from clseg_core.continual import AcceptanceCheck, split_guard
+    from clseg_core.learning.continual import AcceptanceCheck, split_guard
     for other_labels, accepted in ((False, True), (True, False)):
         torch.manual_seed(0)
         trainer = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-0")),

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from bag_fixtures import SEVEN_SCENES
-from clseg_core import converters as cv
-from clseg_core.bag_io import read_frames
-from clseg_core.bag_tools import info
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import read_frames
+from clseg_core.io.bag_tools import info
 
 needs_7scenes = pytest.mark.skipif(not SEVEN_SCENES.is_dir(), reason=f"real recordings not found at {SEVEN_SCENES}")
 

@@ -10,9 +10,9 @@ import time
 
 import yaml
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import open_reader, typestore
-from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import open_reader, typestore
+from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent
 from rclpy.qos import QoSProfile
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from rosbags.rosbag2 import StoragePlugin, Writer
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import SENSOR_QOS, LATCHED_QOS, camera_info_msg, image_msg, typestore, _header, _pose_fields
-from clseg_core.geometry import pose_to_matrix
-from clseg_core.tf_buffer import TfBuffer, TfLookupError
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import SENSOR_QOS, LATCHED_QOS, camera_info_msg, image_msg, typestore, _header, _pose_fields
+from clseg_core.common.geometry import pose_to_matrix
+from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
 from ros_helpers import ROOT
 
 

@@ -6,8 +6,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from clseg_core.fast_scnn import ARCHITECTURE, adaptive_avg_pool, build_model, parameter_count
-from clseg_core.segmenter import Segmenter
+from clseg_core.learning.fast_scnn import ARCHITECTURE, adaptive_avg_pool, build_model, parameter_count
+from clseg_core.learning.segmenter import Segmenter
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")

@@ -16,7 +16,7 @@ from websockets.sync.client import connect
 
 from clseg_msgs.msg import PseudoLabel
 from clseg_nodes import foxglove_conversions as fc
-from clseg_core.nyu40 import PALETTE
+from clseg_core.common.nyu40 import PALETTE
 from clseg_nodes.conversions import ConversionError, array_to_image
 from clseg_tools.foxglove_layout import LAYOUT_FILE, layout_json
 from ros_helpers import SpinningNode, launched

@@ -9,8 +9,8 @@ from dataclasses import replace
 import cv2
 import pytest
 
-from clseg_core.bag_io import FrameBagWriter, SPLIT_TRAIN, open_reader
-from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_core.io.bag_io import FrameBagWriter, SPLIT_TRAIN, open_reader
+from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_tools import eval_cli
 
 SIZE = (320, 240)

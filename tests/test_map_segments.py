@@ -6,9 +6,9 @@ import pytest
 
 from clseg_core.mapping.priors import L_CEILING, L_FLOOR, L_WALL
 from clseg_core.mapping.segments import RefineConfig, connected_components, refine, voxel_shares
-from clseg_core.nyu40 import class_id
+from clseg_core.common.nyu40 import class_id
 from clseg_core.mapping.semantic_map import SemanticMap
-from clseg_core.synth import generate_scene
+from clseg_core.sim.synth import generate_scene
 
 L_SOFA = class_id("sofa")
 
@@ -124,8 +124,8 @@ def test_2d_refinements_follow_the_image():
     """SLIC, flow and CRF each turn noisy evidence on a two-region image into the regions' labels,
     keep pixels without evidence unlabeled, and return a normalised top-k."""
     import numpy as np
-    from clseg_core import refine_2d
-    from clseg_core.nyu40 import NUM_CLASSES
+    from clseg_core.mapping import refine_2d
+    from clseg_core.common.nyu40 import NUM_CLASSES
     rng = np.random.default_rng(0)
     h, w = 60, 80
     color = np.zeros((h, w, 3), np.uint8)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import pytest
 import yaml
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
-from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
+from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.srv import SaveMap

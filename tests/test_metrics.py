@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import torch
 
-from clseg_core.metrics import (ConfusionMatrix, average_accuracy, backward_transfer, continual_metrics,
+from clseg_core.common.metrics import (ConfusionMatrix, average_accuracy, backward_transfer, continual_metrics,
                                 final_performance, forward_transfer)
 
 

@@ -1,12 +1,12 @@
-"""The RGB-D odometry fallback (clseg_core/odometry.py): tracks real frames with large motion, where
+"""The RGB-D odometry fallback (clseg_core/sensing/odometry.py): tracks real frames with large motion, where
 the depth alignment alone is lost, and refuses bad options."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from clseg_core.odometry import RgbdOdometry
-from clseg_core.synth import generate_scene
+from clseg_core.sensing.odometry import RgbdOdometry
+from clseg_core.sim.synth import generate_scene
 from clseg_tools.bench_odometry import SEVEN_SCENES, resized
 
 
@@ -29,7 +29,7 @@ def test_synthetic_room_with_four_times_the_motion_is_tracked():
 
 @pytest.mark.skipif(not (SEVEN_SCENES / "seq-b").is_dir(), reason="needs ../shared/data/7scenes-kinect")
 def test_real_close_up_with_large_motion_is_tracked_with_colour_features():
-    from clseg_core.converters import seven_scenes
+    from clseg_core.io.converters import seven_scenes
     frames = resized(list(seven_scenes(SEVEN_SCENES / "seq-b"))[:40:2], 320, 240)  # 5 cm between frames
     _, before_errors = _run(frames, features=False)
     odo, errors = _run(frames)

@@ -11,8 +11,8 @@ import rclpy
 import yaml
 from rclpy.node import Node
 
-from clseg_core.continual import TrainerConfig
-from clseg_core.replay_buffer import BufferConfig
+from clseg_core.learning.continual import TrainerConfig
+from clseg_core.learning.replay_buffer import BufferConfig
 from clseg_nodes.node_runtime import declare_table
 from clseg_nodes.params import NODES, Param, ParamTable, table
 from clseg_tools.continual_eval import configs_from_settings
@@ -131,12 +131,12 @@ def test_a_node_refuses_a_value_its_table_does_not_allow(ros):
 def test_table_defaults_agree_with_the_core_classes():
     """The tables write the core's defaults as values (importing the core would load torch / Open3D in
     the launcher); here they must agree with the classes they stand for."""
-    from clseg_core import refine_2d
-    from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-    from clseg_core.keyframes import KeyframeSelector
+    from clseg_core.mapping import refine_2d
+    from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+    from clseg_core.sensing.keyframes import KeyframeSelector
     from clseg_core.mapping.segments import RefineConfig
-    from clseg_core.odometry import RgbdOdometry
-    from clseg_core.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
+    from clseg_core.sensing.odometry import RgbdOdometry
+    from clseg_core.learning.replay_buffer import FILL_STRATEGIES, LABEL_TYPES, SAMPLING_STRATEGIES
     from clseg_core.mapping.semantic_map import SemanticMap
     from clseg_nodes.params import arg_default, field_default
     from clseg_nodes.params.semantic_map import MAP

@@ -13,8 +13,8 @@ import yaml
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 
 from bag_fixtures import SEVEN_SCENES, write_random_bag
-from clseg_core import converters as cv
-from clseg_core.bag_tools import compare, info, repair
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_tools import compare, info, repair
 from clseg_msgs.msg import TaskEvent
 from ros_helpers import ROOT, SpinningNode, launched
 
@@ -136,7 +136,7 @@ def test_player_names_missing_topics(tmp_path):
 
 
 def test_synthetic_scene_round_trip(tmp_path):
-    from clseg_core.sample import SceneSpec, synth_scenes
+    from clseg_core.sim.sample import SceneSpec, synth_scenes
     bag = cv.write_scenes(tmp_path / "synth", synth_scenes([SceneSpec("target_dark", 7, 30, 1)], 160, 120),
                           log=lambda m: None)
     out, _ = play_and_record(tmp_path, bag, lockstep=True, rate=0.0)

@@ -7,9 +7,9 @@ import numpy as np
 import yaml
 
 from bag_fixtures import random_frames
-from clseg_core.bag_io import FrameBagWriter, image_msg, typestore
-from clseg_core.bag_tools import info
-from clseg_core.geometry import pose_to_matrix
+from clseg_core.io.bag_io import FrameBagWriter, image_msg, typestore
+from clseg_core.io.bag_tools import info
+from clseg_core.common.geometry import pose_to_matrix
 from ros_helpers import ROOT, launched
 
 
@@ -42,7 +42,7 @@ def run_graph(tmp_path, bag):
 
 def recorded_frames(out):
     ts = typestore()
-    from clseg_core.bag_io import open_reader
+    from clseg_core.io.bag_io import open_reader
     r = open_reader(out)
     try:
         return [ts.deserialize_cdr(raw, c.msgtype) for c, _t, raw in r.messages()]
@@ -76,7 +76,7 @@ def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):
         for f in src:
             w.write_frame(f)
     # Re-write two frames' depth into a broken copy: wrong size (frame 2) and wrong encoding (frame 5).
-    from clseg_core.bag_io import open_reader
+    from clseg_core.io.bag_io import open_reader
     from rosbags.rosbag2 import StoragePlugin, Writer
     broken = tmp_path / "broken"
     ts = typestore()
@@ -108,7 +108,7 @@ def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):
 def test_a_recording_without_poses_gets_estimated_odometry_poses(tmp_path):
     """No tf and no pose topic in the bag: pose_intake falls back to RGB-D odometry, says the poses
     are estimated, and its trajectory (relative to the first frame) follows the true one."""
-    from clseg_core.synth import generate_scene
+    from clseg_core.sim.synth import generate_scene
     src = list(generate_scene("source_a", 0, 12, 320, 240))
     bag = tmp_path / "src"
     with FrameBagWriter(bag) as w:

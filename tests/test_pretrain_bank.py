@@ -1,4 +1,4 @@
-"""Domain-randomised styles (clseg_core.synth_random) and the pre-training bank (clseg_core.pretrain_bank)."""
+"""Domain-randomised styles (clseg_core.sim.synth_random) and the pre-training bank (clseg_core.sim.pretrain_bank)."""
 from __future__ import annotations
 
 from dataclasses import replace
@@ -6,11 +6,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from clseg_core.nyu40 import class_id
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
-from clseg_core.pretrain_bank import REPORT_SETS, RoomSpec, bank_bags, bank_rooms, ensure_bank, strided_frames
-from clseg_core.synth import STYLES, get_style, make_K, make_room, render, trajectory
-from clseg_core.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random2_style, random_style
+from clseg_core.common.nyu40 import class_id
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
+from clseg_core.sim.pretrain_bank import REPORT_SETS, RoomSpec, bank_bags, bank_rooms, ensure_bank, strided_frames
+from clseg_core.sim.synth import STYLES, get_style, make_K, make_room, render, trajectory
+from clseg_core.sim.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random2_style, random_style
 
 
 def test_random_styles_are_deterministic_and_differ():
@@ -98,7 +98,7 @@ def test_bank_recipe_has_per_room_split_and_report_sets_stay_out():
 
 
 def test_ensure_bank_writes_whole_rooms_per_split(tmp_path, monkeypatch):
-    import clseg_core.pretrain_bank as pb
+    import clseg_core.sim.pretrain_bank as pb
     monkeypatch.setattr(pb, "SIZE", (64, 48))
     bags = ensure_bank(tmp_path / "bank", rooms=3, frames=2, val_rooms=1, workers=1, log=lambda m: None)
     assert [b.name for b in bags] == ["train_0", "val"]

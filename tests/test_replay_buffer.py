@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clseg_core.replay_buffer import (BufferConfig, BufferError, ReplayBuffer, capacity, label_stats_error,
+from clseg_core.learning.replay_buffer import (BufferConfig, BufferError, ReplayBuffer, capacity, label_stats_error,
                                       make_sample, pack_top3, select, unpack_top3)
 
 

@@ -15,7 +15,7 @@ import yaml
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
 
-from clseg_core.synth import generate_scene
+from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import T_to_pose, array_to_image, to_stamp
 from clseg_msgs.srv import SaveMap

@@ -1,9 +1,9 @@
-"""Run events (clseg_core.run_events): the file the evaluation reads instead of log wording."""
+"""Run events (clseg_core.common.run_events): the file the evaluation reads instead of log wording."""
 from __future__ import annotations
 
 import multiprocessing as mp
 
-from clseg_core.run_events import ENV, RunEvents, read_events
+from clseg_core.common.run_events import ENV, RunEvents, read_events
 
 
 def _writer(path: str, node: str, n: int) -> None:

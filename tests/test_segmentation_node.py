@@ -16,11 +16,11 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import Image
 
 from bag_fixtures import write_random_bag
-from clseg_core.bag_io import open_reader, read_frames, typestore
-from clseg_core.checkpoint import CheckpointMeta, checkpoint_bytes, save_checkpoint, sign
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.segmenter import Segmenter
+from clseg_core.io.bag_io import open_reader, read_frames, typestore
+from clseg_core.learning.checkpoint import CheckpointMeta, checkpoint_bytes, save_checkpoint, sign
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.segmenter import Segmenter
 from clseg_msgs.msg import Checkpoint
 from ros_helpers import SpinningNode, launched, wait_for
 

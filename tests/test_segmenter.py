@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 import torch
 
-from clseg_core.fast_scnn import build_model
-from clseg_core.segmenter import OnnxSegmenter, Segmenter, export_onnx
+from clseg_core.learning.fast_scnn import build_model
+from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter, export_onnx
 
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -66,7 +66,7 @@ def test_network_size_differs_from_image_size(image):
 def test_compact_top_k_is_predict_before_the_resize(image):
     """predict_compact keeps the top-k at output_scale x the network input; resized nearest it is
     exactly predict's, and its labels are predict's labels."""
-    from clseg_core.segmenter import resize_topk
+    from clseg_core.learning.segmenter import resize_topk
     seg = Segmenter(_model(2), input_size=(48, 64), output_scale=0.25)
     labels, ids, probs = seg.predict(image)
     c_labels, c_ids, c_probs = seg.predict_compact(image)

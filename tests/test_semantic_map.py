@@ -1,6 +1,6 @@
 """SemanticMap: GT labels through map + ray cast (thesis 4.4.2 pipeline check), persistence,
 block replication, frame rejection, hash-map growth, many-block ray casts and the two measurement
-models. Scenes come from clseg_core.synth (exact labels) or, when it is not importable, from a box
+models. Scenes come from clseg_core.sim.synth (exact labels) or, when it is not importable, from a box
 room rendered here with Open3D's RaycastingScene."""
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from clseg_core.frames import SensorFrame
+from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 
@@ -84,7 +84,7 @@ def box_room_frames(n: int, width: int = W, height: int = H) -> list[SensorFrame
 
 def scene_frames(n: int, width: int = W, height: int = H) -> list[SensorFrame]:
     try:
-        from clseg_core.synth import generate_scene
+        from clseg_core.sim.synth import generate_scene
     except ImportError:
         return box_room_frames(n, width, height)
     return list(generate_scene("source_a", 0, n, width, height))
@@ -151,7 +151,7 @@ def test_save_load_raycasts_identically(frames, tmp_path):
     same_raycast(m, m2, frames[:12:3])
 
     import open3d as o3d
-    from clseg_core.nyu40 import PALETTE
+    from clseg_core.common.nyu40 import PALETTE
     n_vertices, n_triangles = m2.export_mesh(tmp_path / "map.ply")
     mesh = o3d.t.io.read_triangle_mesh(str(tmp_path / "map.ply"))
     colors = np.unique(np.round(mesh.vertex.colors.numpy() * 255).astype(np.uint8), axis=0)

@@ -4,9 +4,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix, quaternion_to_matrix, rigid_error
-from clseg_core.sync import FrameSync
-from clseg_core.tf_buffer import TfBuffer
+from clseg_core.common.geometry import matrix_to_quaternion, pose_to_matrix, quaternion_to_matrix, rigid_error
+from clseg_core.sensing.sync import FrameSync
+from clseg_core.sensing.tf_buffer import TfBuffer
 
 MS = 1_000_000
 
@@ -70,7 +70,7 @@ def test_tf_chain_with_static_and_interpolated_transforms():
 
 
 def test_time_jump_detector_sees_a_loop_not_jitter():
-    from clseg_core.sync import TimeJumpDetector
+    from clseg_core.sensing.sync import TimeJumpDetector
     d = TimeJumpDetector(tolerance_ns=100_000_000)
     assert [d.check("color", s) for s in (0, 33_000_000, 66_000_000)] == [0, 0, 0]
     assert d.check("color", 50_000_000) == 0          # 16 ms back: reordering, not a jump
@@ -84,8 +84,8 @@ def test_time_jump_detector_sees_a_loop_not_jitter():
 
 def test_frame_sync_reset_and_tf_clear_keep_static():
     import numpy as np
-    from clseg_core.sync import FrameSync
-    from clseg_core.tf_buffer import TfBuffer
+    from clseg_core.sensing.sync import FrameSync
+    from clseg_core.sensing.tf_buffer import TfBuffer
     sync = FrameSync("color", ["depth"], 20_000_000)
     sync.add("color", 5_000_000_000, "c")
     assert sync.add("color", 1_000_000_000, "old") == [] and sync.dropped["color out of order"] == 1
@@ -101,7 +101,7 @@ def test_frame_sync_reset_and_tf_clear_keep_static():
 
 
 def test_sequence_gaps_count_lost_messages():
-    from clseg_core.sequence_loss import LossCounter
+    from clseg_core.io.sequence_loss import LossCounter
     c = LossCounter()
     assert [c.add(s, 1) for s in (5, 6, 9, 10)] == [False, False, True, False]
     assert c.lost == 2 and c.first == 5
@@ -114,7 +114,7 @@ def test_sequence_gaps_count_lost_messages():
 
 def test_label_free_figures():
     import numpy as np
-    from clseg_core.label_quality import agreement, depth_agreement
+    from clseg_core.mapping.label_quality import agreement, depth_agreement
     cast = np.array([[1.0, 2.0], [0.0, 3.0]], np.float32)
     measured = np.array([[1.01, 2.5], [1.0, np.nan]], np.float32)
     med, inl = depth_agreement(cast, measured)
@@ -124,7 +124,7 @@ def test_label_free_figures():
 
 
 def test_tf_buffer_keeps_only_its_cache_time_behind_the_newest_transform():
-    from clseg_core.tf_buffer import TfLookupError
+    from clseg_core.sensing.tf_buffer import TfLookupError
     tf = TfBuffer(cache_ns=10_000 * MS)
     tf.add("base", "camera", 0, np.eye(4), static=True)
     period = 33 * MS                      # 30 Hz for 10 minutes
@@ -145,7 +145,7 @@ def test_tf_buffer_keeps_only_its_cache_time_behind_the_newest_transform():
 
 
 def test_after_a_jump_late_messages_of_the_old_timeline_are_stale_not_a_second_jump():
-    from clseg_core.sync import TimeJumpDetector
+    from clseg_core.sensing.sync import TimeJumpDetector
     d = TimeJumpDetector(tolerance_ns=100 * MS)
     for k in range(400):                                   # a 13.3 s bag at 30 Hz
         for key in ("color", "tf camera", "prediction"):

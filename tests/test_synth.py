@@ -1,4 +1,4 @@
-"""The procedural room generator and renderer (clseg_core.synth) and the NYU40 label set."""
+"""The procedural room generator and renderer (clseg_core.sim.synth) and the NYU40 label set."""
 from __future__ import annotations
 
 import itertools
@@ -6,9 +6,9 @@ import itertools
 import numpy as np
 import pytest
 
-from clseg_core.frames import SensorFrame
-from clseg_core.nyu40 import CLASS_NAMES, NUM_CLASSES, PALETTE, class_id, colorize
-from clseg_core.synth import STYLES, SynthStyle, generate_scene, make_K, make_room, render, trajectory
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.nyu40 import CLASS_NAMES, NUM_CLASSES, PALETTE, class_id, colorize
+from clseg_core.sim.synth import STYLES, SynthStyle, generate_scene, make_K, make_room, render, trajectory
 
 W, H = 80, 60
 

@@ -1,10 +1,10 @@
-"""Which torch device a node runs on (clseg_core/torch_device.py), and the set-up's disk check."""
+"""Which torch device a node runs on (clseg_core/common/torch_device.py), and the set-up's disk check."""
 from __future__ import annotations
 
 import pytest
 import torch
 
-from clseg_core.torch_device import resolve_device
+from clseg_core.common.torch_device import resolve_device
 from clseg_tools import bootstrap
 
 

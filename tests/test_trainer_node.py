@@ -10,11 +10,11 @@ import pytest
 import torch
 import yaml
 
-from clseg_core.checkpoint import load_checkpoint_bytes
-from clseg_core.fast_scnn import ARCHITECTURE
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import ReplayBuffer
-from clseg_core.synth import generate_scene
+from clseg_core.learning.checkpoint import load_checkpoint_bytes
+from clseg_core.learning.fast_scnn import ARCHITECTURE
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import ReplayBuffer
+from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_nodes.conversions import array_to_image, to_stamp
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
@@ -144,9 +144,9 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     """Acceptance check before a swap: training that wrecks the network (a learning rate 100x too
     high, labels of one class) loses accuracy on task 0's guard frames (ground truth never trained on), so the new weights
     are refused, kept on disk, and the previous weights are republished for the task."""
-    from clseg_core import converters as cv
-    from clseg_core.checkpoint import load_checkpoint
-    from clseg_core.sample import SceneSpec, synth_scenes
+    from clseg_core.io import converters as cv
+    from clseg_core.learning.checkpoint import load_checkpoint
+    from clseg_core.sim.sample import SceneSpec, synth_scenes
     bag0 = cv.write_scenes(tmp_path / "task0", synth_scenes([SceneSpec("source_b", 7, 8, 0)], SIZE[1], SIZE[0]),
                            log=lambda m: None)
     out = tmp_path / "guard"
@@ -183,7 +183,7 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     refused, _ = load_checkpoint(out / "task_01.refused.safetensors", ARCHITECTURE, NUM_CLASSES)
     kept, meta = load_checkpoint(out / "task_01.safetensors", ARCHITECTURE, NUM_CLASSES)
     assert meta.metrics["accepted"] == 0.0 and meta.metrics["guard_acc_after"] < meta.metrics["guard_acc_before"]
-    from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+    from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
     shipped, _ = load_checkpoint(SHIPPED_CHECKPOINT, ARCHITECTURE, NUM_CLASSES)
     floats = [k for k, v in kept.items() if v.is_floating_point() and v.numel() > 100]
     assert all(torch.allclose(kept[k].float(), shipped[k].float(), atol=1e-2) for k in floats)  # the previous weights

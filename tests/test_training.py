@@ -10,12 +10,12 @@ import torch
 from safetensors.torch import load_file
 
 from bag_fixtures import write_random_bag
-from clseg_core.augment import AugmentConfig, Augmenter, geometric_transform, warp_pair
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, FrameBagWriter
-from clseg_core.checkpoint import CheckpointError, load_checkpoint, optimizer_state_path
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.frames import SensorFrame
-from clseg_core.training import evaluate, load_frames, train
+from clseg_core.learning.augment import AugmentConfig, Augmenter, geometric_transform, warp_pair
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, FrameBagWriter
+from clseg_core.learning.checkpoint import CheckpointError, load_checkpoint, optimizer_state_path
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.frames import SensorFrame
+from clseg_core.learning.training import evaluate, load_frames, train
 
 SIZE = (48, 64)
 

@@ -14,8 +14,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from clseg_core import converters as cv
-from clseg_core.sample import SceneSpec, synth_scenes
+from clseg_core.io import converters as cv
+from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_tools import eval_cli
 from clseg_tools.two_hosts import TwoHosts, TwoHostsError
 from ros_helpers import ROOT

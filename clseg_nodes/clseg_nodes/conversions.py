@@ -13,8 +13,8 @@ from builtin_interfaces.msg import Time
 from geometry_msgs.msg import Pose
 from sensor_msgs.msg import CameraInfo, CompressedImage, Image
 
-from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix
-from clseg_core.images import ImageError, decode_image
+from clseg_core.common.geometry import matrix_to_quaternion, pose_to_matrix
+from clseg_core.common.images import ImageError, decode_image
 from clseg_msgs.msg import ClassProbabilities
 
 class ConversionError(ValueError):

@@ -7,7 +7,7 @@ import numpy as np
 from foxglove.messages import PackedElementField, PackedElementFieldNumericType, PointCloud, RawImage, Timestamp
 from sensor_msgs.msg import Image, PointCloud2
 
-from clseg_core.nyu40 import PALETTE
+from clseg_core.common.nyu40 import PALETTE
 from clseg_nodes.conversions import ConversionError, image_to_array
 
 F32, U8 = PackedElementFieldNumericType.Float32, PackedElementFieldNumericType.Uint8

@@ -8,7 +8,7 @@ import array
 import numpy as np
 from std_msgs.msg import Header
 
-from clseg_core.frames import SensorFrame
+from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.export import BlockExport
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
 from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns

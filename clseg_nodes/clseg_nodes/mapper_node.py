@@ -46,7 +46,7 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 
-from clseg_core.nyu40 import PALETTE
+from clseg_core.common.nyu40 import PALETTE
 from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent

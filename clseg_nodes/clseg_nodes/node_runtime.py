@@ -11,7 +11,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from clseg_core.allocator import retain_freed_memory
+from clseg_core.common.allocator import retain_freed_memory
 from clseg_nodes.params import ParamTable
 from rcl_interfaces.msg import (
     FloatingPointRange,

@@ -1,6 +1,6 @@
 """player: replays a rosbag2 bag (MCAP or sqlite3) with `rosbags`; no rosbag2 installation needed.
 
-It reads every message rosbags can read (clseg_core.bag_source: split recordings, bare .mcap /
+It reads every message rosbags can read (clseg_core.io.bag_source: split recordings, bare .mcap /
 .db3 files or folders holding only them, messages matched by topic and type, not by recorded QoS)
 and publishes the raw CDR bytes it reads, on the recorded topic names (remap them with the usual
 `-r from:=to` rules), with the recorded QoS (latched topics such as /tf_static and /task_events stay
@@ -35,8 +35,8 @@ from rosbags.interfaces import QosDurability, QosReliability
 from rosgraph_msgs.msg import Clock
 from std_msgs.msg import UInt64
 
-from clseg_core.run_events import RunEvents
-from clseg_core.bag_io import BagError, header_stamp_ns, open_reader
+from clseg_core.common.run_events import RunEvents
+from clseg_core.io.bag_io import BagError, header_stamp_ns, open_reader
 from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
@@ -63,7 +63,7 @@ class PlayerNode(Node):
     def __init__(self) -> None:
         super().__init__("player")
         p = declare_table(self, PARAMS)
-        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         self.bag = Path(p["bag"])
         self.rate = p["rate"]
         self.loop = p["loop"]

@@ -3,7 +3,7 @@ network's probabilities of the same frame into one clseg_msgs/RGBDFrame.
 
 The pose comes from tf (`map_frame` -> the colour image's frame at the image stamp; a frame whose
 pose is not in tf yet waits for it up to `tf_timeout`), from a PoseStamped topic, or is ESTIMATED by
-frame-to-model RGB-D odometry (clseg_core/odometry.py: Open3D point-to-plane odometry against a TSDF
+frame-to-model RGB-D odometry (clseg_core/sensing/odometry.py: Open3D point-to-plane odometry against a TSDF
 of its own) when pose_source is "odometry", or when pose_source is "tf", `odometry_fallback` is on
 and tf has given no pose for the camera at all (a recording without poses). Estimated poses are
 logged as such, start at the identity (the first frame of each task defines `map_frame`), and a
@@ -44,10 +44,10 @@ from sensor_msgs.msg import CameraInfo, Image
 from std_msgs.msg import Header
 from tf2_msgs.msg import TFMessage
 
-from clseg_core.geometry import pose_to_matrix, rigid_error
-from clseg_core.keyframes import KeyframeSelector
-from clseg_core.sync import FrameSync, TimeJumpDetector
-from clseg_core.tf_buffer import TfBuffer, TfLookupError
+from clseg_core.common.geometry import pose_to_matrix, rigid_error
+from clseg_core.sensing.keyframes import KeyframeSelector
+from clseg_core.sensing.sync import FrameSync, TimeJumpDetector
+from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.params.pose_intake import PARAMS
@@ -55,7 +55,7 @@ from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, TF_STATIC, pipeline
 
 if TYPE_CHECKING:
-    from clseg_core.odometry import RgbdOdometry
+    from clseg_core.sensing.odometry import RgbdOdometry
 
 
 
@@ -228,7 +228,7 @@ class PoseIntakeNode(Node):
 
     # --- odometry ------------------------------------------------------------------------
     def _start_odometry(self, why: str) -> None:
-        from clseg_core.odometry import RgbdOdometry  # Open3D: imported only when needed (start-up time)
+        from clseg_core.sensing.odometry import RgbdOdometry  # Open3D: imported only when needed (start-up time)
         self.odometry = RgbdOdometry(**self._odometry_args)
         self.get_logger().warning(f"{why}: camera poses are ESTIMATED by RGB-D odometry from here on "
                                   f"(frame to model, {self._odometry_args['voxel_size'] * 100:.0f} cm model); "

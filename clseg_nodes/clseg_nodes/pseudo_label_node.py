@@ -34,11 +34,11 @@ from rclpy.node import Node
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from clseg_core.run_events import RunEvents
-from clseg_core import refine_2d
-from clseg_core.label_quality import depth_agreement
+from clseg_core.common.run_events import RunEvents
+from clseg_core.mapping import refine_2d
+from clseg_core.mapping.label_quality import depth_agreement
 from clseg_core.mapping.segments import RefineConfig, refine
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
@@ -71,7 +71,7 @@ class View:
 class PseudoLabelNode(Node):
     def __init__(self) -> None:
         super().__init__("pseudo_labels")
-        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         p = declare_table(self, PARAMS)
         self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
         self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],

@@ -32,8 +32,8 @@ from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
 
-from clseg_core.bag_io import header_stamp_ns, typestore
-from clseg_core.sequence_loss import LossCounter
+from clseg_core.io.bag_io import header_stamp_ns, typestore
+from clseg_core.io.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
 from clseg_nodes.params.recorder import PARAMS
 from clseg_nodes.node_runtime import PipelinePublisher, declare_table, message_class, run

@@ -39,15 +39,15 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header, UInt64
 
-from clseg_core.run_events import RunEvents
-from clseg_core.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
+from clseg_core.common.run_events import RunEvents
+from clseg_core.learning.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
                                    load_weights, model_shapes)
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.nyu40 import NUM_CLASSES, PALETTE
-from clseg_core.segmenter import OnnxSegmenter, Segmenter
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.nyu40 import NUM_CLASSES, PALETTE
+from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter
 from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
-from clseg_core.torch_device import resolve_device
+from clseg_core.common.torch_device import resolve_device
 from clseg_nodes.params.segmentation import PARAMS
 from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, pipeline
@@ -59,7 +59,7 @@ class SegmentationNode(Node):
     def __init__(self) -> None:
         super().__init__("segmentation")
         p = declare_table(self, PARAMS)
-        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         ckpt = p["checkpoint"]
         h = p["input_height"]
         w = p["input_width"]

@@ -3,7 +3,7 @@
 It collects (colour image, label) pairs of the current task — pseudo labels from `/pseudo_labels`
 on the self-supervised track, or the frames' ground truth on the supervised track — and, when a
 task has ended (TaskEvent end, or the StartTask service) and its labels have stopped arriving for
-`settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.continual) in a
+`settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.learning.continual) in a
 background thread, so the executor never blocks. Test-split frames (FrameMeta.split) are never
 trained on. After the task it fills the buffer, writes the weights, the optimizer state and the
 buffer to `output_dir` (a restart continues from there) and publishes the checkpoint, which the
@@ -45,16 +45,16 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
 
-from clseg_core.run_events import RunEvents
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
-from clseg_core.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
-from clseg_core.continual import (AcceptanceCheck, ContinualTrainer, ground_truth_samples,
+from clseg_core.common.run_events import RunEvents
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN
+from clseg_core.learning.checkpoint import load_hmac_key, load_weights, sha256_hex, sign
+from clseg_core.learning.continual import (AcceptanceCheck, ContinualTrainer, ground_truth_samples,
                                   split_guard)
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
-from clseg_core.segmenter import resize_image, resize_labels, resize_topk
-from clseg_core.torch_device import resolve_device
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
+from clseg_core.learning.segmenter import resize_image, resize_labels, resize_topk
+from clseg_core.common.torch_device import resolve_device
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
@@ -77,7 +77,7 @@ class TaskState:
 class TrainerNode(Node):
     def __init__(self) -> None:
         super().__init__("trainer")
-        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.run_events)
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         p = declare_table(self, PARAMS)
         config, buffer_config, self.budget = core_configs(p)
         ckpt, device, seed, key_spec = p["checkpoint"], p["device"], p["seed"], p["hmac_key"]

@@ -5,8 +5,8 @@ import argparse
 import sys
 from pathlib import Path
 
-from clseg_core import bag_tools
-from clseg_core.bag_io import BagError
+from clseg_core.io import bag_tools
+from clseg_core.io.bag_io import BagError
 
 
 def main(argv: list[str]) -> int:

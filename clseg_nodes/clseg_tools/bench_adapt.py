@@ -29,16 +29,16 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.mapping.segments import RefineConfig, refine
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import Sample, make_sample
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import Sample, make_sample
 from clseg_core.mapping.semantic_map import SemanticMap
-from clseg_core.training import FrameSet, evaluate_frames, load_splits
-from clseg_core.paths import ROOT
+from clseg_core.learning.training import FrameSet, evaluate_frames, load_splits
+from clseg_core.common.paths import ROOT
 
 INPUT = (240, 320)
 CONF_BINS = (0.5, 0.7, 0.9)
@@ -119,9 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
-    from clseg_core.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples, split_guard
-    from clseg_core.replay_buffer import ReplayBuffer
-    from clseg_core.segmenter import Segmenter
+    from clseg_core.learning.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples, split_guard
+    from clseg_core.learning.replay_buffer import ReplayBuffer
+    from clseg_core.learning.segmenter import Segmenter
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_tools.continual_eval import configs_from_settings, load_model, trainer_settings
 

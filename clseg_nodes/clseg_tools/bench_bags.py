@@ -18,12 +18,12 @@ from pathlib import Path
 import yaml
 from rosbags.rosbag2 import Reader
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import BagError, FrameBagWriter, read_frames
-from clseg_core.bag_tools import info
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import BagError, FrameBagWriter, read_frames
+from clseg_core.io.bag_tools import info
 from clseg_tools import broken_bags
 from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 PARAMS = ROOT / "params"

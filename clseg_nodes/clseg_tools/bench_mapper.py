@@ -2,7 +2,7 @@
 and how well the ray-cast depth matches the measured depth.
 
 Data: the real 7-Scenes seq-a frames (../shared/data; skipped with a message when missing) and a
-synthetic room from clseg_core.synth (when importable), at 320x240 (frames resized, K scaled) and
+synthetic room from clseg_core.sim.synth (when importable), at 320x240 (frames resized, K scaled) and
 640x480. 7-Scenes has no labels: its class update uses a deterministic stand-in, the depth band
 label 1 + (depth_mm // 250) % 40, which exercises the same code and cost as a network's labels.
 The synthetic room has exact labels: it also reports the GT pipeline-check accuracy (thesis 4.4.2).
@@ -32,11 +32,11 @@ import cv2
 import numpy as np
 import torch
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.frames import SensorFrame
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.camera import rigid_inverse
 from clseg_core.mapping.semantic_map import SemanticMap
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
 
@@ -60,7 +60,7 @@ def load_seven_scenes(width: int, height: int, n: int | None) -> Dataset | None:
     if not SEVEN_SCENES.is_dir():
         print(f"[7-Scenes] skipped: {SEVEN_SCENES} not found")
         return None
-    from clseg_core.converters import seven_scenes
+    from clseg_core.io.converters import seven_scenes
     frames, labels = [], []
     for f in seven_scenes(SEVEN_SCENES):
         s = width / f.width
@@ -77,9 +77,9 @@ def load_seven_scenes(width: int, height: int, n: int | None) -> Dataset | None:
 
 def load_synth(width: int, height: int, n: int | None) -> Dataset | None:
     try:
-        from clseg_core.synth import generate_scene
+        from clseg_core.sim.synth import generate_scene
     except ImportError as exc:
-        print(f"[synthetic] skipped: clseg_core.synth not importable ({exc})")
+        print(f"[synthetic] skipped: clseg_core.sim.synth not importable ({exc})")
         return None
     frames = list(generate_scene("source_a", 0, n or 50, width, height))
     return Dataset(f"synthetic room source_a/0 {width}x{height}", frames, [f.labels for f in frames], has_gt=True)

@@ -1,9 +1,9 @@
-"""Odometry benchmark: how far the RGB-D odometry fallback (clseg_core/odometry.py) drifts from
+"""Odometry benchmark: how far the RGB-D odometry fallback (clseg_core/sensing/odometry.py) drifts from
 the recorded poses, and what it costs per frame on one CPU core.
 
 Data: the real 7-Scenes seq-a and seq-b frames (../shared/data; skipped with a message when
 missing; seq-b keeps every second frame, so it moves twice as far per frame) and a synthetic room
-from clseg_core.synth, at each --sizes entry (frames resized, K scaled). Both trajectories are
+from clseg_core.sim.synth, at each --sizes entry (frames resized, K scaled). Both trajectories are
 expressed relative to their first frame; the error of frame i is the distance between its estimated
 and its recorded camera position. Lost frames keep the last good pose (and count as errors).
 
@@ -26,9 +26,9 @@ import argparse
 import cv2
 import numpy as np
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.frames import SensorFrame
-from clseg_core.paths import ROOT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 
@@ -48,13 +48,13 @@ def resized(frames: list[SensorFrame], width: int, height: int) -> list[SensorFr
 def sequences(n: int) -> dict[str, list[SensorFrame]]:
     seqs: dict[str, list[SensorFrame]] = {}
     if SEVEN_SCENES.is_dir():
-        from clseg_core.converters import seven_scenes
+        from clseg_core.io.converters import seven_scenes
         for name in ("seq-a", "seq-b"):
             if (SEVEN_SCENES / name).is_dir():
                 seqs[f"7-Scenes {name}"] = list(seven_scenes(SEVEN_SCENES / name))[:n]
     else:
         print(f"[7-Scenes] skipped: {SEVEN_SCENES} not found")
-    from clseg_core.synth import generate_scene
+    from clseg_core.sim.synth import generate_scene
     seqs["synthetic room source_a/0"] = list(generate_scene("source_a", 0, n, 640, 480))
     return seqs
 
@@ -65,7 +65,7 @@ VARIANTS = {"full size, no features (before)": {"track_scale": 1.0, "features": 
 
 
 def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:
-    from clseg_core.odometry import RgbdOdometry
+    from clseg_core.sensing.odometry import RgbdOdometry
     odo = RgbdOdometry(voxel_size=voxel, **options)
     gt0 = np.linalg.inv(frames[0].T_map_camera)
     errors, ms = [], []

@@ -10,13 +10,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.segmenter import Segmenter
-from clseg_core.training import SPLIT_TEST, load_frames
-from clseg_core.paths import ROOT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.segmenter import Segmenter
+from clseg_core.learning.training import SPLIT_TEST, load_frames
+from clseg_core.common.paths import ROOT
 
 
 

@@ -25,12 +25,12 @@ from geometry_msgs.msg import PoseStamped
 from sensor_msgs.msg import CameraInfo, Image
 from tf2_msgs.msg import TFMessage
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import FrameBagWriter
-from clseg_core.frames import SensorFrame
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import FrameBagWriter
+from clseg_core.common.frames import SensorFrame
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.spinning import BackgroundSpinner
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 

@@ -9,7 +9,7 @@ Sets (test frames, network input 240x320, argmax over classes 1..40):
     target        the bundled sample's target rooms, test split, per task (room left to adapt)
     full_shift    target_warm / target_dark rooms (report only)
     holdout       three hand-made styles never in the bank (report only)
-The report-only rooms are generated on first use into bags/report (clseg_core.pretrain_bank).
+The report-only rooms are generated on first use into bags/report (clseg_core.sim.pretrain_bank).
 """
 from __future__ import annotations
 
@@ -18,18 +18,18 @@ from pathlib import Path
 
 import numpy as np
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import CLASS_NAMES, NUM_CLASSES
-from clseg_core.training import SPLIT_TEST, load_frames
-from clseg_core.paths import ROOT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import CLASS_NAMES, NUM_CLASSES
+from clseg_core.learning.training import SPLIT_TEST, load_frames
+from clseg_core.common.paths import ROOT
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
 
 def _sets(bank: Path, report: Path) -> dict[str, Path]:
-    from clseg_core.pretrain_bank import ensure_report_sets
+    from clseg_core.sim.pretrain_bank import ensure_report_sets
     sets = {"source_val": ROOT / "bags" / "sample" / "source", "bank_val": bank / "val",
             "target": ROOT / "bags" / "sample" / "target"}
     sets.update(ensure_report_sets(report, log=lambda m: print(f"  [report sets] {m}", flush=True)))
@@ -38,8 +38,8 @@ def _sets(bank: Path, report: Path) -> dict[str, Path]:
 
 def _room_name(set_name: str, task: int) -> str:
     """The room of a task of a known set (the report sets number their rooms from 1)."""
-    from clseg_core.pretrain_bank import REPORT_SETS
-    from clseg_core.sample import TARGET
+    from clseg_core.sim.pretrain_bank import REPORT_SETS
+    from clseg_core.sim.sample import TARGET
     if set_name in REPORT_SETS and 1 <= task <= len(REPORT_SETS[set_name]):
         return REPORT_SETS[set_name][task - 1].name
     if set_name == "target":
@@ -50,7 +50,7 @@ def _room_name(set_name: str, task: int) -> str:
 def _confusions(model, frames, batch_size: int = 8) -> dict[object, ConfusionMatrix]:
     import torch
 
-    from clseg_core.segmenter import normalize
+    from clseg_core.learning.segmenter import normalize
     cms: dict[object, ConfusionMatrix] = {"all": ConfusionMatrix(NUM_CLASSES)}
     model.eval()
     with torch.inference_mode():

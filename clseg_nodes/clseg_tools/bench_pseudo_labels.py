@@ -7,7 +7,7 @@ final map (hindsight) as it is, with geometric segments, with the gravity prior,
 (unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
 GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
 and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
-(clseg_core/refine_2d.py) on top of the +segments ray cast, in trajectory order (flow pairs each
+(clseg_core/mapping/refine_2d.py) on top of the +segments ray cast, in trajectory order (flow pairs each
 frame with the one before).
 
     ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
@@ -23,13 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from clseg_core import refine_2d
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.bag_io import read_frames
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.mapping import refine_2d
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.io.bag_io import read_frames
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.mapping.segments import RefineConfig, refine
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_tools.evaluate import Scores
 
@@ -65,14 +65,14 @@ def main(argv: list[str] | None = None) -> int:
                     help="instead of the three standard variants, the refinement with every combination of "
                          "these RefineConfig fields (repeatable), e.g. --sweep prior_strength=0,1.5,3")
     ap.add_argument("--refine-2d", default="",
-                    help="comma-separated 2D refinements (slic, flow, crf; clseg_core/refine_2d.py) applied to the "
+                    help="comma-separated 2D refinements (slic, flow, crf; clseg_core/mapping/refine_2d.py) applied to the "
                          "ray cast of the +segments map (the pseudo-label node's default), one column each")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
-    from clseg_core.segmenter import Segmenter
+    from clseg_core.learning.segmenter import Segmenter
     from clseg_tools.continual_eval import load_model
     seg = Segmenter(load_model(args.checkpoint), (240, 320), threads=args.threads)
     base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper,

@@ -47,11 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     import onnxruntime as ort
     import torch
 
-    from clseg_core.allocator import retain_freed_memory
-    retain_freed_memory()  # as in every node process (clseg_core.allocator)
+    from clseg_core.common.allocator import retain_freed_memory
+    retain_freed_memory()  # as in every node process (clseg_core.common.allocator)
 
-    from clseg_core.fast_scnn import build_model, parameter_count
-    from clseg_core.segmenter import OnnxSegmenter, Segmenter, export_onnx
+    from clseg_core.learning.fast_scnn import build_model, parameter_count
+    from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter, export_onnx
 
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)

@@ -27,11 +27,11 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image
 from std_msgs.msg import Header
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT, CheckpointMeta, load_weights, save_checkpoint
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.segmenter import OnnxSegmenter, Segmenter, normalize
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT, CheckpointMeta, load_weights, save_checkpoint
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter, normalize
 from clseg_msgs.msg import ClassProbabilities
 from clseg_nodes.conversions import array_to_image, stamp_ns, to_stamp
 from clseg_tools.launcher import GraphRunner, load_graph
@@ -153,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--backend", choices=["torch", "onnxruntime"], default="torch")
     ap.add_argument("--output-scale", type=float, default=0.25)
     args = ap.parse_args(argv)
-    retain_freed_memory()  # as in every node process (clseg_core.allocator)
+    retain_freed_memory()  # as in every node process (clseg_core.common.allocator)
     os.environ.setdefault("ROS_DOMAIN_ID", str(100 + os.getpid() % 100))
     scratch = Path(tempfile.mkdtemp(prefix="clseg-bench-seg-"))
     model, ckpt, what = load_model(scratch)

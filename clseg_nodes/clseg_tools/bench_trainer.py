@@ -14,13 +14,13 @@ from pathlib import Path
 
 import torch
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT, load_weights
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, ReplayBuffer
-from clseg_core.paths import ROOT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT, load_weights
+from clseg_core.learning.continual import Budget, ContinualTrainer, TrainerConfig, ground_truth_samples
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import BufferConfig, ReplayBuffer
+from clseg_core.common.paths import ROOT
 
 
 
@@ -40,7 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--input-size", type=size, default=(240, 320), help="HxW")
     ap.add_argument("--crops", default="none,160x224", help="comma-separated crop sizes HxW ('none' = full)")
     args = ap.parse_args(argv)
-    retain_freed_memory()  # as in every node process (clseg_core.allocator)
+    retain_freed_memory()  # as in every node process (clseg_core.common.allocator)
     torch.set_num_threads(args.threads)
     samples = ground_truth_samples(args.bag, args.input_size, limit=args.frames)
     print(f"{len(samples)} samples from {args.bag}, {samples[0].nbytes / 1e3:.1f} kB each encoded; batch "

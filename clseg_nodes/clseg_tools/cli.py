@@ -8,8 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from clseg_core.allocator import retain_freed_memory
-from clseg_core.paths import ROOT
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.common.paths import ROOT
 
 
 

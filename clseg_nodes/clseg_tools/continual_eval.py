@@ -19,14 +19,14 @@ import numpy as np
 import torch
 import yaml
 
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN
-from clseg_core.checkpoint import load_weights
-from clseg_core.continual import Budget, ContinualTrainer, TrainerConfig
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.metrics import continual_metrics
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.replay_buffer import BufferConfig, ReplayBuffer, Sample, make_sample
-from clseg_core.training import FrameSet, evaluate_frames, load_splits
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN
+from clseg_core.learning.checkpoint import load_weights
+from clseg_core.learning.continual import Budget, ContinualTrainer, TrainerConfig
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.metrics import continual_metrics
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.replay_buffer import BufferConfig, ReplayBuffer, Sample, make_sample
+from clseg_core.learning.training import FrameSet, evaluate_frames, load_splits
 
 
 @dataclass

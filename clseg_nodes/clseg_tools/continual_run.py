@@ -20,10 +20,10 @@ from pathlib import Path
 
 import numpy as np
 
-from clseg_core.bag_io import read_frames
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.metrics import continual_metrics
-from clseg_core.run_events import read_events
+from clseg_core.io.bag_io import read_frames
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.common.metrics import continual_metrics
+from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
@@ -32,7 +32,7 @@ from clseg_tools.evaluate import EVENTS_FILE, graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 def _event_times(events: Path) -> dict:
-    """Training figures from the run's events (clseg_core.run_events): images/s per task, checkpoint
+    """Training figures from the run's events (clseg_core.common.run_events): images/s per task, checkpoint
     latencies."""
     out: dict = {"images_per_s": {}, "latency_last_label_s": {}, "latency_first_label_s": {}, "swap_after_publish_s": {},
                  "first_checkpoint_after_last_label_s": {}}

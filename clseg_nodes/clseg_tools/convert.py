@@ -10,8 +10,8 @@ import sys
 from functools import partial
 from pathlib import Path
 
-from clseg_core import converters as cv
-from clseg_core.bag_io import BagError
+from clseg_core.io import converters as cv
+from clseg_core.io.bag_io import BagError
 
 SOURCES = {"7scenes": cv.seven_scenes, "tum": cv.tum, "scannet": cv.scannet_export, "sens": cv.scannet_sens,
            "driver": cv.driver_bag}

@@ -14,10 +14,10 @@ from __future__ import annotations
 import sys
 import time
 
-from clseg_core.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.sample import ensure_sample
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.sim.sample import ensure_sample
 from clseg_tools import eval_cli
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 CHECKPOINT = SHIPPED_CHECKPOINT
 

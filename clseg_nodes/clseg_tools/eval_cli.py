@@ -13,7 +13,7 @@ import sys
 import time
 from pathlib import Path
 
-from clseg_core.bag_io import BagError
+from clseg_core.io.bag_io import BagError
 from clseg_tools import continual_run, evaluate
 from clseg_tools.evaluate import PARAMS, _single_pass, has_ground_truth
 from clseg_tools.two_hosts import TwoHosts

@@ -15,9 +15,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from clseg_core.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
-from clseg_core.label_quality import DEPTH_INLIER_M, agreement
-from clseg_core.nyu40 import CLASS_NAMES, PALETTE, colorize
+from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
+from clseg_core.mapping.label_quality import DEPTH_INLIER_M, agreement
+from clseg_core.common.nyu40 import CLASS_NAMES, PALETTE, colorize
 
 LABELS = "/segmentation/labels"
 PSEUDO = "/pseudo_labels"

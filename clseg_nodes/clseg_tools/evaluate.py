@@ -22,15 +22,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from clseg_core.bag_io import open_reader, read_frames
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.run_events import ENV as EVENTS_ENV
-from clseg_core.run_events import read_events
+from clseg_core.io.bag_io import open_reader, read_frames
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.common.run_events import ENV as EVENTS_ENV
+from clseg_core.common.run_events import read_events
 from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
 from clseg_tools.two_hosts import TwoHosts
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
@@ -132,7 +132,7 @@ EVENTS_FILE = "events.jsonl"   # in each run's output folder
 def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_timeout: float = 120.0) -> None:
     """Run the graph until the player is done and, with the map, every task's hindsight labels are
     out (or nothing happened for idle_timeout seconds). What the nodes did comes from their run
-    events (``out/events.jsonl``, :mod:`clseg_core.run_events`), never from their log wording."""
+    events (``out/events.jsonl``, :mod:`clseg_core.common.run_events`), never from their log wording."""
     events = out / EVENTS_FILE
     events.unlink(missing_ok=True)
     for node in graph["graph"]["nodes"]:

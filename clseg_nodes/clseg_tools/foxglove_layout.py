@@ -11,7 +11,7 @@ from pathlib import Path
 
 import foxglove.layouts as fl
 
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 LAYOUT_FILE = ROOT / "params" / "foxglove_layout.json"
 

@@ -8,7 +8,7 @@ import argparse
 import re
 from pathlib import Path
 
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 from clseg_nodes.params import NODES, table
 
 DOCS = ROOT / "docs" / "nodes"

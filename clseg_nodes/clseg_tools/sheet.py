@@ -10,8 +10,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from clseg_core.bag_io import BagError, open_reader, read_frames
-from clseg_core.nyu40 import colorize
+from clseg_core.io.bag_io import BagError, open_reader, read_frames
+from clseg_core.common.nyu40 import colorize
 
 CELL_W, CELL_H, HEAD = 256, 192, 22
 

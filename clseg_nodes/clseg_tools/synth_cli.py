@@ -2,7 +2,7 @@
 NYU40 labels, rendered on the CPU, written as a standard bag; each --scene is one task.
 `./clseg synth --sample` generates the bundled sample under bags/sample/.
 `./clseg synth --pretrain-bank OUT` generates the domain-randomised pre-training bank
-(clseg_core.pretrain_bank), `./clseg synth --report-sets OUT` the report-only held-out rooms and
+(clseg_core.sim.pretrain_bank), `./clseg synth --report-sets OUT` the report-only held-out rooms and
 `./clseg synth --adapt-sets OUT` the rooms the adaptation loop is tuned and reported on.
 Styles: the named ones, random_<k> (domain-randomised) and holdout_* (report only)."""
 from __future__ import annotations
@@ -11,10 +11,10 @@ import argparse
 import sys
 from pathlib import Path
 
-from clseg_core.bag_io import BagError
-from clseg_core.sample import SceneSpec, ensure_sample, synth_scenes
-from clseg_core.converters import ConversionError, write_scenes
-from clseg_core.paths import ROOT
+from clseg_core.io.bag_io import BagError
+from clseg_core.sim.sample import SceneSpec, ensure_sample, synth_scenes
+from clseg_core.io.converters import ConversionError, write_scenes
+from clseg_core.common.paths import ROOT
 
 
 
@@ -26,7 +26,7 @@ def parse_scene(text: str, task_id: int) -> SceneSpec:
 
 
 def _known_style(name: str) -> bool:
-    from clseg_core.synth import get_style
+    from clseg_core.sim.synth import get_style
     try:
         get_style(name)
     except KeyError:
@@ -35,7 +35,7 @@ def _known_style(name: str) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    from clseg_core.synth import STYLES
+    from clseg_core.sim.synth import STYLES
     ap = argparse.ArgumentParser(prog="clseg synth", description=__doc__)
     ap.add_argument("--scene", action="append", default=[], help=f"STYLE:SEED[:FRAMES]; styles: {', '.join(STYLES)}")
     ap.add_argument("--out", type=Path)
@@ -43,7 +43,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--first-task", type=int, default=1)
     ap.add_argument("--sample", action="store_true", help="generate the bundled sample (bags/sample)")
     ap.add_argument("--pretrain-bank", type=Path, metavar="OUT",
-                    help="generate the domain-randomised pre-training bank in OUT (see clseg_core.pretrain_bank)")
+                    help="generate the domain-randomised pre-training bank in OUT (see clseg_core.sim.pretrain_bank)")
     ap.add_argument("--rooms", type=int, default=60, help="bank: rooms (default 60)")
     ap.add_argument("--frames-per-room", type=int, default=60, help="bank: frames per room (default 60)")
     ap.add_argument("--val-rooms", type=int, default=6, help="bank: validation rooms of the rooms (default 6)")
@@ -58,7 +58,7 @@ def main(argv: list[str]) -> int:
                          "trained on) in OUT, for `./clseg bench adapt` and `./clseg eval`")
     args = ap.parse_args(argv)
     if args.pretrain_bank or args.report_sets or args.adapt_sets:
-        from clseg_core.pretrain_bank import ensure_adapt_sets, ensure_bank, ensure_report_sets
+        from clseg_core.sim.pretrain_bank import ensure_adapt_sets, ensure_bank, ensure_report_sets
         say = lambda m: print(f"[synth] {m}", flush=True)  # noqa: E731
         try:
             if args.pretrain_bank:

@@ -1,4 +1,4 @@
-"""Supervised Fast-SCNN training from standard bags (clseg_core.training.train) on the command line.
+"""Supervised Fast-SCNN training from standard bags (clseg_core.learning.training.train) on the command line.
 
     python -c "from clseg_tools.train_cli import main; main(['--bag', 'bags/x', '--out', 'runs/x'])"
 
@@ -72,12 +72,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.bag and not args.bank:
         parser.error("give at least one --bag or --bank")
     logging.basicConfig(level=logging.INFO, format="[train] %(message)s", stream=sys.stderr)
-    from clseg_core.bag_io import BagError
-    from clseg_core.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
-    from clseg_core.fast_scnn import ARCHITECTURE
-    from clseg_core.training import DEFAULT_NUM_CLASSES, train
+    from clseg_core.io.bag_io import BagError
+    from clseg_core.learning.checkpoint import CheckpointError, load_checkpoint, save_checkpoint
+    from clseg_core.learning.fast_scnn import ARCHITECTURE
+    from clseg_core.learning.training import DEFAULT_NUM_CLASSES, train
 
-    from clseg_core.pretrain_bank import bank_bags
+    from clseg_core.sim.pretrain_bank import bank_bags
     try:
         bags = list(args.bag) + [b for root in args.bank for b in bank_bags(root)]
     except FileNotFoundError as exc:

@@ -26,7 +26,7 @@ import subprocess
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from clseg_core.paths import ROOT
+from clseg_core.common.paths import ROOT
 
 TEMPLATE = ROOT / "params" / "fastdds_two_hosts.xml"
 

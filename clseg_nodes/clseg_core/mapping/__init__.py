@@ -13,5 +13,8 @@ from its integrators and ray caster):
 * exchange: `export` (the typed block export the mapper publishes, a replica applies and save()
   writes); `camera` (pixel rays, shared by measurement and ray cast).
 
+Beside the map, on the pseudo labels ray-cast from it: `refine_2d` (the thesis' 2D refinements of a
+label image: superpixels, optical flow, dense CRF) and `label_quality` (their label-free figures).
+
 Import from the module that owns a name; this package re-exports nothing. No ROS imports.
 """

@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from clseg_core.frames import SensorFrame
-from clseg_core.geometry import rigid_error
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.geometry import rigid_error
 
 
 class FrameRejected(ValueError):

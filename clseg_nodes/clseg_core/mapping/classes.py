@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 TOP_K = 3
 NUM_REAL = NUM_CLASSES - 1          # classes 1..40

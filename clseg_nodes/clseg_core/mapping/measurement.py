@@ -27,7 +27,7 @@ import torch  # only for index_add_ (a scatter-add numpy lacks at speed)
 from clseg_core.mapping.camera import RayCache
 from clseg_core.mapping.classes import NUM_REAL, ClassTable
 from clseg_core.mapping.grid import BlockGrid
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 # Z_obj of thesis eq. 4.4 (r_sub = d_voxel * f_x / Z_obj): the farthest depth at which
 # neighbouring sampled pixels must still land at most one voxel apart. The thesis quotes 5 m and

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from clseg_core.nyu40 import NUM_CLASSES, class_id
+from clseg_core.common.nyu40 import NUM_CLASSES, class_id
 
 if TYPE_CHECKING:
     from clseg_core.mapping.segments import RefineConfig

@@ -53,7 +53,7 @@ import torch
 from clseg_core.mapping.classes import TOP_K
 from clseg_core.mapping.priors import structural_prior
 from clseg_core.mapping.raycast import lookup_rows
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 
 @dataclass(frozen=True)

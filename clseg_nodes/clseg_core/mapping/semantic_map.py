@@ -29,7 +29,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from clseg_core.frames import SensorFrame
+from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.admission import PoseGate, check_frame
 from clseg_core.mapping.camera import RayCache
 from clseg_core.mapping.classes import TOP_K, ClassTable
@@ -37,7 +37,7 @@ from clseg_core.mapping.export import BlockExport
 from clseg_core.mapping.grid import BlockGrid
 from clseg_core.mapping.measurement import Z_OBJ_M, MeasurementModel, update_classes
 from clseg_core.mapping.raycast import RaycastResult, lookup_rows, raycast
-from clseg_core.nyu40 import NUM_CLASSES, PALETTE
+from clseg_core.common.nyu40 import NUM_CLASSES, PALETTE
 
 
 @dataclass

@@ -16,7 +16,7 @@ PARAMS = ParamTable("pseudo_labels", [
           read_only=True, doc="REP 103: `map` z up."),
     Param("refine_2d", "", "2D refinement of each label with the colour image ('' = none)", read_only=True,
           choices=("", "slic", "flow", "crf"),
-          doc="`clseg_core/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
+          doc="`clseg_core/mapping/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
               "with the previous label by DIS optical flow, `crf` dense CRF (pydensecrf2); measured in "
               "[benchmarks](../benchmarks.md#2d-refinements)."),
 ] + MAP, summary="The map parameters below are the mapper's (the same `params/mapper.yaml`).")

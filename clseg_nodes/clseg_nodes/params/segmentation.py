@@ -1,5 +1,5 @@
 """Parameters of clseg_nodes/segmentation."""
-from clseg_core.paths import ROOT, SHIPPED_CHECKPOINT
+from clseg_core.common.paths import ROOT, SHIPPED_CHECKPOINT
 from clseg_nodes.params import Param, ParamTable
 
 PARAMS = ParamTable("segmentation", [

@@ -7,12 +7,12 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from clseg_core.paths import ROOT, SHIPPED_CHECKPOINT
+from clseg_core.common.paths import ROOT, SHIPPED_CHECKPOINT
 from clseg_nodes.params import Param, ParamTable
 
 if TYPE_CHECKING:
-    from clseg_core.continual import Budget, TrainerConfig
-    from clseg_core.replay_buffer import BufferConfig
+    from clseg_core.learning.continual import Budget, TrainerConfig
+    from clseg_core.learning.replay_buffer import BufferConfig
 
 PARAMS = ParamTable("trainer", [
     Param("checkpoint", str(SHIPPED_CHECKPOINT), "Initial weights (default: the shipped checkpoint)", read_only=True,
@@ -90,8 +90,8 @@ PARAMS = ParamTable("trainer", [
 
 def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
     """TrainerConfig, BufferConfig and Budget from resolved trainer parameters (`PARAMS.resolve`)."""
-    from clseg_core.continual import Budget, TrainerConfig   # torch: only where configs are made
-    from clseg_core.replay_buffer import BufferConfig
+    from clseg_core.learning.continual import Budget, TrainerConfig   # torch: only where configs are made
+    from clseg_core.learning.replay_buffer import BufferConfig
     v = values
     crop = (int(v["crop_height"]), int(v["crop_width"])) if v["crop_height"] and v["crop_width"] else None
     trainer = TrainerConfig(batch_size=int(v["batch_size"]), lr_max=float(v["lr_max"]), lr_start=float(v["lr_start"]),

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
-from clseg_core.converters import Scene, write_scenes
+from clseg_core.io.converters import Scene, write_scenes
 
 SAMPLE_VERSION = 4  # bump when the recipe changes, so that an old generated sample is rebuilt
 FPS = 30.0
@@ -44,7 +44,7 @@ SIZE = (320, 240)
 
 
 def synth_scenes(specs: list[SceneSpec], width: int, height: int) -> list[Scene]:
-    from clseg_core.synth import generate_scene
+    from clseg_core.sim.synth import generate_scene
     return [Scene(name=s.name, task_id=s.task_id, count=s.frames,
                   frames=lambda s=s: generate_scene(s.style, s.seed, s.frames, width, height, fps=FPS))
             for s in specs]

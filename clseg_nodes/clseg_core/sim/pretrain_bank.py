@@ -1,4 +1,4 @@
-"""The pre-training bank: many domain-randomised rooms (clseg_core.synth_random), generated on demand
+"""The pre-training bank: many domain-randomised rooms (clseg_core.sim.synth_random), generated on demand
 from a recipe (nothing large is kept in git), with a per-room split, and the held-out report sets.
 
     <root>/train_<i>   bags of whole training rooms (every frame split 0), one bag per worker
@@ -13,7 +13,7 @@ Room k of the bank is style ``random_<k>`` (family ``random``, the shipped check
 ScanNet to every 10th frame), at 320x240. The last ``val_rooms`` rooms are validation rooms.
 
 The report sets (:data:`REPORT_SETS`) are for reporting only, never for choosing a setting:
-``holdout`` (three hand-made styles of :data:`clseg_core.synth_random.HOLDOUT_STYLES`, in rooms of
+``holdout`` (three hand-made styles of :data:`clseg_core.sim.synth_random.HOLDOUT_STYLES`, in rooms of
 seeds the bank never uses), ``layouts`` (the same styles in the L-shaped, two-room and sloped floor
 plans) and ``full_shift`` (target_warm, target_dark). All of a report room's frames are test frames.
 No ROS imports.
@@ -26,8 +26,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterator
 
-from clseg_core.converters import Scene, write_scenes
-from clseg_core.frames import SensorFrame
+from clseg_core.io.converters import Scene, write_scenes
+from clseg_core.common.frames import SensorFrame
 
 BANK_VERSION = 1      # bump when the recipe changes, so that an old generated bank is rebuilt
 ROOM_SEED0 = 1000     # bank room k: style random_<k>, room seed ROOM_SEED0 + k
@@ -90,7 +90,7 @@ def strided_frames(spec: RoomSpec, width: int, height: int, stride: int | None =
     trajectory (stamps at 30 / stride Hz); deterministic for (spec, size, stride)."""
     import numpy as np
 
-    from clseg_core.synth import _style_key, get_style, make_K, make_room, render, trajectory
+    from clseg_core.sim.synth import _style_key, get_style, make_K, make_room, render, trajectory
     st = get_style(spec.style)
     room = make_room(st, spec.seed)
     stride = spec.stride if stride is None else stride

@@ -33,13 +33,13 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clseg_core.augment import AugmentConfig, Augmenter
-from clseg_core.checkpoint import (CheckpointMeta, load_checkpoint, load_optimizer_state, model_shapes,
+from clseg_core.learning.augment import AugmentConfig, Augmenter
+from clseg_core.learning.checkpoint import (CheckpointMeta, load_checkpoint, load_optimizer_state, model_shapes,
                                    optimizer_state_path, save_checkpoint, save_optimizer_state)
-from clseg_core.fast_scnn import ARCHITECTURE
-from clseg_core.bag_io import SPLIT_TRAIN, read_frames
-from clseg_core.replay_buffer import ReplayBuffer, Sample, make_sample
-from clseg_core.segmenter import normalize, resize_image, resize_labels
+from clseg_core.learning.fast_scnn import ARCHITECTURE
+from clseg_core.io.bag_io import SPLIT_TRAIN, read_frames
+from clseg_core.learning.replay_buffer import ReplayBuffer, Sample, make_sample
+from clseg_core.learning.segmenter import normalize, resize_image, resize_labels
 
 log = logging.getLogger(__name__)
 IGNORE_INDEX = 0

@@ -30,8 +30,8 @@ from safetensors.torch import load as st_load
 from safetensors.torch import save as st_save
 
 #: The pre-trained network the project ships (README, "The shipped checkpoint"): every node, tool
-#: and test that needs "the default weights" takes them from here (defined in clseg_core.paths).
-from clseg_core.paths import SHIPPED_CHECKPOINT  # noqa: F401  (re-exported)
+#: and test that needs "the default weights" takes them from here (defined in clseg_core.common.paths).
+from clseg_core.common.paths import SHIPPED_CHECKPOINT  # noqa: F401  (re-exported)
 
 FORMAT = "clseg-weights/1"
 OPTIM_FORMAT = "clseg-optimizer/1"
@@ -66,7 +66,7 @@ class CheckpointMeta:
     def from_header(cls, header: Mapping[str, str]) -> "CheckpointMeta":
         if header.get("format") != FORMAT:
             raise CheckpointError(f"checkpoint metadata format is {header.get('format')!r}, expected {FORMAT!r}: "
-                                  "not a clseg weights checkpoint; write it with clseg_core.checkpoint.save_checkpoint")
+                                  "not a clseg weights checkpoint; write it with clseg_core.learning.checkpoint.save_checkpoint")
         try:
             return cls(architecture=header["architecture"], num_classes=int(header["num_classes"]),
                        version=int(header["version"]), task_id=int(header["task_id"]),
@@ -201,7 +201,7 @@ def _verify_integrity(data: bytes, sha256: str | None, hmac_key: bytes | None, s
     if hmac_key is not None:
         if not signature:
             raise CheckpointError("the checkpoint is unsigned but an HMAC key is configured; sign it with "
-                                  "clseg_core.checkpoint.sign(data, key) and send the signature with it")
+                                  "clseg_core.learning.checkpoint.sign(data, key) and send the signature with it")
         if not hmac.compare_digest(sign(data, hmac_key), signature.strip().lower()):
             raise CheckpointError("HMAC signature mismatch: the checkpoint was not signed with the configured "
                                   "key (or was altered); check that publisher and receiver use the same key")

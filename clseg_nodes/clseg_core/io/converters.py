@@ -19,9 +19,9 @@ from typing import Callable, Iterator
 import cv2
 import numpy as np
 
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, EVENT_END, EVENT_START, FrameBagWriter
-from clseg_core.frames import SensorFrame
-from clseg_core.geometry import pose_to_matrix, rigid_error
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, EVENT_END, EVENT_START, FrameBagWriter
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.geometry import pose_to_matrix, rigid_error
 
 
 class ConversionError(ValueError):
@@ -332,8 +332,8 @@ def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats 
     with the nearest depth (16UC1 / 32FC1) within the sync tolerance, the latest camera info, and the
     camera pose looked up in tf (map -> camera optical frame) at the color stamp. Frames without a
     depth partner or a pose are skipped and counted."""
-    from clseg_core.bag_io import BagError, image_array, open_reader, stamp_of, typestore
-    from clseg_core.tf_buffer import TfBuffer, TfLookupError
+    from clseg_core.io.bag_io import BagError, image_array, open_reader, stamp_of, typestore
+    from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
 
     ts = typestore()
     reader = open_reader(bag)

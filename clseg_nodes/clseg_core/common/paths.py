@@ -5,8 +5,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[2]))
+ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[3]))
 PARAMS = ROOT / "params"
-# The shipped pre-trained Fast-SCNN (clseg_core.checkpoint re-exports it): here, so that what only needs
+# The shipped pre-trained Fast-SCNN (clseg_core.learning.checkpoint re-exports it): here, so that what only needs
 # its path (the nodes' parameter tables) does not import torch.
 SHIPPED_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_dr.safetensors"

@@ -27,7 +27,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from clseg_core.nyu40 import NUM_CLASSES
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 ARCHITECTURE = "fast_scnn"
 STRIDE = 8  # the classifier works on the 1/8 grid

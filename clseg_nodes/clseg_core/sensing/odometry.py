@@ -38,7 +38,7 @@ import numpy as np
 import open3d as o3d
 import open3d.core as o3c
 
-from clseg_core.frames import SensorFrame
+from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 

@@ -20,14 +20,14 @@ from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
-from clseg_core.bag_source import BagError, BagSource
-from clseg_core.frames import SensorFrame
-from clseg_core.geometry import matrix_to_quaternion, pose_to_matrix, rigid_error
-from clseg_core.images import ImageError, decode_image
+from clseg_core.io.bag_source import BagError, BagSource
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.geometry import matrix_to_quaternion, pose_to_matrix, rigid_error
+from clseg_core.common.images import ImageError, decode_image
 
 def _msg_dir() -> Path:
     """clseg_msgs' .msg files: from the source tree, else from an installed prefix."""
-    src = Path(__file__).resolve().parents[2] / "clseg_msgs" / "msg"
+    src = Path(__file__).resolve().parents[3] / "clseg_msgs" / "msg"
     if src.is_dir():
         return src
     for prefix in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep):

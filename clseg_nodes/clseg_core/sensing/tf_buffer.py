@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from clseg_core.geometry import matrix_to_quaternion, quaternion_to_matrix
+from clseg_core.common.geometry import matrix_to_quaternion, quaternion_to_matrix
 
 
 class TfLookupError(LookupError):

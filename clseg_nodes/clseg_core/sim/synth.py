@@ -12,7 +12,7 @@ Pipeline
     pixel with ``open3d.t.geometry.RaycastingScene`` and shades the hits (material colour x a
     texture evaluated at the 3D hit point, so it is view-consistent, x Lambertian light), then
     applies camera effects; depth is the z-depth of the hit with Kinect-like noise and holes.
-    :func:`generate_scene` ties these together into :class:`~clseg_core.frames.SensorFrame` s.
+    :func:`generate_scene` ties these together into :class:`~clseg_core.common.frames.SensorFrame` s.
 
 Styles (:data:`STYLES`; each :class:`SynthStyle` has a ``description``)
     source_a     bright modern: off-white walls, light oak planks, light wood / white / grey boxy
@@ -47,8 +47,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 
-from clseg_core.frames import SensorFrame
-from clseg_core.nyu40 import class_id
+from clseg_core.common.frames import SensorFrame
+from clseg_core.common.nyu40 import class_id
 
 __all__ = [
     "Texture", "Finish", "SynthStyle", "STYLES", "MaterialTable", "RoomObject", "Room",
@@ -350,7 +350,7 @@ def _derive(base: str, other: str, name: str, fields: tuple[str, ...], descripti
 # Partial shifts (the bundled sample's targets): one of a source style's appearance groups replaced by
 # target_dark's. The shipped checkpoint (models/fast_scnn_synth_dr) is 58-89 % accurate on their rooms
 # (77.9 % / 71.8 % over rooms 20-31), the regime where fusing its predictions in a map and retraining
-# can help; see clseg_core/sample.py for the rooms the sample uses.
+# can help; see clseg_core/sim/sample.py for the rooms the sample uses.
 STYLES["target_refurnished"] = _derive(
     "source_a", "target_dark", "target_refurnished", ("hard", "soft", "accent", "appliance"),
     "A source_a flat refurnished: its walls, floors and light, with target_dark's black / white-gloss "
@@ -363,12 +363,12 @@ STYLES["target_night"] = _derive(
 
 def get_style(style: str | SynthStyle) -> SynthStyle:
     """The style object for a name in :data:`STYLES`, a domain-randomised ``random_<k>`` or a
-    held-out ``holdout_*`` style (:mod:`clseg_core.synth_random`), or the style itself."""
+    held-out ``holdout_*`` style (:mod:`clseg_core.sim.synth_random`), or the style itself."""
     if isinstance(style, SynthStyle):
         return style
     if style in STYLES:
         return STYLES[style]
-    from clseg_core import synth_random   # imports this module: resolved lazily
+    from clseg_core.sim import synth_random   # imports this module: resolved lazily
     if synth_random.is_random_name(style):
         return synth_random.random_style(int(style[len(synth_random.RANDOM_PREFIX):]))
     if synth_random.is_random_name(style, synth_random.RANDOM2_PREFIX):

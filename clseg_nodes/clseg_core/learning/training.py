@@ -28,14 +28,14 @@ from torch import nn
 from torch.utils.data import DataLoader, Dataset
 from tqdm import tqdm
 
-from clseg_core.augment import AugmentConfig, Augmenter
-from clseg_core.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
-from clseg_core.checkpoint import (CheckpointError, CheckpointMeta, load_checkpoint, load_optimizer_state,
+from clseg_core.learning.augment import AugmentConfig, Augmenter
+from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
+from clseg_core.learning.checkpoint import (CheckpointError, CheckpointMeta, load_checkpoint, load_optimizer_state,
                                    model_shapes, optimizer_state_path, save_checkpoint, save_optimizer_state)
-from clseg_core.fast_scnn import ARCHITECTURE, build_model
-from clseg_core.metrics import ConfusionMatrix
-from clseg_core.nyu40 import NUM_CLASSES
-from clseg_core.segmenter import normalize, resize_image, resize_labels
+from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.learning.segmenter import normalize, resize_image, resize_labels
 
 log = logging.getLogger(__name__)
 

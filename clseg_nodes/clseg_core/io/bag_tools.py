@@ -12,7 +12,7 @@ from mcap.stream_reader import StreamReader
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 
-from clseg_core.bag_io import BagError, open_reader, typestore
+from clseg_core.io.bag_io import BagError, open_reader, typestore
 
 
 @dataclass
