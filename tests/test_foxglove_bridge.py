@@ -15,9 +15,9 @@ from rclpy.qos import QoSProfile
 from websockets.sync.client import connect
 
 from clseg_msgs.msg import PseudoLabel
-from clseg_nodes import foxglove_conversions as fc
+from clseg_nodes.conversions import foxglove as fc
 from clseg_core.common.nyu40 import PALETTE
-from clseg_nodes.conversions import ConversionError, array_to_image
+from clseg_nodes.conversions.core import ConversionError, array_to_image
 from clseg_tools.foxglove_layout import LAYOUT_FILE, layout_json
 from ros_helpers import SpinningNode, launched
 from sensor_msgs.msg import Image, PointCloud2, PointField

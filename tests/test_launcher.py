@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from clseg_msgs.msg import TaskEvent
-from clseg_nodes.node_runtime import _half_built_node
+from clseg_nodes.runtime.node import _half_built_node
 from clseg_tools.launcher import GraphError, load_graph
 from ros_helpers import ROOT, SpinningNode, launched, pid_alive, wait_for
 
@@ -78,7 +78,7 @@ def test_node_that_fails_at_start_is_named(tmp_path):
 
 
 def test_a_node_whose_constructor_raised_is_found_for_destruction():
-    """node_runtime.run destroys a half-built node itself instead of leaving its DDS entities to the
+    """runtime.node.run destroys a half-built node itself instead of leaving its DDS entities to the
     interpreter's exit (where the launcher test above once waited over 60 s for the process to end)."""
     context = rclpy.context.Context()
     rclpy.init(context=context)

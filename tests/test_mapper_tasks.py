@@ -9,7 +9,7 @@ from sensor_msgs.msg import CameraInfo
 
 from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
-from clseg_nodes.conversions import T_to_pose, array_to_image, to_stamp
+from clseg_nodes.conversions.core import T_to_pose, array_to_image, to_stamp
 from clseg_nodes.qos import LATCHED, pipeline
 from ros_helpers import ROOT, SpinningNode, launched, wait_for
 

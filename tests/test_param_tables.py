@@ -13,7 +13,7 @@ from rclpy.node import Node
 
 from clseg_core.learning.continual import TrainerConfig
 from clseg_core.learning.replay_buffer import BufferConfig
-from clseg_nodes.node_runtime import declare_table
+from clseg_nodes.runtime.node import declare_table
 from clseg_nodes.params import NODES, Param, ParamTable, table
 from clseg_tools.continual_eval import configs_from_settings
 from clseg_tools.launcher import GraphError, load_graph

@@ -17,7 +17,7 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame, TaskEvent
-from clseg_nodes.conversions import T_to_pose, array_to_image, to_stamp
+from clseg_nodes.conversions.core import T_to_pose, array_to_image, to_stamp
 from clseg_msgs.srv import SaveMap
 from clseg_nodes.qos import LATCHED, pipeline
 from clseg_tools.ros_cli.convert import DEFAULT_TRUNCATE, InterfaceError, fill, interface_class, to_csv, to_yaml

@@ -16,7 +16,7 @@ from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.learning.replay_buffer import ReplayBuffer
 from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerStatus
-from clseg_nodes.conversions import array_to_image, to_stamp
+from clseg_nodes.conversions.core import array_to_image, to_stamp
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import SpinningNode, launched, wait_for
 from clseg_nodes.qos import pipeline

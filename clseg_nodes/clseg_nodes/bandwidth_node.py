@@ -22,7 +22,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from clseg_nodes.params.bandwidth import PARAMS
-from clseg_nodes.node_runtime import declare_table, message_class, run
+from clseg_nodes.runtime.node import declare_table, message_class, run
 
 
 class BandwidthNode(Node):

@@ -2,7 +2,7 @@
 `foxglove-sdk` PyPI package (ROS's foxglove_bridge is a C++ package that is not on PyPI).
 
 The node subscribes to the graph's colour images, network labels, overlay, pseudo labels and map
-cloud, converts each to a Foxglove message (`clseg_nodes/foxglove_conversions.py`) and logs it on a
+cloud, converts each to a Foxglove message (`clseg_nodes/conversions/foxglove.py`) and logs it on a
 channel of the SDK's WebSocket server; the SDK sends it to every connected client that subscribed to
 that channel (and drops it, cheaply, when none did). Connect the app to `ws://<host>:<port>` and load
 `params/foxglove_layout.json` (colour, labels, pseudo labels, confidence, 3D map).
@@ -29,9 +29,9 @@ from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
 
 from clseg_msgs.msg import PseudoLabel
-from clseg_nodes import foxglove_conversions as fc
-from clseg_nodes.conversions import ConversionError, stamp_ns
-from clseg_nodes.node_runtime import declare_table, run
+from clseg_nodes.conversions import foxglove as fc
+from clseg_nodes.conversions.core import ConversionError, stamp_ns
+from clseg_nodes.runtime.node import declare_table, run
 from clseg_nodes.params.foxglove_bridge import PARAMS
 
 VIEWER_QOS = QoSProfile(depth=2)  # volatile, reliable: matches the pipeline's transient-local writers

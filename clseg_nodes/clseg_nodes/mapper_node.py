@@ -51,9 +51,9 @@ from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
-from clseg_nodes.conversions import ConversionError, msg_to_probabilities
-from clseg_nodes.map_conversions import frame_from_msg, update_msg
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.conversions.core import ConversionError, msg_to_probabilities
+from clseg_nodes.conversions.map import frame_from_msg, update_msg
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.params.mapper import PARAMS
 from clseg_nodes.params.semantic_map import map_kwargs
 from clseg_nodes.qos import LATCHED, UPDATES_QOS, pipeline

@@ -41,7 +41,7 @@ from rclpy.serialization import deserialize_message
 
 from clseg_msgs.msg import FrameAck, TaskEvent, TrainerStatus
 from clseg_nodes.params.player import PARAMS
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, message_class, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, message_class, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 

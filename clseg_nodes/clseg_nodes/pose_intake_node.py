@@ -49,9 +49,9 @@ from clseg_core.sensing.keyframes import KeyframeSelector
 from clseg_core.sensing.sync import FrameSync, TimeJumpDetector
 from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
-from clseg_nodes.conversions import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
+from clseg_nodes.conversions.core import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.params.pose_intake import PARAMS
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, TF_STATIC, pipeline
 
 if TYPE_CHECKING:

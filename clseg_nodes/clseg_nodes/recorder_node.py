@@ -36,7 +36,7 @@ from clseg_core.io.bag_io import header_stamp_ns, typestore
 from clseg_core.io.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
 from clseg_nodes.params.recorder import PARAMS
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, message_class, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, message_class, run
 from clseg_nodes.qos import pipeline
 
 _ZERO = QosTime(0, 0)

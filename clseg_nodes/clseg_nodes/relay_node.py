@@ -17,7 +17,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from clseg_nodes.params.relay import PARAMS
-from clseg_nodes.node_runtime import declare_table, message_class, run
+from clseg_nodes.runtime.node import declare_table, message_class, run
 
 
 class RelayNode(Node):

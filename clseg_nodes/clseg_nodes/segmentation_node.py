@@ -46,10 +46,10 @@ from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.common.nyu40 import NUM_CLASSES, PALETTE
 from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter
 from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
-from clseg_nodes.conversions import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
+from clseg_nodes.conversions.core import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
 from clseg_core.common.torch_device import resolve_device
 from clseg_nodes.params.segmentation import PARAMS
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT

@@ -57,9 +57,9 @@ from clseg_core.learning.segmenter import resize_image, resize_labels, resize_to
 from clseg_core.common.torch_device import resolve_device
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
 from clseg_msgs.srv import SaveCheckpoint, StartTask
-from clseg_nodes.conversions import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
+from clseg_nodes.conversions.core import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
 from clseg_nodes.params.trainer import PARAMS, core_configs
-from clseg_nodes.node_runtime import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.qos import LATCHED, pipeline
 
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)

@@ -9,7 +9,7 @@ below, none (see docs/benchmarks.md, "Segmentation node speed").
 
 `retain_freed_memory()` sets a fixed mmap threshold (blocks below it come from the heap and are
 reused) and a large trim threshold (freed heap memory stays mapped). Every node process calls it
-(`node_runtime.run`), so do `./clseg` and the benchmarks. A process's resident memory
+(`clseg_nodes.runtime.node.run`), so do `./clseg` and the benchmarks. A process's resident memory
 then stays at its peak instead of shrinking between frames. It is a no-op where the C library is
 not glibc.
 """

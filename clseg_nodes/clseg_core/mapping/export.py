@@ -1,7 +1,7 @@
 """The typed block export: the state of some map blocks as plain arrays.
 
 One type for everything that moves blocks between maps: SemanticMap.export_blocks() makes it, the
-mapper node turns it into a MapBlockUpdate (clseg_nodes.map_conversions) and its point cloud, a
+mapper node turns it into a MapBlockUpdate (clseg_nodes.conversions.map) and its point cloud, a
 replica (the pseudo-label node's map) applies it with SemanticMap.apply_blocks(), and save() writes
 it to an .npz. Owns the layout of those arrays; numpy only, so that the message code needs
 nothing else to speak it.

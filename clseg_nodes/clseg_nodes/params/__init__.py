@@ -1,7 +1,7 @@
 """One parameter table per node: name, type, default, range or choices, read-only, description.
 
 A table is the only place a node parameter is defined. The node declares it from there
-(`node_runtime.declare_table`), the tools that configure the core without a running node take their
+(`runtime.node.declare_table`), the tools that configure the core without a running node take their
 defaults from there (`ParamTable.resolve`), and `docs/nodes/<node>.md` is generated from it
 (`./clseg docs`; `tests/test_param_tables.py` fails when a page is stale or a parameter file names
 a parameter no table has).

@@ -11,7 +11,7 @@ from std_msgs.msg import Header
 from clseg_core.common.frames import SensorFrame
 from clseg_core.mapping.export import BlockExport
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
-from clseg_nodes.conversions import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
+from clseg_nodes.conversions.core import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
 
 
 def frame_from_msg(msg: RGBDFrame) -> SensorFrame:

@@ -8,7 +8,7 @@ from foxglove.messages import PackedElementField, PackedElementFieldNumericType,
 from sensor_msgs.msg import Image, PointCloud2
 
 from clseg_core.common.nyu40 import PALETTE
-from clseg_nodes.conversions import ConversionError, image_to_array
+from clseg_nodes.conversions.core import ConversionError, image_to_array
 
 F32, U8 = PackedElementFieldNumericType.Float32, PackedElementFieldNumericType.Uint8
 CLOUD_FIELDS = [PackedElementField(name=n, offset=o, type=t) for n, o, t in
