@@ -12,7 +12,7 @@ import yaml
 from clseg_core.io import converters as cv
 from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_core.common.run_events import read_events
-from clseg_tools import eval_cli
+from clseg_tools.eval import cli as eval_cli
 from ros_helpers import ROOT
 
 SIZE = (320, 240)

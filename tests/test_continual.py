@@ -12,7 +12,7 @@ from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.learning.replay_buffer import BufferConfig, ReplayBuffer, make_sample
 from clseg_core.sim.synth import generate_scene
 from clseg_core.learning.training import FrameSet, evaluate_frames
-from clseg_tools.continual_eval import load_model
+from clseg_tools.eval.continual import load_model
 
 SHIPPED = SHIPPED_CHECKPOINT
 SIZE = (120, 160)
@@ -216,7 +216,7 @@ def test_acceptance_check_refuses_forgetting_and_rolls_back(one_torch_thread):
 
 
 def test_seeds_summary_gives_mean_and_sd():
-    from clseg_tools.continual_run import seeds_md, seeds_summary
+    from clseg_tools.eval.continual_run import seeds_md, seeds_summary
 
     def report(seed, r11):
         return {"tasks": [0, 1], "bag": "b", "checkpoint": "c.safetensors", "budget": "150 steps", "wall_s": 60.0,

@@ -11,7 +11,7 @@ import pytest
 
 from clseg_core.io.bag_io import FrameBagWriter, SPLIT_TRAIN, open_reader
 from clseg_core.sim.sample import SceneSpec, synth_scenes
-from clseg_tools import eval_cli
+from clseg_tools.eval import cli as eval_cli
 
 SIZE = (320, 240)
 

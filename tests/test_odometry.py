@@ -7,7 +7,7 @@ import pytest
 
 from clseg_core.sensing.odometry import RgbdOdometry
 from clseg_core.sim.synth import generate_scene
-from clseg_tools.bench_odometry import SEVEN_SCENES, resized
+from benchmarks.bench_odometry import SEVEN_SCENES, resized
 
 
 def _run(frames, **options) -> tuple[RgbdOdometry, list[float]]:

@@ -15,7 +15,7 @@ from clseg_core.learning.continual import TrainerConfig
 from clseg_core.learning.replay_buffer import BufferConfig
 from clseg_nodes.runtime.node import declare_table
 from clseg_nodes.params import NODES, Param, ParamTable, table
-from clseg_tools.continual_eval import configs_from_settings
+from clseg_tools.eval.continual import configs_from_settings
 from clseg_tools.launcher import GraphError, load_graph
 from clseg_tools.node_docs import stale_pages
 

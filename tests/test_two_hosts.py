@@ -16,8 +16,8 @@ import yaml
 
 from clseg_core.io import converters as cv
 from clseg_core.sim.sample import SceneSpec, synth_scenes
-from clseg_tools import eval_cli
-from clseg_tools.two_hosts import TwoHosts, TwoHostsError
+from clseg_tools.eval import cli as eval_cli
+from clseg_tools.eval.two_hosts import TwoHosts, TwoHostsError
 from ros_helpers import ROOT
 
 

@@ -1,1 +1,2 @@
-"""Command-line tools of clseg: the `./clseg` subcommands, the graph launcher, benchmarks."""
+"""Command-line tools of clseg: the `./clseg` subcommands, the graph launcher, the evaluation (eval/).
+The benchmarks are not installed: they are in the top-level benchmarks/."""

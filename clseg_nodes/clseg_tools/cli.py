@@ -16,7 +16,7 @@ from clseg_core.common.paths import ROOT
 def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
     """Lint (ruff, ruff.toml), then the whole test suite (pytest); exit code 5 (no test collected)
     counts as a failure."""
-    lint = subprocess.call([sys.executable, "-m", "ruff", "check", "--quiet", "clseg_nodes", "tests"], cwd=ROOT)
+    lint = subprocess.call([sys.executable, "-m", "ruff", "check", "--quiet", "clseg_nodes", "benchmarks", "tests"], cwd=ROOT)
     if lint != 0:
         print("[clseg] error: lint failed (above); `ruff check --fix` repairs most findings", file=sys.stderr)
         return lint
@@ -33,17 +33,18 @@ def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
     return launch(Path(args.graph))
 
 
-BENCHMARKS = {"transport": "clseg_tools.bench_transport", "player": "clseg_tools.bench_player",
-              "segmentation": "clseg_tools.bench_segmentation", "segmentation_node": "clseg_tools.bench_segmentation_node",
-              "mapper": "clseg_tools.bench_mapper", "trainer": "clseg_tools.bench_trainer",
-              "odometry": "clseg_tools.bench_odometry", "output_scale": "clseg_tools.bench_output_scale",
-              "pretrain": "clseg_tools.bench_pretrain", "pseudo_labels": "clseg_tools.bench_pseudo_labels",
-              "adapt": "clseg_tools.bench_adapt", "bags": "clseg_tools.bench_bags",
-              "soak": "clseg_tools.bench_soak", "live": "clseg_tools.bench_live"}
+BENCHMARKS = {"transport": "benchmarks.bench_transport", "player": "benchmarks.bench_player",
+              "segmentation": "benchmarks.bench_segmentation", "segmentation_node": "benchmarks.bench_segmentation_node",
+              "mapper": "benchmarks.bench_mapper", "trainer": "benchmarks.bench_trainer",
+              "odometry": "benchmarks.bench_odometry", "output_scale": "benchmarks.bench_output_scale",
+              "pretrain": "benchmarks.bench_pretrain", "pseudo_labels": "benchmarks.bench_pseudo_labels",
+              "adapt": "benchmarks.bench_adapt", "bags": "benchmarks.bench_bags",
+              "soak": "benchmarks.bench_soak", "live": "benchmarks.bench_live"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
     module = BENCHMARKS[args.name]
+    # benchmarks/ is not installed: `python -m` finds it in the repository root, the working directory
     return subprocess.call([sys.executable, "-m", module, *extra], cwd=ROOT)
 
 
@@ -55,7 +56,7 @@ DELEGATES = {
     "sheet": ("clseg_tools.sheet", "main", "contact sheet PNG of bags"),
     "synth": ("clseg_tools.synth_cli", "main", "synthetic rooms with exact labels"),
     "train": ("clseg_tools.train_cli", "main", "supervised Fast-SCNN training from bags"),
-    "eval": ("clseg_tools.eval_cli", "main", "bag-in / bag-out evaluation"),
+    "eval": ("clseg_tools.eval.cli", "main", "bag-in / bag-out evaluation"),
     "docs": ("clseg_tools.node_docs", "main", "write the nodes' parameter tables into docs/nodes/"),
     # ros2cli's verbs over rclpy (ros2cli is not on PyPI); docs/ros_cli.md
     "topic": ("clseg_tools.ros_cli.topic", "main", "ros2 topic: list / info / echo / hz / bw / pub"),

@@ -16,7 +16,7 @@ import time
 
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.sim.sample import ensure_sample
-from clseg_tools import eval_cli
+from clseg_tools.eval import cli as eval_cli
 from clseg_core.common.paths import ROOT
 
 CHECKPOINT = SHIPPED_CHECKPOINT

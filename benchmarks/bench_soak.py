@@ -25,7 +25,7 @@ from sensor_msgs.msg import Image
 
 from clseg_msgs.msg import Checkpoint, PseudoLabel
 from clseg_nodes.qos import LATCHED
-from clseg_tools.graph_probe import graph_with_probe
+from benchmarks.graph_probe import graph_with_probe
 from clseg_core.common.paths import ROOT
 
 

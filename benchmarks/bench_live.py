@@ -33,8 +33,8 @@ from sensor_msgs.msg import Image
 
 from clseg_msgs.msg import PseudoLabel, RGBDFrame, TrainerStatus
 from clseg_nodes.qos import LATCHED
-from clseg_tools.bench_soak import soak_graph
-from clseg_tools.graph_probe import graph_with_probe
+from benchmarks.bench_soak import soak_graph
+from benchmarks.graph_probe import graph_with_probe
 from clseg_core.common.paths import ROOT
 
 STAGES = ("camera frames", "network labels", "frames with a pose", "keyframes", "online pseudo labels")

@@ -31,7 +31,7 @@ from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.metrics import ConfusionMatrix
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
-from clseg_tools.evaluate import Scores
+from clseg_tools.eval.evaluate import Scores
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 
@@ -73,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     import torch
     torch.set_num_threads(args.threads)
     from clseg_core.learning.segmenter import Segmenter
-    from clseg_tools.continual_eval import load_model
+    from clseg_tools.eval.continual import load_model
     seg = Segmenter(load_model(args.checkpoint), (240, 320), threads=args.threads)
     base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper,
                         keep_share=args.keep_share)

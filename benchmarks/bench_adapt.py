@@ -123,7 +123,7 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.learning.replay_buffer import ReplayBuffer
     from clseg_core.learning.segmenter import Segmenter
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
-    from clseg_tools.continual_eval import configs_from_settings, load_model, trainer_settings
+    from clseg_tools.eval.continual import configs_from_settings, load_model, trainer_settings
 
     base = trainer_settings(args.params)
     variants = [parse_variant(v) for v in args.variant] or [("params", {})]

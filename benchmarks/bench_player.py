@@ -29,7 +29,7 @@ from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import FrameBagWriter
 from clseg_core.common.frames import SensorFrame
 from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.spinning import BackgroundSpinner
+from benchmarks.spinning import BackgroundSpinner
 from clseg_core.common.paths import ROOT
 
 SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"

@@ -35,7 +35,7 @@ from clseg_core.learning.segmenter import OnnxSegmenter, Segmenter, normalize
 from clseg_msgs.msg import ClassProbabilities
 from clseg_nodes.conversions.core import array_to_image, stamp_ns, to_stamp
 from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.spinning import BackgroundSpinner
+from benchmarks.spinning import BackgroundSpinner
 
 SHIPPED = SHIPPED_CHECKPOINT
 

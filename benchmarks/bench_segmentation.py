@@ -5,7 +5,7 @@ For each size and backend it times (a) the bare network forward pass (normalised
 and probabilities), and prints median and p95 latency in ms and frames/s. Weights are random
 (timing does not depend on them).
 
-    python -m clseg_tools.bench_segmentation [--runs 30] [--warmup 3] [--k 3] [--threads 1]
+    python -m benchmarks.bench_segmentation [--runs 30] [--warmup 3] [--k 3] [--threads 1]
 """
 from __future__ import annotations
 

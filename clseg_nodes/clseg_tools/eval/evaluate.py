@@ -4,7 +4,7 @@ The player replays IN in lockstep (nothing is dropped however slow the machine),
 separate processes over DDS, and the recorder writes every output topic to OUT/outputs. The report
 (OUT/report.md, OUT/report.json, OUT/examples.png) compares the outputs with the ground truth of IN,
 per task and over all frames; on a recording without ground truth it gives the label-free figures
-(clseg_tools/eval_outputs.py: pseudo-label coverage, network agreement, ray-cast vs measured depth,
+(clseg_tools/eval/outputs.py: pseudo-label coverage, network agreement, ray-cast vs measured depth,
 map size and timing). OUT/outputs is MCAP with zstd chunks; the network's probabilities are left
 out unless --record-probabilities.
 
@@ -27,9 +27,9 @@ from clseg_core.common.metrics import ConfusionMatrix
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.common.run_events import ENV as EVENTS_ENV
 from clseg_core.common.run_events import read_events
-from clseg_tools.eval_outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
+from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.two_hosts import TwoHosts
+from clseg_tools.eval.two_hosts import TwoHosts
 from clseg_core.common.paths import ROOT
 
 PARAMS = ROOT / "params"

@@ -25,10 +25,10 @@ from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.common.metrics import continual_metrics
 from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
-from clseg_tools.continual_eval import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
+from clseg_tools.eval.continual import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
                                         trainer_settings, trajectory_accuracy)
-from clseg_tools.evaluate import EVENTS_FILE, graph_run, link_md
+from clseg_tools.eval.evaluate import EVENTS_FILE, graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
 def _event_times(events: Path) -> dict:

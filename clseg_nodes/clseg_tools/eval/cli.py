@@ -1,7 +1,7 @@
 """`./clseg eval --bag IN --out OUT [--tracks ...]`: the command line of the evaluation.
 
-One pass of the graph (clseg_tools.evaluate) or, with ``--tracks``, the whole continual run
-(clseg_tools.continual_run), optionally with the trainer on a second host (clseg_tools.two_hosts).
+One pass of the graph (clseg_tools.eval.evaluate) or, with ``--tracks``, the whole continual run
+(clseg_tools.eval.continual_run), optionally with the trainer on a second host (clseg_tools.eval.two_hosts).
 Both modules are imported from here, so neither imports the other's command line.
 """
 from __future__ import annotations
@@ -14,9 +14,9 @@ import time
 from pathlib import Path
 
 from clseg_core.io.bag_io import BagError
-from clseg_tools import continual_run, evaluate
-from clseg_tools.evaluate import PARAMS, _single_pass, has_ground_truth
-from clseg_tools.two_hosts import TwoHosts
+from clseg_tools.eval import continual_run, evaluate
+from clseg_tools.eval.evaluate import PARAMS, _single_pass, has_ground_truth
+from clseg_tools.eval.two_hosts import TwoHosts
 
 
 def main(argv: list[str]) -> int:

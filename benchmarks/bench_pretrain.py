@@ -77,7 +77,7 @@ def main(argv: list[str] | None = None) -> int:
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
-    from clseg_tools.continual_eval import load_model
+    from clseg_tools.eval.continual import load_model
     checkpoints = args.checkpoint or [DEFAULT_CHECKPOINT]
     models = {str(c): load_model(c) for c in checkpoints}
     available = _sets(args.bank, args.report_dir)

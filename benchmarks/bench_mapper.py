@@ -12,7 +12,7 @@ ray cast repeated --repeats times and the fastest kept -- the machine is shared 
 removes other processes' load spikes; median and p95 over frames. The process pins itself to one
 core (--cpu) before numpy / Open3D / torch start: TBB sizes its pool from the affinity mask.
 
-    python -m clseg_tools.bench_mapper [--frames N] [--sizes 320x240,640x480] [--repeats 3] [--sweep]
+    python -m benchmarks.bench_mapper [--frames N] [--sizes 320x240,640x480] [--repeats 3] [--sweep]
     ./clseg bench mapper [same options]
 """
 from __future__ import annotations

@@ -14,7 +14,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
 from clseg_tools.launcher import GraphRunner, load_graph
-from clseg_tools.spinning import BackgroundSpinner
+from benchmarks.spinning import BackgroundSpinner
 
 
 @dataclass

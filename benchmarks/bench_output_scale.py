@@ -28,7 +28,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
-    from clseg_tools.continual_eval import load_model
+    from clseg_tools.eval.continual import load_model
     model = load_model(Path(args.checkpoint))
     print(f"output_scale vs accuracy: {args.checkpoint}, test frames, network input 320x240")
     for bag in args.bags.split(","):
