@@ -1,5 +1,10 @@
 """Test isolation and shared fixtures.
 
+The suite is in three folders (pytest.ini runs them in this order): `unit/` (ROS-free: no rclpy node,
+no DDS), `integration/` (real nodes over DDS, one or a few at a time), `system/` (the whole graph:
+evaluation, closed loop, two hosts, crash recovery). The shared helpers stay here in tests/
+(ros_helpers, bag_fixtures, msg_fill), which pytest.ini puts on sys.path for all three.
+
 Every test run gets its own ROS_DOMAIN_ID, localhost-only discovery and a temporary ROS log
 directory, so that two runs on one machine (or a robot on the same network) do not talk to each
 other. These are set before rclpy is imported anywhere, and child processes inherit them.
@@ -26,10 +31,17 @@ os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
 os.environ["ROS_LOG_DIR"] = tempfile.mkdtemp(prefix="clseg-test-roslog-")
 os.environ.setdefault("CLSEG_ROOT", str(ROOT))
 
-# Test modules that need the colcon build (clseg_msgs, the node executables) say so by what they import.
-_NEEDS_BUILD = re.compile(r"^\s*(from|import)\s+(clseg_msgs|clseg_nodes|clseg_tools|ros_helpers|test_trainer_node)\b", re.M)
 try:
-    import clseg_msgs.msg  # noqa: F401  (built by colcon into ros2_ws/install)
+    import clseg_core  # noqa: F401  (the colcon build's symlink to the sources, on the PYTHONPATH ./clseg sets)
+except ImportError:  # `python -m pytest tests/unit` with nothing but the venv: the sources themselves
+    sys.path.insert(0, str(ROOT / "clseg_nodes"))
+
+# Test modules that need the colcon build (clseg_msgs, the node executables) say so by what they import.
+_NEEDS_BUILD = re.compile(r"^\s*(from|import)\s+(clseg_msgs|clseg_nodes|clseg_tools|ros_helpers|integration)\b", re.M)
+try:
+    # a generated class, not just the package: the repository root is on sys.path (pytest.ini, `python -m`), and
+    # there clseg_msgs/msg/ (the .msg sources) would import as an empty namespace package
+    from clseg_msgs.msg import RGBDFrame  # noqa: F401  (built by colcon into ros2_ws/install)
     BUILD_ERROR = None
 except ImportError as exc:
     BUILD_ERROR = str(exc)
@@ -41,7 +53,7 @@ _skipped_modules: list[str] = []
 
 def pytest_ignore_collect(collection_path, config):
     """Without a colcon build, only the ROS-free modules (clseg_core's tests) are collected, so the
-    core can be tested with nothing but the venv: `python -m pytest tests/test_synth.py`."""
+    core can be tested with nothing but the venv: `python -m pytest tests/unit/test_synth.py`."""
     if BUILD_ERROR is None or collection_path.suffix != ".py" or not collection_path.name.startswith("test_"):
         return None
     if _NEEDS_BUILD.search(collection_path.read_text(errors="replace")):

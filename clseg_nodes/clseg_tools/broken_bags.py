@@ -1,7 +1,7 @@
 """Realistically broken and unusual recordings, made from one good clseg bag: the cases a user's real
 recordings bring (rosbag2 of other distributions and tools, interrupted recorders, edited folders).
 
-Used by the tests (tests/test_bag_source.py) and by `./clseg bench bags`, which reads, plays and
+Used by the tests (tests/integration/test_bag_source.py) and by `./clseg bench bags`, which reads, plays and
 records each one and prints the table. Every variant is a copy; the source is never touched.
 """
 from __future__ import annotations

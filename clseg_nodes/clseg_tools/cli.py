@@ -20,7 +20,7 @@ def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
     if lint != 0:
         print("[clseg] error: lint failed (above); `ruff check --fix` repairs most findings", file=sys.stderr)
         return lint
-    cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests
+    cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests/{unit,integration,system}
     code = subprocess.call(cmd, cwd=ROOT, env={**os.environ, "CLSEG_REQUIRE_BUILD": "1"})
     if code == 5:
         print("[clseg] error: pytest collected no tests; the suite must run tests", file=sys.stderr)

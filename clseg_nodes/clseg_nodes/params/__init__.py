@@ -3,13 +3,13 @@
 A table is the only place a node parameter is defined. The node declares it from there
 (`runtime.node.declare_table`), the tools that configure the core without a running node take their
 defaults from there (`ParamTable.resolve`), and `docs/nodes/<node>.md` is generated from it
-(`./clseg docs`; `tests/test_param_tables.py` fails when a page is stale or a parameter file names
+(`./clseg docs`; `tests/integration/test_param_tables.py` fails when a page is stale or a parameter file names
 a parameter no table has).
 
 The tables import nothing heavy (no rclpy, torch or Open3D): the launcher checks every graph against
 them, and importing torch there cost each launch 8 s. So where a core class has a default of its own
 (`TrainerConfig`, `BufferConfig`, `RefineConfig`, `SemanticMap`, `RgbdOdometry`), the table writes the
-value and `tests/test_param_tables.py` checks that the two agree.
+value and `tests/integration/test_param_tables.py` checks that the two agree.
 """
 from __future__ import annotations
 

@@ -10,7 +10,7 @@ from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import SENSOR_QOS, LATCHED_QOS, camera_info_msg, image_msg, typestore, _header, _pose_fields
 from clseg_core.common.geometry import pose_to_matrix
 from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
-from ros_helpers import ROOT
+from bag_fixtures import ROOT
 
 
 def _tf(parent, child, stamp, T):

@@ -19,7 +19,7 @@ from clseg_tools.eval.continual import configs_from_settings
 from clseg_tools.launcher import GraphError, load_graph
 from clseg_tools.node_docs import stale_pages
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 PARAMS_DIR = ROOT / "params"
 
 

@@ -16,7 +16,7 @@ import clseg_msgs.msg as cm
 from msg_fill import fill
 from ros_helpers import SpinningNode, launched, wait_for
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 MESSAGES = sorted(p.stem for p in (ROOT / "clseg_msgs" / "msg").glob("*.msg"))
 H, W, K = 480, 640, 3
 

@@ -16,7 +16,7 @@ from clseg_core.sim.sample import SceneSpec, synth_scenes
 from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent
 from rclpy.qos import QoSProfile
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
-from test_trainer_node import LATCHED, _graph, _send_task, frames  # noqa: F401 - frames is a fixture
+from integration.test_trainer_node import LATCHED, _graph, _send_task, frames  # noqa: F401 - frames is a fixture
 from clseg_nodes.qos import pipeline
 
 
