@@ -1,0 +1,166 @@
+"""Hindsight pseudo-label quality per map variant, same frames and same network, ROS-free.
+
+For each room (task) of the bags: the network segments every frame, the frames are fused into a
+fresh SemanticMap per (voxel size, measurement model), and every frame is ray-cast against the
+final map (hindsight) as it is, with geometric segments, with the gravity prior, and with both
+(clseg_core.mapping.segments). Prints one table: network Acc / mIoU, and per variant dense Acc / mIoU
+(unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
+GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
+and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
+(clseg_core/mapping/refine_2d.py) on top of the +segments ray cast, in trajectory order (flow pairs each
+frame with the one before).
+
+    ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
+        [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check]
+"""
+from __future__ import annotations
+
+import argparse
+import time
+from collections import defaultdict
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from clseg_core.mapping import refine_2d
+from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.io.bag_io import read_frames
+from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.mapping.segments import RefineConfig, refine
+from clseg_core.common.metrics import ConfusionMatrix
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_tools.eval.evaluate import Scores
+
+DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
+
+def _row(sc: Scores) -> str:
+    r = sc.summary()["pseudo_hindsight"]
+    return (f"{100 * r['dense_acc']:.1f} / {100 * r['dense_miou']:.1f} | {100 * r['sparse_acc']:.1f} | "
+            f"{100 * r['labelled_ratio']:.0f} %")
+
+
+def rooms(bags: list[Path]) -> dict[tuple[str, int], list]:
+    out: dict[tuple[str, int], list] = defaultdict(list)
+    for bag in bags:
+        for bf in read_frames(bag):
+            if bf.frame.labels is not None:
+                out[(bag.name, bf.task_id)].append(bf.frame)
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--bag", type=Path, action="append", required=True)
+    ap.add_argument("--checkpoint", type=Path, default=DEFAULT_CHECKPOINT)
+    ap.add_argument("--voxel-sizes", default="0.05")
+    ap.add_argument("--models", default="kimera")
+    ap.add_argument("--gt-check", action="store_true", help="also push the ground truth through map + ray cast")
+    ap.add_argument("--prior-strength", type=float, default=RefineConfig.prior_strength, help="of the +prior variant")
+    ap.add_argument("--segment-weight", type=float, default=RefineConfig.segment_weight)
+    ap.add_argument("--temper", type=float, default=RefineConfig.temper)
+    ap.add_argument("--keep-share", type=float, default=RefineConfig.keep_share)
+    ap.add_argument("--sweep", action="append", default=[], metavar="NAME=V1,V2,...",
+                    help="instead of the three standard variants, the refinement with every combination of "
+                         "these RefineConfig fields (repeatable), e.g. --sweep prior_strength=0,1.5,3")
+    ap.add_argument("--refine-2d", default="",
+                    help="comma-separated 2D refinements (slic, flow, crf; clseg_core/mapping/refine_2d.py) applied to the "
+                         "ray cast of the +segments map (the pseudo-label node's default), one column each")
+    ap.add_argument("--threads", type=int, default=2)
+    args = ap.parse_args(argv)
+    retain_freed_memory()
+    import torch
+    torch.set_num_threads(args.threads)
+    from clseg_core.learning.segmenter import Segmenter
+    from clseg_tools.eval.continual import load_model
+    seg = Segmenter(load_model(args.checkpoint), (240, 320), threads=args.threads)
+    base = RefineConfig(prior_strength=args.prior_strength, segment_weight=args.segment_weight, temper=args.temper,
+                        keep_share=args.keep_share)
+    variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
+    if args.sweep:
+        grid = [{}]
+        for item in args.sweep:
+            name, _, values = item.partition("=")
+            grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
+        variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
+    methods = [m for m in args.refine_2d.split(",") if m]
+    for m in methods:
+        if m not in refine_2d.METHODS:
+            ap.error(f"unknown 2D refinement {m}; known: {', '.join(refine_2d.METHODS)}")
+    print(f"checkpoint {args.checkpoint.name}; refinement {base}")
+    columns = list(variants) + [f"+segments+{m}" for m in methods]
+    header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
+        f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
+    print(header)
+    print("|" + "---|" * (4 + 3 * len(columns)))
+    totals: dict[tuple, Scores] = defaultdict(Scores)
+    net_total = ConfusionMatrix(NUM_CLASSES)
+    cost: dict[str, list[float]] = defaultdict(list)
+    for (bag, task), frames in rooms([Path(b) for b in args.bag]).items():
+        preds = []
+        net_cm = ConfusionMatrix(NUM_CLASSES)
+        for f in frames:
+            t = time.perf_counter()
+            labels, ids, probs = seg.predict(f.color)
+            cost["network"].append((time.perf_counter() - t) * 1e3)
+            preds.append((labels, ids, probs))
+            net_cm.update(labels, f.labels)
+            net_total.update(labels, f.labels)
+        net = f"{100 * net_cm.pixel_accuracy():.1f} / {100 * net_cm.mean_iou():.1f}"
+        runs = [(v, m, False) for v in args.voxel_sizes.split(",") for m in args.models.split(",")]
+        if args.gt_check:
+            runs += [(v, "kimera", True) for v in args.voxel_sizes.split(",")]
+        for voxel, model, gt in runs:
+            smap = SemanticMap(voxel_size=float(voxel), measurement_model=model, block_count=4000)
+            for f, (labels, ids, probs) in zip(frames, preds):
+                t = time.perf_counter()
+                if gt:
+                    smap.integrate(f, labels=f.labels)
+                else:
+                    smap.integrate(f, labels=labels if model == "kimera" else None, top_k_ids=ids, top_k_probs=probs)
+                cost[f"integrate {voxel}"].append((time.perf_counter() - t) * 1e3)
+            cells = []
+            tables = {}
+            for name, cfg in variants.items():
+                table = None
+                if cfg is not None:
+                    r = refine(smap, cfg)
+                    table = None if r is None else r.table
+                    tables[name] = table
+                    if r is not None:
+                        cost[f"refine {name} {voxel} (per map)"].append(r.ms)
+                sc = Scores()
+                for f in frames:
+                    t = time.perf_counter()
+                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
+                    cost[f"raycast {voxel}"].append((time.perf_counter() - t) * 1e3)
+                    pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
+                    sc.add(f.labels, None, pseudo)
+                    totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
+                cells.append(_row(sc))
+            for m in methods if not gt else []:
+                sc, prev = Scores(), None
+                for f in frames:
+                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get("+segments"))
+                    t = time.perf_counter()
+                    ids, probs = refine_2d.refine(m, f.color, res.top_k_ids, res.top_k_probs, NUM_CLASSES, previous=prev)
+                    cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3)
+                    prev = (f.color, res.top_k_ids, res.top_k_probs)
+                    pseudo = {1: (ids[0], probs[0])}
+                    sc.add(f.labels, None, pseudo)
+                    totals[(voxel, model, f"+segments+{m}")].add(f.labels, None, pseudo)
+                cells.append(_row(sc))
+            print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
+                  + " | ".join(cells) + " |", flush=True)
+    print(f"| **all** | | | {100 * net_total.pixel_accuracy():.1f} / {100 * net_total.mean_iou():.1f} | |")
+    for (voxel, model, name), sc in sorted(totals.items()):
+        print(f"  all rooms, {voxel} m, {model}, {name}: dense Acc / mIoU | sparse Acc | labelled = {_row(sc)}")
+    print("cost (ms, median / p95):")
+    for k, v in cost.items():
+        print(f"  {k}: {np.median(v):.1f} / {np.percentile(v, 95):.1f} (n = {len(v)})")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
