@@ -100,18 +100,41 @@ def declare_table(node: Node, table: ParamTable) -> dict[str, Any]:
     return values
 
 
+class InterfaceError(ValueError):
+    """An unknown interface type, an unknown field or a value that does not fit its field."""
+
+
+def interface_class(type_name: str, kind: str, noun: str | None = None) -> Any:
+    """The generated class of 'pkg/<kind>/Name' ('pkg/Name' too), kind 'msg' or 'srv'.
+
+    The error names the type and what is missing (the package, or the name in it), since a
+    typo in a type is the most common mistake on a command line; `noun` words the kind in it
+    (default: the kind itself, as ros2cli says "msg type")."""
+    noun = noun or kind
+    parts = type_name.strip("/").split("/")
+    if len(parts) == 2:
+        parts = [parts[0], kind, parts[1]]
+    if len(parts) != 3 or not all(parts):
+        raise InterfaceError(f"'{type_name}' is not a {noun} type of the form pkg/{kind}/Name")
+    pkg, got_kind, name = parts
+    if got_kind != kind:
+        raise InterfaceError(f"'{type_name}' is a '{got_kind}' type; a {noun} type (pkg/{kind}/Name) is needed here")
+    try:
+        module = importlib.import_module(f"{pkg}.{kind}")
+    except ImportError as exc:
+        raise InterfaceError(f"unknown {noun} type '{type_name}': no interface package '{pkg}' with {kind}s "
+                             f"in this environment ({exc})") from exc
+    cls = getattr(module, name, None)
+    if not hasattr(cls, "Request" if kind == "srv" else "get_fields_and_field_types"):
+        known = sorted(n for n in dir(module) if n[:1].isupper() and not n.endswith(("_Request", "_Response", "_Event")))
+        raise InterfaceError(f"unknown {noun} type '{type_name}': {pkg}/{kind} has no '{name}' "
+                             f"(it has: {', '.join(known) or 'nothing'})")
+    return cls
+
+
 def message_class(type_name: str) -> type:
     """The message class for 'pkg/msg/Type' (or 'pkg/Type'); rosidl_runtime_py is not on PyPI."""
-    parts = type_name.split("/")
-    if len(parts) == 2:
-        parts = [parts[0], "msg", parts[1]]
-    if len(parts) != 3 or not all(parts):
-        raise ValueError(f"message type '{type_name}' is not of the form pkg/msg/Type")
-    pkg, kind, name = parts
-    try:
-        return getattr(importlib.import_module(f"{pkg}.{kind}"), name)
-    except (ImportError, AttributeError) as exc:
-        raise ValueError(f"unknown message type '{type_name}': {exc}") from exc
+    return interface_class(type_name, "msg", noun="message")
 
 
 def _interrupt(signum: int, _frame: object) -> None:

@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 import yaml
+from clseg_nodes.runtime.node import InterfaceError, interface_class  # noqa: F401 - part of this module's API
 from rosidl_parser.definition import (
     AbstractGenericString,
     AbstractNestedType,
@@ -25,36 +26,6 @@ from rosidl_parser.definition import (
 DEFAULT_TRUNCATE = 128
 INT_LIMITS = {f"{s}int{b}": ((0, 2**b - 1) if s else (-(2 ** (b - 1)), 2 ** (b - 1) - 1))
               for s in ("", "u") for b in (8, 16, 32, 64)}
-
-
-class InterfaceError(ValueError):
-    """An unknown interface type, an unknown field or a value that does not fit its field."""
-
-
-def interface_class(type_name: str, kind: str) -> Any:
-    """The generated class of 'pkg/<kind>/Name' ('pkg/Name' too), kind 'msg' or 'srv'.
-
-    The error names the type and what is missing (the package, or the name in it), since a
-    typo in a type is the most common mistake on a command line."""
-    parts = type_name.strip("/").split("/")
-    if len(parts) == 2:
-        parts = [parts[0], kind, parts[1]]
-    if len(parts) != 3 or not all(parts):
-        raise InterfaceError(f"'{type_name}' is not a {kind} type of the form pkg/{kind}/Name")
-    pkg, got_kind, name = parts
-    if got_kind != kind:
-        raise InterfaceError(f"'{type_name}' is a '{got_kind}' type; a {kind} type (pkg/{kind}/Name) is needed here")
-    try:
-        module = importlib.import_module(f"{pkg}.{kind}")
-    except ImportError as exc:
-        raise InterfaceError(f"unknown {kind} type '{type_name}': no interface package '{pkg}' with {kind}s "
-                             f"in this environment ({exc})") from exc
-    cls = getattr(module, name, None)
-    if not hasattr(cls, "Request" if kind == "srv" else "get_fields_and_field_types"):
-        known = sorted(n for n in dir(module) if n[:1].isupper() and not n.endswith(("_Request", "_Response", "_Event")))
-        raise InterfaceError(f"unknown {kind} type '{type_name}': {pkg}/{kind} has no '{name}' "
-                             f"(it has: {', '.join(known) or 'nothing'})")
-    return cls
 
 
 def type_name_of(cls: Any) -> str:
