@@ -140,23 +140,24 @@ class PoseIntakeNode(Node):
             self.get_logger().info(f"task {msg.task_id} ('{msg.task_name}') started")
 
     def _on_tf(self, msg: TFMessage, static: bool) -> None:
-        transforms = list(msg.transforms)
+        transforms = [(tr, stamp_ns(tr.header.stamp)) for tr in msg.transforms]
         if not static:
             # per edge: transforms of one edge come from one publisher, in order (edges of different
-            # publishers, e.g. a SLAM's map -> odom behind odometry's odom -> base, lag each other)
+            # publishers, e.g. a SLAM's map -> odom behind odometry's odom -> base, lag each other).
+            # Every jump is seen before anything is added, so that a reset does not drop this message.
             fresh = []
-            for tr in transforms:
-                key, stamp = f"tf {tr.child_frame_id}", stamp_ns(tr.header.stamp)
+            for tr, stamp in transforms:
+                key = f"tf {tr.child_frame_id}"
                 if self.jumps.stale(key, stamp):
                     self.stale_messages += 1   # the old timeline's, after a jump: not a pose of the new one
                     continue
                 jump = self.jumps.check(key, stamp)
                 if jump:
                     self._time_jumped(key, jump)
-                fresh.append(tr)
+                fresh.append((tr, stamp))
             transforms = fresh
-        for tr in transforms:
-            self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp_ns(tr.header.stamp), self._tf_matrix(tr), static)
+        for tr, stamp in transforms:
+            self.tf.add(tr.header.frame_id, tr.child_frame_id, stamp, self._tf_matrix(tr), static)
         self._retry_tf()
 
     @staticmethod
