@@ -7,8 +7,9 @@ final map (hindsight) as it is, with geometric segments, with the gravity prior,
 (unlabelled pixels count as wrong), sparse Acc (labelled pixels only) and the labelled share; the
 GT pipeline check (ground-truth labels through map + ray cast) with and without the refinement;
 and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
-(clseg_core/mapping/refine_2d.py) on top of the +segments ray cast, in trajectory order (flow pairs each
-frame with the one before).
+(clseg_core/mapping/refine_2d.py) on top of the ray cast of the default refinement (+prior: segments and
+gravity prior, the pseudo-label node's default), in trajectory order (flow pairs each frame with the one
+before).
 
     ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
         [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check]
@@ -66,7 +67,8 @@ def main(argv: list[str] | None = None) -> int:
                          "these RefineConfig fields (repeatable), e.g. --sweep prior_strength=0,1.5,3")
     ap.add_argument("--refine-2d", default="",
                     help="comma-separated 2D refinements (slic, flow, crf; clseg_core/mapping/refine_2d.py) applied to the "
-                         "ray cast of the +segments map (the pseudo-label node's default), one column each")
+                         "ray cast of the +prior map (the pseudo-label node's default refinement), one column each; "
+                         "'a+b' applies a, then b to its result")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -86,10 +88,12 @@ def main(argv: list[str] | None = None) -> int:
         variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
     methods = [m for m in args.refine_2d.split(",") if m]
     for m in methods:
-        if m not in refine_2d.METHODS:
-            ap.error(f"unknown 2D refinement {m}; known: {', '.join(refine_2d.METHODS)}")
+        for step in m.split("+"):
+            if step not in refine_2d.METHODS:
+                ap.error(f"unknown 2D refinement {step}; known: {', '.join(refine_2d.METHODS)}")
+    on = "+prior" if "+prior" in variants else list(variants)[-1]     # the table the 2D refinements start from
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
-    columns = list(variants) + [f"+segments+{m}" for m in methods]
+    columns = list(variants) + [f"{on}+{m}" for m in methods]
     header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
     print(header)
@@ -140,16 +144,16 @@ def main(argv: list[str] | None = None) -> int:
                     totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             for m in methods if not gt else []:
-                sc, prev = Scores(), None
+                sc, prev = Scores(), {}
                 for f in frames:
-                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get("+segments"))
+                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get(on))
+                    ids, probs = res.top_k_ids, res.top_k_probs
                     t = time.perf_counter()
-                    ids, probs = refine_2d.refine(m, f.color, res.top_k_ids, res.top_k_probs, NUM_CLASSES, previous=prev)
+                    ids, probs = refine_2d.apply(m, f.color, ids, probs, NUM_CLASSES, prev)
                     cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3)
-                    prev = (f.color, res.top_k_ids, res.top_k_probs)
                     pseudo = {1: (ids[0], probs[0])}
                     sc.add(f.labels, None, pseudo)
-                    totals[(voxel, model, f"+segments+{m}")].add(f.labels, None, pseudo)
+                    totals[(voxel, model, f"{on}+{m}")].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
                   + " | ".join(cells) + " |", flush=True)

@@ -27,6 +27,8 @@ Parameters: the table in clseg_nodes/params/pseudo_labels.py (the node declares 
 docs/nodes/pseudo_labels.md)."""
 from __future__ import annotations
 
+import time
+
 from dataclasses import dataclass
 
 import numpy as np
@@ -74,12 +76,16 @@ class PseudoLabelNode(Node):
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         p = declare_table(self, PARAMS)
         self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
+        self.refine_2d_online = p["refine_2d_online"]
         self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],
                                           prior_floor=p["prior_floor"], prior_ceiling=p["prior_ceiling"],
                                           prior_wall=p["prior_wall"], up=tuple(p["up_axis"]))
-        if self.refine_2d == "crf" and not refine_2d.crf_available():
+        if "crf" in self.refine_2d.split("+") and not refine_2d.crf_available():
             raise ValueError("refine_2d 'crf' needs pydensecrf2 (in requirements.lock; `./clseg` installs it)")
-        self._previous: dict[int, tuple] = {}  # mode -> (colour, top-k ids, probs) of the last label (flow)
+        if self.refine_2d and self.mode == "online" and not self.refine_2d_online:
+            self.get_logger().warning(f"refine_2d '{self.refine_2d}' does nothing here: it refines hindsight labels and "
+                                      "mode is 'online'; set refine_2d_online to refine the online labels")
+        self._previous: dict[int, dict] = {}  # mode -> refine_2d.apply's memory of the last label (flow's partner)
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -108,7 +114,7 @@ class PseudoLabelNode(Node):
                     K=camera_info_K(msg.camera_info), T=pose_to_T(msg.camera_to_map), width=msg.color.width,
                     height=msg.color.height, keyframe=msg.is_keyframe,
                     depth=self._measured_depth(msg) if self.mode in ("online", "both") else None,
-                    color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self.refine_2d else None)
+                    color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self._keeps_color(msg) else None)
         if s in self.dropped:
             self.dropped.pop(s, None)
             return
@@ -118,6 +124,13 @@ class PseudoLabelNode(Node):
         else:
             self.pending[s] = view
             self._bound_waiting()
+
+    def _keeps_color(self, msg: RGBDFrame) -> bool:
+        """The colour image is kept only where a 2D refinement will need it."""
+        if not self.refine_2d:
+            return False
+        return (self.refine_2d_online and self.mode in ("online", "both")) or (
+            msg.is_keyframe and self.mode in ("hindsight", "both"))
 
     def _bound_waiting(self) -> None:
         """Frames whose map update never comes (the mapper did not keep up and its queue dropped
@@ -191,11 +204,15 @@ class PseudoLabelNode(Node):
         self.done_hindsight.add(task_id)
         refined = refine(self.map, self.refine_config) if self.refine else None
         self._previous.pop(PseudoLabel.MODE_HINDSIGHT, None)
+        t0 = time.perf_counter()
         for view in views:
             self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined)
         detail = "" if refined is None else (
             f"; refined: {refined.segments} segments over {refined.points} surface points, structural prior on "
             + ", ".join(f"{n} {k}" for k, n in refined.structural.items()) + f" segments, {refined.ms:.0f} ms")
+        if self.refine_2d:
+            detail += (f"; 2D refinement '{self.refine_2d}', ray cast included: "
+                       f"{(time.perf_counter() - t0) * 1e3 / len(views):.0f} ms a label")
         self.get_logger().info(f"task {task_id}: {len(views)} hindsight pseudo labels from the final map "
                                f"(version {self.map.version}){detail}")
         self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
@@ -204,10 +221,10 @@ class PseudoLabelNode(Node):
         res = self.map.raycast(view.K, view.T, view.width, view.height,
                                table=None if refined is None else refined.table)
         ids, probs = res.top_k_ids, res.top_k_probs
-        if self.refine_2d and view.color is not None and view.color.shape[:2] == ids.shape[1:]:
-            prev = self._previous.get(mode)
-            self._previous[mode] = (view.color, ids, probs)  # the next frame's flow partner: this frame's own evidence
-            ids, probs = refine_2d.refine(self.refine_2d, view.color, ids, probs, NUM_CLASSES, previous=prev)
+        refine_here = self.refine_2d and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
+        if refine_here and view.color is not None and view.color.shape[:2] == ids.shape[1:]:
+            ids, probs = refine_2d.apply(self.refine_2d, view.color, ids, probs, NUM_CLASSES,
+                                         self._previous.setdefault(mode, {}))
         keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
         keep &= ids[0] > 0
         labels = np.where(keep, ids[0], 0).astype(np.uint8)

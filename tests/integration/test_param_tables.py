@@ -156,7 +156,7 @@ def test_table_defaults_agree_with_the_core_classes():
               (pl["prior_ceiling"].default, field_default(RefineConfig, "prior_ceiling")),
               (pl["prior_wall"].default, field_default(RefineConfig, "prior_wall")),
               (tuple(pl["up_axis"].default), field_default(RefineConfig, "up")),
-              (pl["refine_2d"].choices, ("",) + tuple(refine_2d.METHODS)),
+              (pl["refine_2d"].choices, ("",) + tuple(refine_2d.CHOICES)),
               (tr["buffer_fill"].choices, FILL_STRATEGIES), (tr["buffer_sampling"].choices, SAMPLING_STRATEGIES),
               (tr["replay_label_type"].choices, LABEL_TYPES),
               (table("segmentation")["checkpoint"].default, str(SHIPPED_CHECKPOINT)),

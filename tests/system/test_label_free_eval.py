@@ -53,8 +53,8 @@ def test_continual_tracks_need_ground_truth(unlabeled, tmp_path, capsys):
 
 
 def test_pseudo_labels_with_a_2d_refinement(unlabeled, tmp_path):
-    """The pseudo-label node's refine_2d option through the graph: SLIC-refined labels come out for
-    every frame, online and in hindsight."""
+    """The pseudo-label node's refine_2d option through the graph: a label comes out for every frame,
+    online (not refined: refine_2d_online is off) and in hindsight (SLIC-refined)."""
     import yaml
     from ros_helpers import ROOT
     params = yaml.safe_load((ROOT / "params" / "mapper.yaml").read_text())

@@ -151,3 +151,53 @@ def test_2d_refinements_follow_the_image():
         if m != "flow":  # flow with the same frame twice only doubles the evidence: no smoothing
             assert (lab[has] == truth[has]).mean() > 0.95, (m, (lab[has] == truth[has]).mean())
         assert np.all(out_probs.sum(axis=0)[has] <= 1.0 + 1e-5) and np.all(out_probs[0][has] > 0), m
+
+
+def test_2d_refinement_chain_applies_each_method_to_the_result_of_the_one_before():
+    """refine_2d.apply('slic+crf') is SLIC, then the CRF on SLIC's output; it keeps each method's input
+    of the frame before for the next call (flow's partner)."""
+    import numpy as np
+    from clseg_core.mapping import refine_2d
+    from clseg_core.common.nyu40 import NUM_CLASSES
+    if not refine_2d.crf_available():
+        pytest.skip("pydensecrf2 is not installed")
+    rng = np.random.default_rng(1)
+    h, w = 40, 50
+    color = rng.integers(0, 255, (h, w, 3), dtype=np.uint8)
+    ids = rng.integers(1, 6, (3, h, w)).astype(np.uint8)
+    probs = np.sort(rng.random((3, h, w)).astype(np.float32), axis=0)[::-1] / 2
+    memory: dict = {}
+    got = refine_2d.apply("slic+crf", color, ids, probs, NUM_CLASSES, memory)
+    step = refine_2d.refine("slic", color, ids, probs, NUM_CLASSES)
+    want = refine_2d.refine("crf", color, *step, NUM_CLASSES)
+    assert np.array_equal(got[0], want[0]) and np.allclose(got[1], want[1])
+    assert set(memory) == {"slic", "crf"} and memory["slic"][1] is ids and np.array_equal(memory["crf"][1], step[0])
+    with pytest.raises(ValueError, match="unknown 2D refinement 'blur'"):
+        refine_2d.apply("slic+blur", color, ids, probs, NUM_CLASSES, {})
+
+
+def test_dense_crf_keeps_the_evidence_as_confidence():
+    """The CRF relabels; the confidence of each class it ranks is the input's probability of that class
+    (not its near-1 marginal), so that a downstream confidence threshold keeps its meaning."""
+    import numpy as np
+    from clseg_core.mapping import refine_2d
+    from clseg_core.common.nyu40 import NUM_CLASSES
+    if not refine_2d.crf_available():
+        pytest.skip("pydensecrf2 is not installed")
+    h, w = 60, 80
+    color = np.zeros((h, w, 3), np.uint8)
+    color[:, : w // 2] = (200, 40, 40)
+    color[:, w // 2:] = (40, 40, 200)
+    ids = np.zeros((3, h, w), np.uint8)
+    probs = np.zeros((3, h, w), np.float32)
+    ids[0] = np.where(np.arange(w)[None, :] < w // 2, 1, 5)
+    probs[0], ids[1], probs[1] = 0.55, 7, 0.35
+    ids[0, 20:24, 10:14], ids[1, 20:24, 10:14] = 7, 1       # a patch that says 7 first, the region's 1 second
+    probs[0, 20:24, 10:14], probs[1, 20:24, 10:14] = 0.45, 0.4
+    out_ids, out_probs = refine_2d.dense_crf(color, ids, probs, NUM_CLASSES)
+    assert (out_ids[0, 20:24, 10:14] == 1).all()                 # the region's class wins the patch back
+    assert np.allclose(out_probs[0, 20:24, 10:14], 0.4)          # with the evidence the patch had for it
+    assert np.allclose(out_probs[0, 40:, 50:], 0.55) and (out_ids[0, 40:, 50:] == 5).all()
+    marg_ids, marg = refine_2d.dense_crf(color, ids, probs, NUM_CLASSES,
+                                         refine_2d.Refine2dConfig(crf_evidence_confidence=False))
+    assert np.array_equal(marg_ids[0], out_ids[0]) and marg[0].mean() > 0.9

@@ -19,6 +19,7 @@ import cv2
 import numpy as np
 
 METHODS = ("slic", "flow", "crf")
+CHOICES = METHODS + ("slic+crf",)   # what the pseudo-label node offers: one method, or SLIC, then the CRF
 
 
 @dataclass(frozen=True)
@@ -30,6 +31,8 @@ class Refine2dConfig:
     crf_bilateral_sxy: float = 67.0  # and a bilateral kernel of 67 px, 3 colour levels
     crf_bilateral_srgb: float = 3.0
     crf_compat: float = 3.0
+    crf_evidence_confidence: bool = True  # report the input's probability of the CRF's classes, not the CRF's
+                                          # marginals (see dense_crf)
     flow_weight: float = 1.0      # weight of the previous frame's warped evidence
     flow_consistency_px: float = 1.0  # forward-backward check: a warp is used only where the flow
                                       # back from the previous frame returns within this many pixels
@@ -118,6 +121,19 @@ def refine(method: str, color: np.ndarray, ids: np.ndarray, probs: np.ndarray, n
     raise ValueError(f"unknown 2D refinement '{method}'; known: {', '.join(METHODS)}")
 
 
+def apply(spec: str, color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes: int,
+          previous: dict[str, tuple[np.ndarray, np.ndarray, np.ndarray]],
+          cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
+    """Apply `spec`, one method or several joined by '+' (each to the result of the one before), to one
+    frame of a sequence. `previous` holds, per method, what it was given for the frame before (flow's
+    partner); it is updated in place, so pass the same dict for consecutive frames."""
+    for method in spec.split("+"):
+        before = previous.get(method)
+        previous[method] = (color, ids, probs)
+        ids, probs = refine(method, color, ids, probs, num_classes, previous=before, cfg=cfg)
+    return ids, probs
+
+
 def crf_available() -> bool:
     try:
         import pydensecrf.densecrf  # noqa: F401
@@ -128,7 +144,10 @@ def crf_available() -> bool:
 
 def dense_crf(color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes: int,
               cfg: Refine2dConfig = Refine2dConfig()) -> tuple[np.ndarray, np.ndarray]:
-    """Dense CRF (Krähenbühl & Koltun 2011) with the top-k as unary term, mean-field inference."""
+    """Dense CRF (Krähenbühl & Koltun 2011) with the top-k as unary term, mean-field inference: the
+    classes ranked by the CRF's marginals; their probabilities are the input evidence's for those
+    classes (``crf_evidence_confidence``, the default; 0 for a class the pixel had no evidence for),
+    so not necessarily descending, or the marginals themselves."""
     if not crf_available():
         raise RuntimeError("dense CRF needs pydensecrf2 (`pip install pydensecrf2`: it builds from source and "
                            "needs a C++ compiler); refine_2d 'slic' and 'flow' need nothing more")
@@ -136,15 +155,38 @@ def dense_crf(color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes
     h, w = color.shape[:2]
     scores = _scores(ids, probs, num_classes)
     hit = scores.sum(axis=-1) > 0
-    # unary: -log of the evidence, smoothed so that classes outside the top-k are possible but unlikely
-    p = scores[..., 1:] + 1e-3
-    p /= p.sum(axis=-1, keepdims=True)
-    crf = dcrf.DenseCRF2D(w, h, num_classes - 1)
-    crf.setUnaryEnergy(np.ascontiguousarray(-np.log(p).reshape(-1, num_classes - 1).T, np.float32))
-    crf.addPairwiseGaussian(sxy=cfg.crf_gauss_sxy, compat=cfg.crf_compat)
-    crf.addPairwiseBilateral(sxy=cfg.crf_bilateral_sxy, srgb=cfg.crf_bilateral_srgb,
-                             rgbim=np.ascontiguousarray(color), compat=cfg.crf_compat)
-    q = np.asarray(crf.inference(cfg.crf_iterations), np.float32).reshape(num_classes - 1, h, w)
-    full = np.concatenate([np.zeros((1, h, w), np.float32), q]).transpose(1, 2, 0)  # class 0 back in
-    out_ids, out_probs = _topk(full, len(ids))
+    # The CRF runs over the classes with evidence somewhere in the image only (typically 5-15 of 40):
+    # mean-field's cost grows with the label count, and a class with no evidence anywhere has the same
+    # low unary at every pixel and no neighbour to pull it up, so leaving it out changes no label.
+    active = np.flatnonzero(scores.reshape(-1, num_classes).max(axis=0) > 0)
+    out = np.zeros((h, w, num_classes), np.float32)
+    if len(active) == 0:
+        return np.zeros_like(ids), np.zeros_like(probs)
+    if len(active) > 1:
+        # unary: -log of the evidence, smoothed so that classes outside a pixel's top-k are possible but
+        # unlikely (normalised over all C - 1 classes, as if the absent ones were there)
+        p = scores[..., active] + 1e-3
+        p /= scores[..., 1:].sum(axis=-1, keepdims=True) + 1e-3 * (num_classes - 1)
+        crf = dcrf.DenseCRF2D(w, h, len(active))
+        crf.setUnaryEnergy(np.ascontiguousarray(-np.log(p).reshape(-1, len(active)).T, np.float32))
+        crf.addPairwiseGaussian(sxy=cfg.crf_gauss_sxy, compat=cfg.crf_compat)
+        crf.addPairwiseBilateral(sxy=cfg.crf_bilateral_sxy, srgb=cfg.crf_bilateral_srgb,
+                                 rgbim=np.ascontiguousarray(color), compat=cfg.crf_compat)
+        q = np.asarray(crf.inference(cfg.crf_iterations), np.float32).reshape(len(active), h, w)
+        out[..., active] = q.transpose(1, 2, 0)
+    else:
+        out[..., active] = 1.0
+    out_ids, out_probs = _topk(out, len(ids))
+    if cfg.crf_evidence_confidence:
+        # The CRF decides the classes, the map's evidence their confidence. Mean-field marginals are
+        # near 1 almost everywhere (tune rooms: 98 % of the pixels >= 0.7, 85 % of them right, against
+        # 77 % / 91 % for the map's own probabilities), so a confidence threshold downstream (the
+        # trainer's min_confidence) would stop filtering. With the evidence it keeps its meaning: a
+        # pixel the CRF moved to a class the map gave little support has low confidence.
+        # (as given, not renormalised over the top-k: a top-3 that holds 0.9 of the mass keeps 0.6 at 0.6)
+        ranked = np.moveaxis(out_ids, 0, -1).astype(np.int64)
+        evidence = np.take_along_axis(scores, ranked, axis=-1)
+        out_probs = np.where(np.moveaxis(out_ids, 0, -1) > 0, evidence, 0.0)
+        out_probs = np.moveaxis(out_probs, -1, 0).astype(np.float32)
+        out_ids[1:] = np.where(out_probs[1:] > 0, out_ids[1:], 0)   # runners-up without evidence: none
     return np.where(hit[None], out_ids, 0).astype(np.uint8), np.where(hit[None], out_probs, 0.0).astype(np.float32)

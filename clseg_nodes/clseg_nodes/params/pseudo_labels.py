@@ -22,9 +22,16 @@ PARAMS = ParamTable("pseudo_labels", [
               "with a wall were pulled to `wall`); it helps networks that miss walls."),
     Param("up_axis", [0.0, 0.0, 1.0], "Up direction of the map frame",
           read_only=True, doc="REP 103: `map` z up."),
-    Param("refine_2d", "", "2D refinement of each label with the colour image ('' = none)", read_only=True,
-          choices=("", "slic", "flow", "crf"),
+    Param("refine_2d", "crf", "2D refinement of each hindsight label with the colour image ('' = none)",
+          read_only=True,
+          choices=("", "slic", "flow", "crf", "slic+crf"),   # "" + refine_2d.CHOICES
           doc="`clseg_core/mapping/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
               "with the previous label by DIS optical flow, `crf` dense CRF (pydensecrf2); measured in "
-              "[benchmarks](../benchmarks.md#2d-refinements)."),
+              "[benchmarks](../benchmarks.md#2d-refinements). `a+b` applies `a`, then `b` to its result. `crf` by "
+              "default: the best on the tune rooms (+1.6 points over the map's labels; `slic+crf` ties it at 30 % more "
+              "cost), about 0.4 s a label on one core. The CRF picks the classes; their confidence stays the map's "
+              "evidence for them (the CRF's own marginals are near 1 everywhere)."),
+    Param("refine_2d_online", False, "Also 2D-refine the online labels", read_only=True,
+          doc="By default only the hindsight labels (the trainer's) are refined: the methods cost 0.2-0.4 s a "
+              "frame on one core, far more than the keyframe rate leaves for an online label."),
 ] + MAP, summary="The map parameters below are the mapper's (the same `params/mapper.yaml`).")
