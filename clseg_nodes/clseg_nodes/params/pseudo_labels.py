@@ -27,7 +27,7 @@ PARAMS = ParamTable("pseudo_labels", [
           choices=("", "slic", "flow", "crf", "slic+crf"),   # "" + refine_2d.CHOICES
           doc="`clseg_core/mapping/refine_2d.py`, thesis ch. 4: `slic` soft vote per superpixel, `flow` two-view fusion "
               "with the previous label by DIS optical flow, `crf` dense CRF (pydensecrf2); measured in "
-              "[benchmarks](../benchmarks.md#2d-refinements). `a+b` applies `a`, then `b` to its result. `crf` by "
+              "[pseudo_labels.md](../pseudo_labels.md#2d-refinements). `a+b` applies `a`, then `b` to its result. `crf` by "
               "default: the best on the tune rooms (+1.6 points over the map's labels; `slic+crf` ties it at 30 % more "
               "cost), about 0.4 s a label on one core. The CRF picks the classes; their confidence stays the map's "
               "evidence for them (the CRF's own marginals are near 1 everywhere)."),
