@@ -25,6 +25,7 @@ import math
 import time
 from collections import defaultdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -69,7 +70,7 @@ def room_data(bags: list[Path]) -> dict[str, dict]:
     return rooms
 
 
-def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[Sample], dict[str, float]]:
+def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[Sample], dict[str, Any]]:
     """Hindsight pseudo-label samples of a room's training frames and their accuracy against the
     ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong)."""
     smap = SemanticMap(voxel_size=0.05, measurement_model="kimera", block_count=4000)
@@ -95,7 +96,7 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[
         for b, th in enumerate(CONF_BINS):
             sel = keep & gt & (res.confidence >= th)
             bins[b] += (int(sel.sum()), int((right & sel).sum()))
-    out = {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
+    out: dict[str, Any] = {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
            "dense": 100 * correct / max(pixels, 1)}
     for th, (n, c) in zip(CONF_BINS, bins):   # how far min_confidence selects what is right
         out[f"conf>={th:g}"] = (100 * n / max(pixels, 1), 100 * c / max(n, 1))

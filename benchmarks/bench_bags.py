@@ -14,6 +14,7 @@ import argparse
 import io
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import yaml
 from rosbags.rosbag2 import Reader
@@ -67,7 +68,7 @@ def play_and_record(bag: Path, out: Path) -> tuple[int, dict, str]:
     graph.write_text(yaml.safe_dump({"graph": {"name": "bench_bags", "use_sim_time": True, "nodes": nodes}}))
     log = io.StringIO()
     code = GraphRunner(load_graph(graph), out=log).run()
-    custom = {}
+    custom: dict[str, Any] = {}
     if (out / "metadata.yaml").exists():
         meta = yaml.safe_load((out / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
         custom = meta.get("custom_data") or {}

@@ -52,8 +52,8 @@ class Probe(Node):
         self.arrivals: dict[str, list[tuple[float, int]]] = defaultdict(list)
         self.trainer_steps: list[tuple[float, int]] = []
         q = QoSProfile(depth=100)
-        self.create_subscription(Image, "/camera/color/image_raw", lambda m: self._at("camera frames", m.header), q)
-        self.create_subscription(Image, "/segmentation/labels", lambda m: self._at("network labels", m.header), q)
+        self.create_subscription(Image, "/camera/color/image_raw", lambda m: self._at("camera frames", m.header), q)  # type: ignore[attr-defined]  # rclpy's hint: the callback's MsgType is unbound
+        self.create_subscription(Image, "/segmentation/labels", lambda m: self._at("network labels", m.header), q)  # type: ignore[attr-defined]  # rclpy's hint: the callback's MsgType is unbound
         self.create_subscription(RGBDFrame, "/frames", self._on_frame, q)
         self.create_subscription(PseudoLabel, "/pseudo_labels", self._on_pseudo, q)
         self.create_subscription(TrainerStatus, "/trainer/status", self._on_status, LATCHED)

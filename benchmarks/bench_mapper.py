@@ -26,7 +26,9 @@ if __name__ == "__main__":  # pin before any thread pool exists (Open3D's TBB ig
 
 import argparse
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -45,7 +47,7 @@ SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect" / "seq-a"
 class Dataset:
     name: str
     frames: list[SensorFrame]
-    labels: list[np.ndarray]
+    labels: Sequence[np.ndarray | None]
     has_gt: bool
 
 
@@ -105,22 +107,23 @@ def run(ds: Dataset, params: dict, repeats: int, stride: int = 1) -> dict:
         int_runs.append(rows)
     diffs, correct, hits, gt_px = [], 0, 0, 0
     for rep in range(repeats):
-        rows = []
+        assert m is not None                   # made by the first loop (as many repetitions)
+        rc_rows = []
         for f, lab in zip(ds.frames, ds.labels):
             c0, w0 = time.process_time(), time.perf_counter()
             r = m.raycast(f.K, f.T_map_camera, f.width, f.height, stride=stride)
-            rows.append((r.raycast_ms, r.lookup_ms, (time.perf_counter() - w0) * 1e3,
-                         (time.process_time() - c0) * 1e3))
+            rc_rows.append((r.raycast_ms, r.lookup_ms, (time.perf_counter() - w0) * 1e3,
+                            (time.process_time() - c0) * 1e3))
             if rep == 0:                       # quality figures: the result is the same every repetition
                 d = f.depth_m()
                 both = r.hit_mask & (d > 0)
                 diffs.append(np.abs(r.depth[both] - d[both]))
-                if ds.has_gt:
+                if ds.has_gt and lab is not None:     # has_gt: every frame has its labels
                     ok = r.hit_mask & (lab > 0)
                     correct += int((r.labels[ok] == lab[ok]).sum())
                     hits += int(ok.sum())
                     gt_px += int((lab > 0).sum())
-        rc_runs.append(rows)
+        rc_runs.append(rc_rows)
     best_int = [min(per_frame, key=lambda x: x[1]) for per_frame in zip(*int_runs)]
     best_rc = [min(per_frame, key=lambda x: x[2]) for per_frame in zip(*rc_runs)]
     int_cpu = [min(x[2] for x in per_frame) for per_frame in zip(*int_runs)]
@@ -172,7 +175,7 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
             T = f.T_map_camera.copy()
             if shift:
                 T[:3, 3] += 0.5 * m.voxel_size
-            args = (keys, o3c.Tensor(f.K), o3c.Tensor(rigid_inverse(T)), f.width, f.height, attrs, 1.0,
+            args = (keys, o3c.Tensor(f.K), o3c.Tensor(rigid_inverse(T)), f.width, f.height, attrs, 1.0,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                     m.depth_min, m.depth_max, m.weight_threshold, m.truncation, m.range_map_down_factor)
             best = None
             for _ in range(repeats):
@@ -180,6 +183,7 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
                 out = m.grid.vbg.ray_cast(*args)
                 dt = (time.perf_counter() - t0) * 1e3
                 best = dt if best is None else min(best, dt)
+            assert best is not None            # repeats >= 1
             ts.append(best)
             if "depth" in attrs:
                 rd, d = out["depth"].numpy()[..., 0], f.depth_m()
@@ -204,7 +208,7 @@ def open3d_output_options(ds: Dataset, m: SemanticMap, repeats: int) -> None:
 
 
 def sweep(ds: Dataset, base: dict, repeats: int) -> None:
-    variants = [                               # (name, SemanticMap parameters, ray-cast stride)
+    variants: list[tuple[str, dict[str, Any], int]] = [   # (name, SemanticMap parameters, ray-cast stride)
         ("default", {}, 1),
         ("block_resolution 16", {"block_resolution": 16}, 1),
         ("block_resolution 4", {"block_resolution": 4}, 1),

@@ -14,6 +14,7 @@ import os
 import re
 import tempfile
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +39,7 @@ SEVEN_SCENES = ROOT.parent / "shared" / "data" / "7scenes-kinect"
 def make_bag(out: Path, frames: int) -> tuple[Path, str]:
     if SEVEN_SCENES.is_dir():
         seqs = [SEVEN_SCENES / "seq-a", SEVEN_SCENES / "seq-b"]
-        scenes = [cv.Scene(s.name, (lambda s=s: cv.seven_scenes(s)), i + 1) for i, s in enumerate(seqs)]
+        scenes = [cv.Scene(s.name, partial(cv.seven_scenes, s), i + 1) for i, s in enumerate(seqs)]
         return cv.write_scenes(out, scenes, log=lambda m: None), "7-Scenes seq-a + seq-b (real Kinect frames)"
     rng = np.random.default_rng(0)
     K = np.array([[585.0, 0, 320], [0, 585.0, 240], [0, 0, 1]])

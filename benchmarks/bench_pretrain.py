@@ -47,11 +47,11 @@ def _room_name(set_name: str, task: int) -> str:
     return ""
 
 
-def _confusions(model, frames, batch_size: int = 8) -> dict[object, ConfusionMatrix]:
+def _confusions(model, frames, batch_size: int = 8) -> dict[str | int, ConfusionMatrix]:
     import torch
 
     from clseg_core.learning.segmenter import normalize
-    cms: dict[object, ConfusionMatrix] = {"all": ConfusionMatrix(NUM_CLASSES)}
+    cms: dict[str | int, ConfusionMatrix] = {"all": ConfusionMatrix(NUM_CLASSES)}   # "all", task ids
     model.eval()
     with torch.inference_mode():
         for start in range(0, len(frames), batch_size):
@@ -94,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"| {name} | – | not found: {path} (./clseg synth --sample / --pretrain-bank) |")
             continue
         frames = load_frames([path], (240, 320), SPLIT_TEST)
-        rows: dict[object, list[str]] = {}
+        rows: dict[str | int, list[str]] = {}
         for ckpt, model in models.items():
             cms = _confusions(model, frames)
             for key, cm in cms.items():
@@ -105,7 +105,7 @@ def main(argv: list[str] | None = None) -> int:
                 support[name] = cms["all"].matrix.sum(axis=1)   # ground-truth pixels per class
         for key in ["all", *sorted(k for k in rows if k != "all")]:
             if key == "all" or len(rows) > 2:
-                label = f"all ({len(frames)} frames)" if key == "all" else f"task {key} {_room_name(name, key)}"
+                label = f"all ({len(frames)} frames)" if key == "all" else f"task {key} {_room_name(name, int(key))}"
                 print(f"| {name} | {label} | " + " | ".join(rows[key]) + " |")
     for name, ious in per_class.items():
         pixels = support[name]

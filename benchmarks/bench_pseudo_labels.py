@@ -20,6 +20,7 @@ import time
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -79,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
                         keep_share=args.keep_share)
     variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
     if args.sweep:
-        grid = [{}]
+        grid: list[dict[str, Any]] = [{}]
         for item in args.sweep:
             name, _, values = item.partition("=")
             grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]

@@ -8,6 +8,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Generic, TypeVar
 
 import rclpy
 from rclpy.node import Node
@@ -17,16 +18,19 @@ from clseg_tools.launcher import GraphRunner, load_graph
 from benchmarks.spinning import BackgroundSpinner
 
 
+ProbeT = TypeVar("ProbeT", bound=Node)
+
+
 @dataclass
-class RunningGraph:
+class RunningGraph(Generic[ProbeT]):
     runner: GraphRunner        # runner.procs: the node processes
-    probe: Node
+    probe: ProbeT
     thread: threading.Thread   # alive while the graph runs
     log: io.StringIO           # the launcher's output
 
 
 @contextmanager
-def graph_with_probe(graph_file: Path, make_probe: Callable[[], Node]) -> Iterator[RunningGraph]:
+def graph_with_probe(graph_file: Path, make_probe: Callable[[], ProbeT]) -> Iterator[RunningGraph[ProbeT]]:
     log = io.StringIO()
     runner = GraphRunner(load_graph(graph_file), out=log)
     # rclpy's own SIGINT handler would swallow Ctrl-C: the caller handles it (KeyboardInterrupt)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import os
 import time
+from functools import partial
 from pathlib import Path
 
 from rclpy.clock import Clock, ClockType
@@ -52,7 +53,7 @@ class BandwidthNode(Node):
                 continue
             self.totals[topic] = {"type": types[topic][0], "messages": 0, "bytes": 0, "arrivals_s": []}
             self._subs[topic] = self.create_subscription(
-                message_class(types[topic][0]), topic, lambda raw, t=topic: self._count(t, raw),
+                message_class(types[topic][0]), topic, partial(self._count, topic),
                 QoSProfile(depth=self.depth), raw=True)
 
     def _count(self, topic: str, raw: bytes) -> None:

@@ -24,6 +24,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import rclpy
 from rclpy.duration import Duration
@@ -98,7 +99,7 @@ class PlayerNode(Node):
         if missing:
             raise BagError(f"bag {self.bag} has no topics {missing}; it has {sorted(self.reader.topics)}")
         played = [t for name, t in self.reader.topics.items() if not self.topics or name in self.topics]
-        self.topic_pubs: dict[str, object] = {}
+        self.topic_pubs: dict[str, PipelinePublisher] = {}
         self.skipped: dict[str, str] = {}  # topic -> why it is not played
         for t in played:
             try:
@@ -126,7 +127,7 @@ class PlayerNode(Node):
         if self.gate_topic and self.weights_gate_topic:
             self.create_subscription(UInt64, self.weights_gate_topic, self._on_weights, LATCHED)
         self.finished = Future()
-        self.stats = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
+        self.stats: dict[str, Any] = {"messages": 0, "frames": 0, "bytes": 0, "ack_timeouts": 0}
         self.published: dict[str, int] = dict.fromkeys(self.topic_pubs, 0)  # this pass
         self._thread = threading.Thread(target=self._play_guarded, daemon=True)
         self._thread.start()
@@ -340,6 +341,7 @@ class PlayerNode(Node):
         msg = TaskEvent(task_id=self.task_id, task_name=self.task_name or self.bag.name, event=event)
         msg.header.stamp = Time(nanoseconds=stamp_ns).to_msg()
         msg.header.frame_id = "map"
+        assert self.task_pub is not None        # called only when the bag has no task events of its own
         self.task_pub.publish(msg)
 
 

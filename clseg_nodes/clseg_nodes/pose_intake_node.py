@@ -236,6 +236,7 @@ class PoseIntakeNode(Node):
                                   f"the first frame of each task defines '{self.map_frame}'")
 
     def _emit_odometry(self, stamp: int, parts: dict) -> None:
+        assert self.odometry is not None        # called only once odometry has started
         color, depth = parts["color"], parts["depth"]
         try:
             K = camera_info_K(parts["info"])

@@ -25,12 +25,14 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import cast
 
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin, Writer
+from rosbags.rosbag2.storage_mcap import McapWriter
 
 from clseg_core.io.bag_io import header_stamp_ns, typestore
 from clseg_core.io.sequence_loss import LossCounter
@@ -65,7 +67,7 @@ class RecorderNode(Node):
             self.writer.set_compression(CompressionMode.STORAGE, CompressionFormat.ZSTD)
         self.writer.open()
         self.subs: dict[str, object] = {}
-        self.conns: dict[str, object] = {}
+        self.conns: dict[str, Connection] = {}
         self.counts: dict[str, int] = {}
         self.loss: dict[str, LossCounter] = {}
         self._dirty = False
@@ -107,8 +109,10 @@ class RecorderNode(Node):
                                                            offered_qos_profiles=[offered])
             self.counts[topic] = 0
             self.loss[topic] = LossCounter()
-            self.subs[topic] = self.create_subscription(msg_cls, topic,
-                                                        lambda raw, info, t=topic: self._on_msg(t, raw, info),
+            # Two required parameters: rclpy then passes the MessageInfo (with the sequence number) too.
+            def on_msg(raw: bytes, info: dict, t: str = topic) -> None:
+                self._on_msg(t, raw, info)
+            self.subs[topic] = self.create_subscription(msg_cls, topic, on_msg,  # type: ignore[arg-type]  # rclpy's hint omits the (msg, info) form
                                                         qos, raw=True)
             self.get_logger().info(f"recording {topic} ({msgtype}{', latched' if latched else ''})")
 
@@ -141,7 +145,7 @@ class RecorderNode(Node):
         """Write the pending MCAP chunk and flush it, so that a crash loses at most one period."""
         if not self._dirty or self._closed:
             return
-        storage = self.writer.storage
+        storage = cast(McapWriter, self.writer.storage)     # open, with StoragePlugin.MCAP
         if storage.chunk.bio.tell():
             storage.close_chunk()
         storage.bio.flush()

@@ -30,6 +30,7 @@ from __future__ import annotations
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
@@ -86,6 +87,7 @@ class SegmentationNode(Node):
         self.shapes = model_shapes(model)
         meta = load_weights(model, Path(ckpt), ARCHITECTURE, NUM_CLASSES)
         size = (h, w) if h and w else None
+        self.segmenter: Segmenter | OnnxSegmenter
         if backend == "torch":
             self.segmenter = Segmenter(model, input_size=size, device=device, threads=threads, k=self.k,
                                        output_scale=scale)
@@ -109,7 +111,7 @@ class SegmentationNode(Node):
         self._pending = None
         self._cond = threading.Condition()
         self._running = True
-        self.stats = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": [], "publish_ms": []}
+        self.stats: dict[str, Any] = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": [], "publish_ms": []}
         self._worker = threading.Thread(target=self._work, daemon=True)
         self._worker.start()
         self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))

@@ -52,7 +52,7 @@ from clseg_core.learning.continual import (AcceptanceCheck, ContinualTrainer, gr
                                   split_guard)
 from clseg_core.learning.fast_scnn import ARCHITECTURE, build_model
 from clseg_core.common.nyu40 import NUM_CLASSES
-from clseg_core.learning.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, make_sample, summary
+from clseg_core.learning.replay_buffer import BufferConfig, EncodedImage, ReplayBuffer, Sample, make_sample, summary
 from clseg_core.learning.segmenter import resize_image, resize_labels, resize_topk
 from clseg_core.common.torch_device import resolve_device
 from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
@@ -67,7 +67,7 @@ MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldes
 
 @dataclass
 class TaskState:
-    samples: dict[int, tuple[int, object]] = field(default_factory=dict)  # frame_index -> (stamp, Sample)
+    samples: dict[int, tuple[int | None, Sample]] = field(default_factory=dict)  # frame_index -> (stamp, Sample)
     ended_at: float | None = None      # monotonic time of the end event
     last_label_at: float = 0.0
     first_label_wall: float | None = None
@@ -419,7 +419,7 @@ class TrainerNode(Node):
         self.get_logger().info(
             f"task {task} trained: {result.steps} steps, {result.images} images ({result.replayed} replayed), loss "
             f"{result.loss:.4f}, {result.images_per_s:.2f} images/s; checkpoint version {self.trainer.version} "
-            f"published ({path.name}) {latency:.1f} s after the task's last label ({latency_first:.1f} s after its first); "
+            f"published ({path.name if path else 'not written'}) {latency:.1f} s after the task's last label ({latency_first:.1f} s after its first); "
             f"buffer {summary(self.trainer.buffer)}{verdict}")
         self.events.emit("task_trained", task=int(task), steps=int(result.steps), images=int(result.images),
                          images_per_s=round(float(result.images_per_s), 3), version=int(self.trainer.version),

@@ -9,7 +9,7 @@ from __future__ import annotations
 import shutil
 import sqlite3
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import yaml
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -156,19 +156,28 @@ def _missing_file(bag: Path) -> None:
     files[-1].unlink()
 
 
+def _copy_then(edit: Callable[[Path], None], storage: str = "mcap", **copy_kw: Any) -> Callable[[Path, Path], Path]:
+    """A variant maker: _copy(src, dst, storage, **copy_kw), then edit(dst); returns what _copy returned."""
+    def make(src: Path, dst: Path) -> Path:
+        out = _copy(src, dst, storage, **copy_kw)
+        edit(dst)
+        return out
+    return make
+
+
 # name -> (what it is, how to make it from the source bag into the destination)
 VARIANTS: dict[str, tuple[str, Callable[[Path, Path], Path]]] = {
     "reference_mcap": ("the source re-written, MCAP", lambda s, d: _copy(s, d)),
     "sqlite3": ("sqlite3 storage", lambda s, d: _copy(s, d, "sqlite3")),
     "qos_mismatch_mcap": ("metadata QoS differs from the MCAP file's",
-                          lambda s, d: (_copy(s, d), _qos_mismatch(d))[0]),
+                          _copy_then(_qos_mismatch)),
     "qos_mismatch_sqlite3": ("metadata QoS differs from the db3's",
-                             lambda s, d: (_copy(s, d, "sqlite3"), _qos_mismatch(d))[0]),
+                             _copy_then(_qos_mismatch, "sqlite3")),
     "split_mcap": ("split into storage files of 40 messages (--max-bag-size)",
                    lambda s, d: _copy(s, d, split_every=40)),
     "split_sqlite3": ("sqlite3 split into files of 40 messages", lambda s, d: _copy(s, d, "sqlite3", split_every=40)),
     "bare_mcap_folder": ("a folder holding only the .mcap (metadata.yaml lost)",
-                         lambda s, d: (_copy(s, d), _bare(d))[0]),
+                         _copy_then(_bare)),
     "bare_db3_file": ("a single .db3 file", lambda s, d: next(_copy(s, d, "sqlite3").glob("*.db3"))),
     "legacy_types_sqlite3": ("type names 'pkg/Type' (early rosbag2)",
                              lambda s, d: _copy(s, d, "sqlite3", type_name=_legacy)),
@@ -178,13 +187,13 @@ VARIANTS: dict[str, tuple[str, Callable[[Path, Path], Path]]] = {
     "zstd_chunks_mcap": ("MCAP with zstd-compressed chunks (rosbag2's storage preset)",
                          lambda s, d: _copy(s, d, compression=CompressionMode.STORAGE)),
     "overclaiming_metadata": ("metadata.yaml lists 5 more messages per topic than stored",
-                              lambda s, d: (_copy(s, d), _overclaim(d))[0]),
+                              _copy_then(_overclaim)),
     "unknown_type": ("one topic of a message type this machine does not know",
-                     lambda s, d: (_copy(s, d, "sqlite3"), _unknown_type(d))[0]),
+                     _copy_then(_unknown_type, "sqlite3")),
     "split_missing_file": ("split recording with its last storage file deleted",
-                           lambda s, d: (_copy(s, d, split_every=40), _missing_file(d))[0]),
+                           _copy_then(_missing_file, split_every=40)),
     "truncated_mcap": ("MCAP cut at 60 % (killed recorder, full disk)",
-                       lambda s, d: (_copy(s, d), _truncate(d))[0]),
+                       _copy_then(_truncate)),
     "empty": ("a recording with topics and no messages", lambda s, d: _copy(s, d, max_messages=0)),
 }
 

@@ -14,12 +14,17 @@ from clseg_core.common.paths import ROOT
 
 
 def cmd_test(args: argparse.Namespace, extra: list[str]) -> int:
-    """Lint (ruff, ruff.toml), then the whole test suite (pytest); exit code 5 (no test collected)
-    counts as a failure."""
+    """Lint (ruff, ruff.toml), type check (mypy, mypy.ini), then the whole test suite (pytest); exit
+    code 5 (no test collected) counts as a failure."""
     lint = subprocess.call([sys.executable, "-m", "ruff", "check", "--quiet", "clseg_nodes", "benchmarks", "tests"], cwd=ROOT)
     if lint != 0:
         print("[clseg] error: lint failed (above); `ruff check --fix` repairs most findings", file=sys.stderr)
         return lint
+    types = subprocess.call([sys.executable, "-m", "mypy"], cwd=ROOT)  # mypy.ini: which packages, which settings
+    if types != 0:
+        print("[clseg] error: type check failed (above); `python -m mypy` in the repository root repeats it",
+              file=sys.stderr)
+        return types
     cmd = [sys.executable, "-m", "pytest", *extra]  # pytest.ini: testpaths = tests/{unit,integration,system}
     code = subprocess.call(cmd, cwd=ROOT, env={**os.environ, "CLSEG_REQUIRE_BUILD": "1"})
     if code == 5:
@@ -106,7 +111,7 @@ def cmd_lock(args: argparse.Namespace, extra: list[str]) -> int:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="clseg", description="On-robot continual adaptation of semantic segmentation.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="command")
-    sub.add_parser("test", help="run the whole test suite (extra args go to pytest)").set_defaults(fn=cmd_test)
+    sub.add_parser("test", help="lint, type check, then the whole test suite (extra args go to pytest)").set_defaults(fn=cmd_test)
     p = sub.add_parser("launch", help="start a node graph: ./clseg launch params/<graph>.yaml")
     p.add_argument("graph")
     p.set_defaults(fn=cmd_launch)
@@ -117,7 +122,11 @@ def main(argv: list[str] | None = None) -> int:
     p.set_defaults(fn=cmd_bench)
     sub.add_parser("env", help="print shell exports for running nodes by hand").set_defaults(fn=cmd_env)
     sub.add_parser("lock", help="re-pin requirements.lock from requirements.in").set_defaults(fn=cmd_lock)
-    sub.add_parser("help", help="this list").set_defaults(fn=lambda _a, _e: parser.print_help() or 0)
+
+    def cmd_help(args: argparse.Namespace, extra: list[str]) -> int:
+        parser.print_help()
+        return 0
+    sub.add_parser("help", help="this list").set_defaults(fn=cmd_help)
     args, extra = parser.parse_known_args(argv)
     if extra and args.command not in ("test", "bench", *DELEGATES):
         parser.error(f"unrecognized arguments: {' '.join(extra)}")

@@ -7,14 +7,17 @@ from __future__ import annotations
 
 import argparse
 import sys
+from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
 
 from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import BagError
+from clseg_core.common.frames import SensorFrame
 
-SOURCES = {"7scenes": cv.seven_scenes, "tum": cv.tum, "scannet": cv.scannet_export, "sens": cv.scannet_sens,
-           "driver": cv.driver_bag}
+SOURCES: dict[str, Callable[..., Iterator[SensorFrame]]] = {
+    "7scenes": cv.seven_scenes, "tum": cv.tum, "scannet": cv.scannet_export, "sens": cv.scannet_sens,
+    "driver": cv.driver_bag}
 
 
 def main(argv: list[str]) -> int:

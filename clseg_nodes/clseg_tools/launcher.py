@@ -38,7 +38,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, Protocol, cast
 
 import yaml
 
@@ -171,10 +171,18 @@ def node_command(spec: NodeSpec, use_sim_time: bool, scratch: Path) -> list[str]
     return cmd
 
 
+class TextOut(Protocol):
+    """Where the launcher prints: a text stream, or anything with write(str) and flush()."""
+
+    def write(self, text: str, /) -> object: ...
+
+    def flush(self) -> object: ...
+
+
 class GraphRunner:
     """Starts the nodes of a graph, prefixes their output, stops them all together."""
 
-    def __init__(self, graph: Graph, out: IO[str] = sys.stdout, shutdown_timeout: float = 10.0) -> None:
+    def __init__(self, graph: Graph, out: TextOut = sys.stdout, shutdown_timeout: float = 10.0) -> None:
         self.graph = graph
         self.out = out
         self.shutdown_timeout = shutdown_timeout
@@ -205,6 +213,7 @@ class GraphRunner:
                                 stdin=subprocess.DEVNULL, start_new_session=True,
                                 env={**os.environ, "RCUTILS_COLORIZED_OUTPUT": "0", **spec.env})
         self.procs[spec.name] = proc
+        assert proc.stdout is not None          # stdout=PIPE
         os.set_blocking(proc.stdout.fileno(), False)
         self._sel.register(proc.stdout, selectors.EVENT_READ, spec.name)
         again = f", respawn {self.respawns[spec.name]}" if self.respawns.get(spec.name) else ""
@@ -215,7 +224,7 @@ class GraphRunner:
         """Copy whatever the nodes printed, a line at a time, with the node name in front."""
         for key, _ in self._sel.select(timeout):
             try:
-                data = key.fileobj.read()
+                data = cast(IO[bytes], key.fileobj).read()     # a node's stdout, registered in _spawn
             except (OSError, ValueError):
                 data = b""
             if not data:
@@ -309,7 +318,7 @@ def describe_signal(code: int) -> str:
     return ""
 
 
-def launch(graph_file: Path, out: IO[str] = sys.stdout) -> int:
+def launch(graph_file: Path, out: TextOut = sys.stdout) -> int:
     """Entry point of `./clseg launch`: run a graph until Ctrl-C, SIGTERM or a node exits."""
     try:
         graph = load_graph(graph_file)

@@ -20,9 +20,9 @@ def matrix_to_quaternion(R: np.ndarray) -> np.ndarray:
     else:
         s = 2.0 * np.sqrt(1.0 + R[2, 2] - R[0, 0] - R[1, 1])
         q = [(R[0, 2] + R[2, 0]) / s, (R[1, 2] + R[2, 1]) / s, 0.25 * s, (R[1, 0] - R[0, 1]) / s]
-    q = np.asarray(q)
-    q /= np.linalg.norm(q)
-    return -q if q[3] < 0 else q
+    qv = np.asarray(q)
+    qv /= np.linalg.norm(qv)
+    return -qv if qv[3] < 0 else qv
 
 
 def quaternion_to_matrix(q: np.ndarray) -> np.ndarray:

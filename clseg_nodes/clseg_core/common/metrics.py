@@ -110,10 +110,10 @@ def backward_transfer(R) -> float:
 def final_performance(R, joint: Sequence[float]) -> float:
     """Omega_F: mean over tasks j of R[N-1, j] / joint[j] (joint: a network trained on all data)."""
     R = _square(R)
-    joint = np.asarray(joint, np.float64)
-    if joint.shape != (len(R),):
-        raise ValueError(f"the joint-training reference needs {len(R)} entries, got {joint.shape}")
-    return float((R[-1] / joint).mean())
+    ref = np.asarray(joint, np.float64)
+    if ref.shape != (len(R),):
+        raise ValueError(f"the joint-training reference needs {len(R)} entries, got {ref.shape}")
+    return float((R[-1] / ref).mean())
 
 
 def continual_metrics(R, joint: Sequence[float] | None = None) -> dict[str, float]:

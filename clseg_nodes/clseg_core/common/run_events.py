@@ -38,7 +38,7 @@ class RunEvents:
 
     def __init__(self, node: str, path: str | os.PathLike | None = None) -> None:
         self.node = node
-        self.path = None if path in (None, "") else Path(path)
+        self.path = None if path is None or path == "" else Path(path)
         self._fd: int | None = None
         self.error: str | None = None        # why events could not be written, once
 

@@ -15,7 +15,7 @@ from typing import Iterator
 
 import cv2
 import numpy as np
-from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
+from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
@@ -153,7 +153,7 @@ class FrameBagWriter:
         self.writer = Writer(self.partial, version=9, storage_plugin=plugin)
         self.writer.open()
         self.frames = 0
-        self._conns: dict[str, object] = {}
+        self._conns: dict[str, Connection] = {}
         self._last_stamp = -1
 
     def _write(self, topic: str, msgtype: str, msg, stamp_ns: int, qos: Qos = SENSOR_QOS) -> None:

@@ -9,6 +9,7 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import StreamReader
+from rosbags.interfaces import Connection
 from rosbags.rosbag2 import StoragePlugin, Writer
 from rosbags.rosbag2.metadata import parse_qos
 
@@ -141,7 +142,7 @@ def repair(bag_dir: Path, out: Path | None = None) -> tuple[Path, int]:
     channels: dict[int, Channel] = {}
     writer = Writer(out, version=9, storage_plugin=StoragePlugin.MCAP)
     writer.open()
-    conns: dict[int, object] = {}
+    conns: dict[int, Connection] = {}
     count = 0
     try:
         for f in files:
@@ -166,7 +167,7 @@ def repair(bag_dir: Path, out: Path | None = None) -> tuple[Path, int]:
     return out, count
 
 
-def _add_connection(writer: Writer, channel: Channel, schemas: dict[int, Schema]):
+def _add_connection(writer: Writer, channel: Channel, schemas: dict[int, Schema]) -> Connection:
     msgtype = schemas[channel.schema_id].name if channel.schema_id in schemas else ""
     qos = []
     raw_qos = channel.metadata.get("offered_qos_profiles", "")

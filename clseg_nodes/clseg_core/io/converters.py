@@ -14,7 +14,7 @@ import struct
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import cv2
 import numpy as np
@@ -345,7 +345,8 @@ def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats 
                                       f"topics in the bag: {sorted(topics)}")
         tf = TfBuffer()
         for conn, _t, raw in reader.messages(["/tf", "/tf_static"]):
-            for tr in ts.deserialize_cdr(raw, conn.msgtype).transforms:
+            tf_msg: Any = ts.deserialize_cdr(raw, conn.msgtype)    # a generated message class
+            for tr in tf_msg.transforms:
                 q, v = tr.transform.rotation, tr.transform.translation
                 T = pose_to_matrix(np.array([v.x, v.y, v.z]), np.array([q.x, q.y, q.z, q.w]))
                 tf.add(tr.header.frame_id, tr.child_frame_id, stamp_of(tr.header), T, static=conn.topic == "/tf_static")
@@ -354,9 +355,9 @@ def driver_bag(bag: Path, profile: dict, every: int = 1, stats: ConversionStats 
         depths: list[tuple[int, np.ndarray]] = []
         labels: dict[int, np.ndarray] = {}
         colors: list[tuple[int, np.ndarray, str]] = []
-        info = None
+        info: Any = None
         for conn, _t, raw in reader.messages(wanted):
-            msg = ts.deserialize_cdr(raw, conn.msgtype)
+            msg: Any = ts.deserialize_cdr(raw, conn.msgtype)
             try:
                 if conn.topic == profile["camera_info_topic"]:
                     info = info if info is not None else msg
@@ -426,6 +427,7 @@ def write_scenes(out: Path, scenes: list[Scene], train_fraction: float = 0.8, st
                 frame.stamp_ns += shift
                 writer.write_frame(frame, scene.task_id, SPLIT_TRAIN if i < n_train else SPLIT_TEST)
                 last = frame.stamp_ns
+            assert last is not None, f"scene {scene.name}: frames() yielded nothing"
             writer.task_event(scene.task_id, scene.name, EVENT_END, last + 1)
             offset = last + 2
             log(f"scene {scene.name}: task {scene.task_id}, {n} frames ({n_train} train, {n - n_train} test)")

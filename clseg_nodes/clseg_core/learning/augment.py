@@ -36,7 +36,7 @@ def color_jitter(image: np.ndarray, rng: np.random.Generator, brightness: float 
                  saturation: float = 0.3, hue: float = 0.05) -> np.ndarray:
     """torchvision-style ColorJitter on an H x W x 3 uint8 RGB image (fixed order: brightness,
     contrast, saturation, hue; factors uniform in [1 - x, 1 + x], hue shift in [-hue, hue])."""
-    x = image.astype(np.float32) * (1.0 / 255.0)
+    x: np.ndarray = image.astype(np.float32) * (1.0 / 255.0)
     gray_w = np.array([0.299, 0.587, 0.114], np.float32)
     if brightness > 0:
         x *= rng.uniform(1 - brightness, 1 + brightness)

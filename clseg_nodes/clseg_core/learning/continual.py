@@ -26,7 +26,7 @@ from collections.abc import Callable, Sequence
 from contextlib import AbstractContextManager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 import torch
@@ -201,6 +201,7 @@ class ContinualTrainer:
 
     def _batch(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, int]:
         """Images, labels, per-slot 'replayed' flags and the number of replayed slots."""
+        assert self.task_id is not None                 # train() checks for a current task
         sources = self.buffer.draw_sources(self.task_id, self.config.batch_size)
         images, labels, replayed = [], [], []
         for src in sources:
@@ -233,7 +234,8 @@ class ContinualTrainer:
             elif label_type == "soft_teacher":
                 soft = replayed
         hard = ~soft
-        terms, pixels = [], 0
+        terms: list[torch.Tensor] = []
+        pixels = 0
         if hard.any():
             yh = y[hard]
             terms.append(F.cross_entropy(logits[hard], yh, ignore_index=IGNORE_INDEX, reduction="sum"))
@@ -243,7 +245,8 @@ class ContinualTrainer:
             mse = ((torch.softmax(logits[soft], 1) - target) ** 2).sum(1)
             terms.append(self.buffer.config.teacher_lambda * mse.sum())
             pixels += mse.numel()
-        loss = sum(terms) / max(pixels, 1)
+        # hard | soft covers every slot of the batch: terms is never empty, so its sum is a tensor
+        loss = cast(torch.Tensor, sum(terms)) / max(pixels, 1)
         if distill > 0 and t_all is not None:
             # Knowledge distillation from the network as it was when the task began, on every pixel of
             # every image (current and replayed): it holds the function where the pseudo labels say
@@ -258,6 +261,7 @@ class ContinualTrainer:
         if budget.steps > 0:
             return budget.steps
         if budget.epochs > 0:
+            assert self.task_id is not None, "an epoch budget needs a current task (begin_task)"
             p_current = self.buffer.task_probabilities(self.task_id)[self.task_id]
             per_batch = max(self.config.batch_size * p_current, 1e-6)
             return max(1, math.ceil(budget.epochs * len(self.current) / per_batch))
@@ -471,7 +475,7 @@ class AcceptanceCheck:
         reasons = []
         if self.guard and after < self.before - self.max_drop:
             reasons.append(f"earlier tasks lost more than {100 * self.max_drop:.1f} points")
-        if self.current and current_after < self.current_before + self.min_gain:
+        if self.current and self.min_gain is not None and current_after < self.current_before + self.min_gain:
             reasons.append(f"agreement with the task's own set-aside labels rose by less than {100 * self.min_gain:.1f} "
                            "points")
         return Verdict(not reasons, self.before, after, len(self.guard), self.current_before, current_after,

@@ -334,7 +334,7 @@ class ReplayBuffer:
         n_new = int(self.rng.hypergeometric(len(candidates), pool.seen, k)) if pool.seen else min(k, len(candidates))
         n_old = min(k - n_new, len(pool.samples))
         keep_new = select(c.fill, n_new, self.rng, frame_idx, scores, hist)
-        keep_old = np.sort(self.rng.choice(len(pool.samples), n_old, replace=False)) if n_old else []
+        keep_old: np.ndarray | list[int] = np.sort(self.rng.choice(len(pool.samples), n_old, replace=False)) if n_old else []
         pool.samples = [pool.samples[i] for i in keep_old] + [candidates[i] for i in keep_new]
         pool.seen = seen
         return [candidates[i] for i in keep_new]

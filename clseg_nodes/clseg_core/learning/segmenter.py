@@ -25,7 +25,7 @@ import io
 import os
 import threading
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 
 import cv2
@@ -166,7 +166,7 @@ class Segmenter(_Backend):
         if threads is not None:
             torch.set_num_threads(threads)
         self.device = torch.device(device)
-        self.input_size = tuple(input_size) if input_size is not None else None
+        self.input_size = (input_size[0], input_size[1]) if input_size is not None else None
         self.k = k
         self._lock = threading.Lock()
         self.output_scale = output_scale
@@ -194,7 +194,7 @@ class Segmenter(_Backend):
             self._graph = graph
 
 
-def _export(model: nn.Module, f, input_size: tuple[int, int], k: int, opset: int, output_scale: float = 1.0) -> None:
+def _export(model: nn.Module, f, input_size: Sequence[int], k: int, opset: int, output_scale: float = 1.0) -> None:
     graph = SegmentationGraph(copy.deepcopy(model).cpu().eval(), k, output_scale)
     dummy = torch.zeros(1, input_size[0], input_size[1], 3, dtype=torch.uint8)
     with warnings.catch_warnings():
@@ -225,6 +225,8 @@ class OnnxSegmenter(_Backend):
     graph's. `from_model` exports a torch model in memory and keeps it, so that `load_state_dict`
     can hot-swap weights (by re-exporting, about a second).
     """
+
+    input_size: tuple[int, int]     # the graph's, always known
 
     def __init__(self, model: Path | str | bytes, threads: int = 1) -> None:
         import onnxruntime as ort  # only this backend needs it

@@ -56,7 +56,7 @@ class FrameSet:
         return len(self.images)
 
 
-def load_splits(bags: Sequence[Path], input_size: tuple[int, int], splits: Sequence[int] = (SPLIT_TRAIN, SPLIT_TEST),
+def load_splits(bags: Sequence[Path], input_size: Sequence[int], splits: Sequence[int] = (SPLIT_TRAIN, SPLIT_TEST),
                 num_classes: int = DEFAULT_NUM_CLASSES) -> dict[int, FrameSet]:
     """Read the frames of `splits` from the bags into memory in one pass, resized to input_size
     (h, w): images with the inference resize (area/bilinear), labels nearest. Frames without
@@ -91,7 +91,7 @@ def load_splits(bags: Sequence[Path], input_size: tuple[int, int], splits: Seque
                         np.asarray(tasks[s], np.int64)) for s in splits}
 
 
-def load_frames(bags: Sequence[Path], input_size: tuple[int, int], split: int,
+def load_frames(bags: Sequence[Path], input_size: Sequence[int], split: int,
                 num_classes: int = DEFAULT_NUM_CLASSES) -> FrameSet:
     """The labelled frames of one split (see `load_splits`)."""
     return load_splits(bags, input_size, (split,), num_classes)[split]
@@ -202,7 +202,7 @@ def train(bags: Sequence[Path], out_dir: Path, epochs: int = 25, batch_size: int
         torch.set_num_threads(previous_threads)
 
 
-def _train(bags, out_dir, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum, weight_decay,
+def _train(bags, out_dir: Path, epochs, batch_size, lr_max, input_size, seed, resume, lr_start, momentum, weight_decay,
            pct_start, augment, progress, keep_checkpoints, init_checkpoint, num_classes, jitter,
            device) -> dict[str, Any]:
     frames = load_splits(bags, input_size, (SPLIT_TRAIN, SPLIT_TEST), num_classes)

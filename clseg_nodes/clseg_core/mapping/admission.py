@@ -42,6 +42,7 @@ def check_frame(frame: SensorFrame, labels: np.ndarray | None, top_k_ids: np.nda
     if (top_k_ids is None) != (top_k_probs is None):
         raise ValueError("top_k_ids and top_k_probs go together")
     if top_k_ids is not None:
+        assert top_k_probs is not None          # checked just above
         shape = np.shape(top_k_ids)
         if (len(shape) != 3 or not (1 <= shape[1] <= h and 1 <= shape[2] <= w)
                 or np.shape(top_k_probs) != shape):

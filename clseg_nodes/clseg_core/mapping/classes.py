@@ -27,6 +27,10 @@ NUM_REAL = NUM_CLASSES - 1          # classes 1..40
 class ClassTable:
     """Rows of log-probabilities with their top-k cache; grows by doubling (initial `capacity` rows)."""
 
+    logp: np.ndarray        # set by _alloc
+    top_ids: np.ndarray
+    top_probs: np.ndarray
+
     def __init__(self, capacity: int) -> None:
         self.n_rows = 0
         self._alloc(capacity)

@@ -65,9 +65,12 @@ class BlockGrid:
         self.R3 = block_resolution ** 3
         names, dtypes, channels = ["tsdf", "weight", "slot"], [o3c.float32, o3c.float32, o3c.int32], [[1], [1], [1]]
         if integrate_color:
-            names.append("color"), dtypes.append(o3c.float32), channels.append([3])
+            names.append("color")
+            dtypes.append(o3c.float32)
+            channels.append([3])
         self.attr_names = names
-        self.vbg = o3d.t.geometry.VoxelBlockGrid(names, dtypes, channels, voxel_size, block_resolution, block_count)
+        self.vbg = o3d.t.geometry.VoxelBlockGrid(names, dtypes, channels,  # type: ignore[arg-type]  # open3d stub: lists convert to SizeVector
+                                                 voxel_size, block_resolution, block_count)
         self.hashmap = self.vbg.hashmap()
         cap = self.hashmap.capacity()
         self.block_version = np.zeros(cap, np.int64)    # last map version that touched each buffer slot
@@ -108,7 +111,7 @@ class BlockGrid:
         self.hashmap.reserve(new_cap)
         self.block_version = np.zeros(self.hashmap.capacity(), np.int64)
         if len(old_keys):
-            buf, mask = self.hashmap.find(o3c.Tensor(old_keys))
+            buf, mask = self.hashmap.find(o3c.Tensor(old_keys))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
             assert mask.numpy().all(), "blocks lost in rehash"
             self.block_version[buf.numpy().astype(np.int64)] = old_ver
         self._keys_cache = None
@@ -136,17 +139,13 @@ class BlockGrid:
         (all active blocks when None), in the given order."""
         if keys is None:
             buf_t = self.hashmap.active_buf_indices().to(o3c.int64)
-            keys = self.hashmap.key_tensor()[buf_t].numpy().copy()
-            buf = buf_t.numpy()
-        else:
-            keys = np.ascontiguousarray(np.asarray(keys, dtype=np.int32).reshape(-1, 3))
-            if len(keys) and self.block_count:
-                b, found = self.hashmap.find(o3c.Tensor(keys))
-                found = found.numpy()
-                keys, buf = keys[found], b.numpy().astype(np.int64)[found]
-            else:
-                keys, buf = keys[:0], np.zeros(0, np.int64)
-        return keys, buf
+            return self.hashmap.key_tensor()[buf_t].numpy().copy(), buf_t.numpy()
+        wanted = np.ascontiguousarray(np.asarray(keys, dtype=np.int32).reshape(-1, 3))
+        if len(wanted) and self.block_count:
+            b, found_t = self.hashmap.find(o3c.Tensor(wanted))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+            found = found_t.numpy()
+            return wanted[found], b.numpy().astype(np.int64)[found]
+        return wanted[:0], np.zeros(0, np.int64)
 
     def blocks_touched_since(self, version: int) -> np.ndarray:
         """Keys (N x 3 int32) of the blocks whose block version is after `version`."""
@@ -169,7 +168,7 @@ class BlockGrid:
         """TSDF-integrate a depth image (H x W float32 m, 0 = invalid; color: H x W x 3 float32 0..1
         when the grid has colour) seen from T_map_camera T; stamp the touched blocks with `version`.
         Returns (the touched block keys, None when the frame touches none; the number of new blocks)."""
-        Kt, Et = o3c.Tensor(K), o3c.Tensor(rigid_inverse(T))
+        Kt, Et = o3c.Tensor(K), o3c.Tensor(rigid_inverse(T))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         depth_img = o3d.t.geometry.Image(o3c.Tensor.from_numpy(depth))
         block_coords = self.vbg.compute_unique_block_coordinates(depth_img, Kt, Et, 1.0, self.depth_max,
                                                                  self.truncation)
@@ -200,7 +199,7 @@ class BlockGrid:
         # turns that floor into a round (t, the z-depth, is unchanged by the shift).
         T_cast = T.copy()
         T_cast[:3, 3] += 0.5 * self.voxel_size
-        out = self.vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(rigid_inverse(T_cast)), width, height,
+        out = self.vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(rigid_inverse(T_cast)), width, height,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                                 ["depth"], 1.0, self.depth_min, self.depth_max,
                                 self.weight_threshold, self.truncation, self.range_map_down_factor)
         # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
@@ -223,10 +222,10 @@ class BlockGrid:
         bs = self.voxel_size * self.block_resolution
         # Far enough that the block spans <= 4 range-map pixels (one fragment), in front of the camera.
         kz = int(math.ceil(max(self.depth_min, 1.0, width * bs / (4.0 * f)) / bs)) + 1
-        keys = o3c.Tensor(np.tile(np.array([[0, 0, kz]], np.int32), (n, 1)))
-        K = o3c.Tensor(np.array([[width, 0, width / 2], [0, width, height / 2], [0, 0, 1.0]]))
+        keys = o3c.Tensor(np.tile(np.array([[0, 0, kz]], np.int32), (n, 1)))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        K = o3c.Tensor(np.array([[width, 0, width / 2], [0, width, height / 2], [0, 0, 1.0]]))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
-            self.vbg.ray_cast(keys, K, o3c.Tensor(np.eye(4)), width, height, ["depth"], 1.0,
+            self.vbg.ray_cast(keys, K, o3c.Tensor(np.eye(4)), width, height, ["depth"], 1.0,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                               self.depth_min, max(self.depth_max, (kz + 2) * bs), self.weight_threshold,
                               self.truncation, f)
         self._frag_capacity = n
@@ -261,7 +260,7 @@ class BlockGrid:
         ext = np.array([bx.max(), by.max(), bz.max()], np.int64) - lo + 1
         if ext.prod() <= max(4096, len(bx) // 4):
             cells = (np.indices(tuple(ext)).reshape(3, -1).T + lo).astype(np.int32)
-            cbuf, cfound = self.hashmap.find(o3c.Tensor(cells))
+            cbuf, cfound = self.hashmap.find(o3c.Tensor(cells))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
             table = np.where(cfound.numpy(), cbuf.numpy().astype(np.int64), -1)
             return table[((bx - lo[0]) * ext[1] + (by - lo[1])) * ext[2] + (bz - lo[2])]
         keys = np.stack([bx, by, bz], 1).astype(np.int32)
@@ -283,7 +282,7 @@ class BlockGrid:
         if ext[0] * ext[1] * ext[2] > max(4096, len(g[0]) // 4):
             return ("hash",)
         cells = (np.indices(ext).reshape(3, -1).T + np.array(blo)).astype(np.int32)
-        cbuf, cfound = self.hashmap.find(o3c.Tensor(cells))
+        cbuf, cfound = self.hashmap.find(o3c.Tensor(cells))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         # int32 where it fits: half the memory traffic of int64 in the index arithmetic.
         table = cbuf.numpy().astype(np.int32 if self.hashmap.capacity() * self.R3 < 2 ** 31 else np.int64)
         table *= self.R3

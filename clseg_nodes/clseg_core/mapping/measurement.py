@@ -65,6 +65,7 @@ class MeasurementModel:
             idx = torch.from_numpy(rows * C + cls)
             flat.index_add_(0, idx, torch.full((idx.numel(),), self.kimera_delta, dtype=torch.float32))
         else:
+            assert ids is not None and probs is not None    # the confidence model has top-k (check_frame)
             k = ids.shape[0]
             pid = ids[:, valid].astype(np.int64)                    # k x N
             pp = np.clip(probs[:, valid], _PROB_EPS, 1.0)
@@ -96,9 +97,14 @@ def update_classes(grid: BlockGrid, classes: ClassTable, model: MeasurementModel
         pick = np.ix_(np.arange(0, h, r) * hp // h, np.arange(0, w, r) * wp // w)
         ids = np.asarray(top_k_ids)[:, pick[0], pick[1]]
         probs = np.asarray(top_k_probs, dtype=np.float32)[:, pick[0], pick[1]]
-    lab = np.asarray(labels)[::r, ::r] if labels is not None else ids[0]
+    if labels is not None:
+        lab = np.asarray(labels)[::r, ::r]
+    else:
+        assert ids is not None                                  # the caller passes labels or top-k ids
+        lab = ids[0]
     valid &= (lab > 0) & (lab < NUM_CLASSES)                   # 0 = unlabeled, >= 41 e.g. 255 = ignore
     if th_net > 0:
+        assert probs is not None                                # th_net > 0 needs top-k (check_frame)
         valid &= probs[0] >= th_net
     n = int(valid.sum())
     if n == 0:

@@ -48,7 +48,7 @@ def lookup_rows(grid: BlockGrid, x: np.ndarray, y: np.ndarray, z: np.ndarray,
     only need finite coordinates)."""
     if len(x) == 0 or grid.block_count == 0:
         return np.full(len(x), -1, np.int32)
-    g = tuple(np.rint(a).astype(np.int32) for a in (x, y, z))
+    g = (np.rint(x).astype(np.int32), np.rint(y).astype(np.int32), np.rint(z).astype(np.int32))
     # The corners floor(p), floor(p) + 1 of the second pass lie within one voxel of rint(p).
     loc = grid.locator(g, margin=1)
     rows = grid.slot_rows(loc, *g)
@@ -117,7 +117,7 @@ def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray,
         v += np.multiply(dz, A[i, 2], out=tmp)
         v += o[i]
         p.append(v.reshape(-1))
-    rows = lookup_rows(grid, *p, valid=hit.reshape(-1))
+    rows = lookup_rows(grid, p[0], p[1], p[2], valid=hit.reshape(-1))
     t_ids, t_probs = (classes.top_ids, classes.top_probs) if table is None else table
     if t_ids.shape != classes.top_ids.shape or t_probs.shape != classes.top_probs.shape:
         raise ValueError(f"raycast table has shape {t_ids.shape} / {t_probs.shape}, the map's top-k cache "

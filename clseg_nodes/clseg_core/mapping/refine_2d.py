@@ -83,9 +83,9 @@ def flow_fuse(prev_color: np.ndarray, prev_ids: np.ndarray, prev_probs: np.ndarr
     check: occlusions and wrong matches fail it)."""
     g0 = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
     g1 = cv2.cvtColor(prev_color, cv2.COLOR_RGB2GRAY)
-    dis = cv2.DISOpticalFlow_create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
-    flow = dis.calc(g0, g1, None)
-    back = dis.calc(g1, g0, None)
+    dis = cv2.DISOpticalFlow.create(cv2.DISOPTICAL_FLOW_PRESET_MEDIUM)
+    flow = dis.calc(g0, g1, None)  # type: ignore[call-overload]  # cv2 stub: flow=None (allocated) is accepted
+    back = dis.calc(g1, g0, None)  # type: ignore[call-overload]  # cv2 stub: flow=None (allocated) is accepted
     h, w = g0.shape
     xs, ys = np.meshgrid(np.arange(w, dtype=np.float32), np.arange(h, dtype=np.float32))
     mx, my = xs + flow[..., 0], ys + flow[..., 1]

@@ -207,8 +207,8 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         nns = o3c.nns.NearestNeighborSearch(o3c.Tensor.from_numpy(pts))
         radius = 1.5 * smap.voxel_size
         nns.hybrid_index(radius)
-        idx, _, _ = nns.hybrid_search(o3c.Tensor.from_numpy(pts), radius, 12)
-        idx = idx.numpy().astype(np.int64)
+        idx_t, _, _ = nns.hybrid_search(o3c.Tensor.from_numpy(pts), radius, 12)
+        idx: np.ndarray = idx_t.numpy().astype(np.int64)
         src = np.repeat(np.arange(n, dtype=np.int64), idx.shape[1])
         dst = idx.reshape(-1)
         ok = (dst >= 0) & (dst != src)

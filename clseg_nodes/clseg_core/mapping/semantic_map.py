@@ -24,6 +24,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -76,6 +77,26 @@ class MapStats:
 class SemanticMap:
     """TSDF + per-voxel class distribution map with Bayesian label fusion and ray-cast pseudo labels."""
 
+    # The constructor's arguments but block_count, set from self.params in __init__.
+    voxel_size: float
+    block_resolution: int
+    truncation: float
+    depth_min: float
+    depth_max: float
+    r_sub: int | None
+    th_net: float
+    measurement_model: str
+    p_meas: float
+    confidence_weight: float
+    label_band: int
+    weight_threshold: float
+    integrate_color: bool
+    max_translation: float
+    max_rotation_deg: float
+    relocalise_after: int
+    range_map_down_factor: int
+    label_capacity: int
+
     def __init__(self, voxel_size: float = 0.05, block_resolution: int = 8, block_count: int = 1024,
                  truncation: float = 4.0, depth_min: float = 0.1, depth_max: float = 5.0,
                  r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
@@ -106,7 +127,7 @@ class SemanticMap:
             raise ValueError(f"r_sub must be >= 1 or None, got {r_sub}")
         if voxel_size <= 0 or block_resolution < 1 or truncation <= 0 or label_band < 0:
             raise ValueError("voxel_size, block_resolution and truncation must be positive, label_band >= 0")
-        self.params = dict(
+        self.params: dict[str, Any] = dict(
             voxel_size=float(voxel_size), block_resolution=int(block_resolution), block_count=int(block_count),
             truncation=float(truncation), depth_min=float(depth_min), depth_max=float(depth_max),
             r_sub=None if r_sub is None else int(r_sub), th_net=float(th_net),
@@ -300,7 +321,7 @@ class SemanticMap:
         if len(keys) == 0:
             self._version = max(self._version, version)
             return
-        buf, _ = self.grid.activate(o3c.Tensor(keys))
+        buf, _ = self.grid.activate(o3c.Tensor(keys))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         self.grid.attr("tsdf")[buf] = np.asarray(update.tsdf, np.float32)[..., None]
         self.grid.attr("weight")[buf] = np.asarray(update.weight, np.float32)[..., None]
         if self.integrate_color:
@@ -323,7 +344,7 @@ class SemanticMap:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-        data = dict(self.export_blocks())
+        data: dict[str, Any] = dict(self.export_blocks())
         data["params_json"] = np.array(json.dumps(self.params))
         np.savez(path, **data)
         return path
@@ -345,7 +366,7 @@ class SemanticMap:
         mesh = self.grid.vbg.extract_triangle_mesh(self.weight_threshold)
         v = mesh.vertex.positions.numpy()
         labels, _ = self.class_probabilities_at(v)
-        mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))
-        if not o3d.t.io.write_triangle_mesh(str(path), mesh):
+        mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        if not o3d.t.io.write_triangle_mesh(str(path), mesh):  # type: ignore[arg-type]  # open3d stub: str is accepted
             raise OSError(f"could not write {path}")
         return int(len(v)), int(mesh.triangle.indices.shape[0])

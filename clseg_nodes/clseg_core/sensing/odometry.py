@@ -31,6 +31,7 @@ does not corrupt the model. The poses are estimates: callers must say so (pose_i
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import cv2
@@ -66,7 +67,7 @@ class RgbdOdometry:
         # One pyramid level less per halving: the coarsest level stays the same size.
         iterations = iterations[:max(1, len(iterations) - (self.step.bit_length() - 1))]
         self.features, self.min_feature_inliers = features, min_feature_inliers
-        self._orb = cv2.ORB_create(nfeatures=500, fastThreshold=10) if features else None
+        self._orb = cv2.ORB.create(nfeatures=500, fastThreshold=10) if features else None
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True) if features else None
         self.min_fitness, self.max_step_m = min_fitness, max_step_m
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in iterations]
@@ -83,7 +84,7 @@ class RgbdOdometry:
         self._T = self.initial_pose.copy()
         self._started = False
         self._blank: tuple[np.ndarray, o3d.t.geometry.Image] | None = None  # black colour of the frame size
-        self._prev: tuple[list, np.ndarray, np.ndarray] | None = None  # keypoints, descriptors, depth of the last good frame
+        self._prev: tuple[Sequence[cv2.KeyPoint], np.ndarray, np.ndarray] | None = None  # keypoints, descriptors, depth of the last good frame
         self.frames = 0
         self.lost = 0
         self.feature_inits = 0  # frames whose alignment started from the feature motion
@@ -107,7 +108,7 @@ class RgbdOdometry:
         hs, ws = small.shape
         if self._blank is None or self._blank[0].shape[:2] != (h, w):
             # Tracking and fusion use depth only, but both APIs take a colour image too.
-            self._blank = (np.zeros((h, w, 3), np.uint8), o3d.t.geometry.Image(o3c.Tensor(np.zeros((hs, ws, 3), np.float32))))
+            self._blank = (np.zeros((h, w, 3), np.uint8), o3d.t.geometry.Image(o3c.Tensor(np.zeros((hs, ws, 3), np.float32))))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         blank, blank_o3d = self._blank
         feats = self._features(color) if self._orb is not None and color is not None else None
         tracked, fitness, rmse = True, 1.0, 0.0
@@ -116,11 +117,11 @@ class RgbdOdometry:
             self.feature_inits += int(init is not None)
             T_guess = self._T @ init if init is not None else self._T
             model_depth = self._model.raycast_depth(Ks, T_guess, ws, hs, blocks=self._model.last_blocks)
-            source = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(small)))
-            target = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(model_depth))))
+            source = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(small)))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+            target = o3d.t.geometry.RGBDImage(blank_o3d, o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(model_depth))))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
             try:
                 res = o3d.t.pipelines.odometry.rgbd_odometry_multi_scale(
-                    source, target, o3c.Tensor(Ks), o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self.criteria,
+                    source, target, o3c.Tensor(Ks), o3c.Tensor(np.eye(4)), 1.0, self.depth_max, self.criteria,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                     o3d.t.pipelines.odometry.Method.PointToPlane, self.loss)
             except RuntimeError:                         # "Singular 6x6 linear system": too little overlap
                 tracked, fitness, rmse = False, 0.0, float("nan")
@@ -153,14 +154,16 @@ class RgbdOdometry:
         self.lost += int(not tracked)
         return TrackResult(self._T.copy(), tracked, fitness, rmse, (time.perf_counter() - t0) * 1e3)
 
-    def _features(self, color: np.ndarray) -> tuple[list, np.ndarray] | None:
+    def _features(self, color: np.ndarray) -> tuple[Sequence[cv2.KeyPoint], np.ndarray] | None:
         gray = cv2.cvtColor(np.ascontiguousarray(color[..., :3]), cv2.COLOR_RGB2GRAY)
+        assert self._orb is not None                     # called only with features on
         kps, desc = self._orb.detectAndCompute(gray, None)
         return (kps, desc) if desc is not None and len(kps) >= self.min_feature_inliers else None
 
-    def _feature_motion(self, feats: tuple[list, np.ndarray], K: np.ndarray) -> tuple[np.ndarray | None, int]:
+    def _feature_motion(self, feats: tuple[Sequence[cv2.KeyPoint], np.ndarray], K: np.ndarray) -> tuple[np.ndarray | None, int]:
         """Motion (this frame -> previous frame's camera, 4 x 4) from ORB matches lifted to 3D with the
         previous depth and PnP + RANSAC, and its inlier count; None when too few matches agree."""
+        assert self._prev is not None and self._matcher is not None     # called only with both
         kps0, desc0, depth0 = self._prev
         kps1, desc1 = feats
         matches = self._matcher.match(desc0, desc1)

@@ -54,7 +54,7 @@ class FrameSync:
             self.on_drop(stamp, item, reason)
 
     def _match(self) -> list[tuple[int, dict[str, Any]]]:
-        out = []
+        out: list[tuple[int, dict[str, Any]]] = []
         refs = self.buffers[self.reference]
         while refs:
             t, ref_item = refs[0]

@@ -23,6 +23,7 @@ from __future__ import annotations
 import multiprocessing as mp
 import shutil
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -105,7 +106,7 @@ def strided_frames(spec: RoomSpec, width: int, height: int, stride: int | None =
 
 def _scenes(specs: list[RoomSpec], width: int, height: int, first_task: int | None) -> list[Scene]:
     return [Scene(name=s.name, task_id=0 if first_task is None else first_task + i, count=s.frames,
-                  frames=lambda s=s: strided_frames(s, width, height)) for i, s in enumerate(specs)]
+                  frames=partial(strided_frames, s, width, height)) for i, s in enumerate(specs)]
 
 
 def write_rooms(out: Path, specs: list[RoomSpec], train: bool | float, log: Callable[[str], None] = print,

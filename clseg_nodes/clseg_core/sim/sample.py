@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import shutil
 from dataclasses import dataclass
+from functools import partial
 from pathlib import Path
 from typing import Callable
 
@@ -46,7 +47,7 @@ SIZE = (320, 240)
 def synth_scenes(specs: list[SceneSpec], width: int, height: int) -> list[Scene]:
     from clseg_core.sim.synth import generate_scene
     return [Scene(name=s.name, task_id=s.task_id, count=s.frames,
-                  frames=lambda s=s: generate_scene(s.style, s.seed, s.frames, width, height, fps=FPS))
+                  frames=partial(generate_scene, s.style, s.seed, s.frames, width, height, fps=FPS))
             for s in specs]
 
 

@@ -41,11 +41,12 @@ from __future__ import annotations
 import math
 import zlib
 from dataclasses import dataclass, field, replace
-from typing import Iterator, Sequence
+from typing import Iterator, Sequence, cast
 
 import cv2
 import numpy as np
 import open3d as o3d
+from numpy.typing import ArrayLike
 
 from clseg_core.common.frames import SensorFrame
 from clseg_core.common.nyu40 import class_id
@@ -405,7 +406,7 @@ _BOX_T = np.array([[0, 2, 1], [0, 3, 2], [4, 5, 6], [4, 6, 7], [0, 1, 5], [0, 5,
                    [2, 3, 7], [2, 7, 6], [1, 2, 6], [1, 6, 5], [3, 0, 4], [3, 4, 7]], dtype=np.int64)
 
 
-def _box_mesh(lo: Sequence[float], hi: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+def _box_mesh(lo: ArrayLike, hi: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     lo_a = np.asarray(lo, dtype=np.float64)
     hi_a = np.asarray(hi, dtype=np.float64)
     return lo_a + _BOX_V * (hi_a - lo_a), _BOX_T
@@ -549,7 +550,7 @@ _P_OFFU, _P_OFFV, _P_INVS, _P_CONTRAST, _P_EMIT, _P_KIND, _P_AXIS, _P_ROT, _P_GL
 _P_COLS = 16
 
 
-def _srgb_to_lin(c: Sequence[float]) -> np.ndarray:
+def _srgb_to_lin(c: ArrayLike) -> np.ndarray:
     return np.clip(np.asarray(c, dtype=np.float64) / 255.0, 0.0, 1.0) ** 2.2
 
 
@@ -620,8 +621,8 @@ class Room:
         """The RaycastingScene of the room (built once; geometry id 0 is the whole room)."""
         if self._scene is None:
             sc = o3d.t.geometry.RaycastingScene()
-            sc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(self.vertices, dtype=np.float32)),
-                             o3d.core.Tensor(np.ascontiguousarray(self.triangles, dtype=np.uint32)))
+            sc.add_triangles(o3d.core.Tensor(np.ascontiguousarray(self.vertices, dtype=np.float32)),  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+                             o3d.core.Tensor(np.ascontiguousarray(self.triangles, dtype=np.uint32)))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
             self._scene = sc
         return self._scene
 
@@ -660,12 +661,12 @@ class Room:
         """The room as an Open3D tensor mesh with triangle attributes ``labels`` and ``materials``
         and per-triangle ``colors`` (the material base colour, sRGB 0..1) for viewing."""
         m = o3d.t.geometry.TriangleMesh()
-        m.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))
-        m.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))
-        m.triangle.labels = o3d.core.Tensor(self.triangle_labels.astype(np.int32)[:, None])
-        m.triangle.materials = o3d.core.Tensor(self.triangle_materials[:, None])
+        m.vertex.positions = o3d.core.Tensor(self.vertices.astype(np.float32))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        m.triangle.indices = o3d.core.Tensor(self.triangles.astype(np.int32))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        m.triangle.labels = o3d.core.Tensor(self.triangle_labels.astype(np.int32)[:, None])  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        m.triangle.materials = o3d.core.Tensor(self.triangle_materials[:, None])  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         m.triangle.colors = o3d.core.Tensor(
-            (self.materials.base[self.triangle_materials] ** (1 / 2.2)).astype(np.float32))
+            (self.materials.base[self.triangle_materials] ** (1 / 2.2)).astype(np.float32))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         return m
 
     @property
@@ -891,7 +892,7 @@ class _RoomBuilder:
         lo, hi = obj.bounds()
         w = hi[0] - lo[0]
         for _ in range(tries):
-            k = int(self.rng.integers(4)) if walls is None else int(walls[self.rng.integers(len(walls))])
+            k = int(self.rng.integers(4)) if walls is None else int(walls[int(self.rng.integers(len(walls)))])
             L = self.wall_len(k)
             if s_range is None:
                 if L - w - 0.1 < 0.05:
@@ -939,7 +940,7 @@ class _RoomBuilder:
         if n <= 1:
             return False
         area = stats[1:, cv2.CC_STAT_AREA].max() * _CLEAR_RES ** 2
-        return area >= max(1.0, 0.12 * self.W * self.D)
+        return bool(area >= max(1.0, 0.12 * self.W * self.D))
 
     # -- furniture builders (local frame: x along the wall, y away from it, z up) ------------
     def legs(self, o: _Obj, w: float, d: float, h: float, label: int, mat: int, shape: str,
@@ -2082,9 +2083,10 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     if style.vignetting > 0:
         img *= (1.0 - style.vignetting * view["r2"])[:, :, None]
     np.clip(img, 0.0, 1.0, out=img)
-    img = cv2.pow(img, 1.0 / style.gamma)
+    # float32 in, float32 out (cv2's MatLike result type carries no dtype)
+    img = cast(np.ndarray, cv2.pow(img, 1.0 / style.gamma))
     if style.blur_sigma > 0:
-        img = cv2.GaussianBlur(img, (0, 0), style.blur_sigma)
+        img = cast(np.ndarray, cv2.GaussianBlur(img, (0, 0), style.blur_sigma))
     img *= 255.0
     if style.color_noise_sigma > 0:
         img += _noise(rng, "normal", 3 * N).reshape(H, W, 3) * np.float32(style.color_noise_sigma)
@@ -2092,8 +2094,10 @@ def render(room: Room, style: SynthStyle | str, K: np.ndarray, T_map_camera: np.
     np.clip(img, 0, 255, out=img)
     color = img.astype(np.uint8)
     if style.jpeg_quality > 0:
-        ok, buf = cv2.imencode(".jpg", color[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(style.jpeg_quality)])
-        color = np.ascontiguousarray(cv2.imdecode(buf, cv2.IMREAD_COLOR)[:, :, ::-1])
+        _, buf = cv2.imencode(".jpg", color[:, :, ::-1], [cv2.IMWRITE_JPEG_QUALITY, int(style.jpeg_quality)])
+        decoded = cv2.imdecode(buf, cv2.IMREAD_COLOR)
+        assert decoded is not None              # a JPEG cv2 has just encoded
+        color = np.ascontiguousarray(decoded[:, :, ::-1])
 
     # -- depth ---------------------------------------------------------------------------------
     if full:

@@ -36,6 +36,7 @@ from __future__ import annotations
 import colorsys
 import math
 from dataclasses import replace
+from typing import Any
 
 import numpy as np
 
@@ -73,6 +74,12 @@ def color_temperature_rgb(kelvin: float) -> tuple[float, float, float]:
     rgb = np.clip(np.array([r, g, b]) / 255.0, 0.0, 1.0) ** 2.2
     rgb /= rgb.mean()
     return float(rgb[0]), float(rgb[1]), float(rgb[2])
+
+
+def _vec3(a: np.ndarray) -> tuple[float, float, float]:
+    """The three entries of a length-3 array as floats."""
+    x, y, z = (float(v) for v in a)
+    return x, y, z
 
 
 def _color(rng: np.random.Generator, neutral: float = 0.0, v_range: tuple[float, float] = (0.08, 1.0)) -> tuple[float, float, float]:
@@ -122,7 +129,7 @@ def random_style(k: int) -> SynthStyle:
     down[2] = -abs(down[2]) - 0.5
     down /= np.linalg.norm(down)
     day = rng.random()
-    window = tuple(float(x) for x in np.clip(np.array(_color(rng, 0.6, (0.1, 1.0))) * (0.3 + 0.7 * day) + 60 * day, 0, 255))
+    window = _vec3(np.clip(np.array(_color(rng, 0.6, (0.1, 1.0))) * (0.3 + 0.7 * day) + 60 * day, 0, 255))
     counts = {name: n * u(0.4, 1.6) for name, n in _CORE_FURNITURE}
     return SynthStyle(
         name=f"{RANDOM_PREFIX}{int(k)}",
@@ -135,11 +142,11 @@ def random_style(k: int) -> SynthStyle:
         accent=_finishes(rng, 8, _ALL, 0.6),
         appliance=_finishes(rng, 3, ("noise",), 0.8, neutral=0.6),
         window_view=window, window_brightness=u(0.5, 1.2), lamp_emission=u(0.6, 1.5),
-        shape_weights=tuple(float(x) for x in rng.dirichlet([1.0, 1.0, 1.0])),
+        shape_weights=_vec3(rng.dirichlet([1.0, 1.0, 1.0])),
         color_jitter=u(0.03, 0.15),
-        ambient=u(0.08, 0.6), light_direction=tuple(float(x) for x in down), light_intensity=u(0.05, 0.8),
+        ambient=u(0.08, 0.6), light_direction=_vec3(down), light_intensity=u(0.05, 0.8),
         point_light_intensity=u(0.2, 1.4), point_light_falloff_m=u(1.4, 4.0), shadows=u(0.2, 0.9),
-        light_tint=tuple(float(x) for x in tint),
+        light_tint=_vec3(tint),
         exposure=float(math.exp(rng.uniform(math.log(0.75), math.log(1.9)))), gamma=u(1.8, 2.4),
         vignetting=u(0.0, 0.45), blur_sigma=u(0.3, 1.0), color_noise_sigma=u(0.5, 8.0),
         depth_noise_scale=u(0.8, 1.6), depth_dropout=u(0.002, 0.02),
@@ -159,11 +166,11 @@ def random2_style(k: int) -> SynthStyle:
     def glossy(pal: tuple[Finish, ...], share: float) -> tuple[Finish, ...]:
         return tuple(replace(f, gloss=float(rng.uniform(0.1, 0.7))) if rng.random() < share else f for f in pal)
 
+    palettes: dict[str, Any] = {pal: glossy(getattr(base, pal), share) for pal, share in _GLOSSY_SHARE.items()}
     return replace(base, name=f"{RANDOM2_PREFIX}{int(k)}",
                    description=f"domain-randomised style {int(k)} with floor plans and gloss "
                                "(clseg_core.sim.synth_random.random2_style)",
-                   layouts=RANDOM2_LAYOUTS,
-                   **{pal: glossy(getattr(base, pal), share) for pal, share in _GLOSSY_SHARE.items()})
+                   layouts=RANDOM2_LAYOUTS, **palettes)
 
 
 #: Hand-made styles for *reporting only*: the pre-training bank never contains them and no

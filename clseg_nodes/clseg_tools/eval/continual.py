@@ -16,6 +16,7 @@ from typing import Any, Callable
 
 import cv2
 import numpy as np
+from numpy.typing import ArrayLike
 import torch
 import yaml
 
@@ -60,7 +61,9 @@ def load_tasks(bags: list[Path], input_size: tuple[int, int], keep_trajectory: b
             if t in tasks:
                 old = tasks[t]
                 test = _concat(old.test, test)
-                trajectory = _concat(old.trajectory, trajectory) if keep_trajectory else None
+                # both kept exactly when keep_trajectory
+                trajectory = (_concat(old.trajectory, trajectory)
+                              if old.trajectory is not None and trajectory is not None else None)
                 train = old.train + train
             tasks[t] = TaskData(t, train, test, trajectory)
     return dict(sorted(tasks.items()))
@@ -90,6 +93,7 @@ def load_model(checkpoint: Path) -> torch.nn.Module:
 
 def trajectory_accuracy(checkpoint: Path, task: TaskData) -> dict[str, float]:
     """{"acc", "miou"} of a checkpoint on every labelled frame of a task (thesis table 5.3's setting)."""
+    assert task.trajectory is not None, "load the tasks with keep_trajectory=True"
     r = evaluate_frames(load_model(checkpoint), task.trajectory)
     return {"acc": r["acc"], "miou": r["miou"]}
 
@@ -190,7 +194,7 @@ def curve_from_checkpoints(paths: list[Path], tasks: dict[int, TaskData], initia
 
 
 # --- plots (OpenCV: already a dependency, and enough for a heatmap and a few lines) -------------------
-def heatmap_png(R: list[list[float]], task_ids: list[int], title: str, path: Path) -> None:
+def heatmap_png(R: ArrayLike, task_ids: list[int], title: str, path: Path) -> None:
     """Accuracy matrix as a heatmap with the values written in, rows 'after task i', columns 'task j'."""
     R = np.asarray(R, np.float64)
     cell, left, top = 80, 110, 60

@@ -18,6 +18,7 @@ import json
 import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -66,7 +67,7 @@ def eval_graph(bag: Path, outputs: Path, checkpoint: Path | None, seg_params: Pa
     topics = ([LABELS] + (["/segmentation/probabilities"] if record_probabilities else [])
               + ([PSEUDO, DIAGNOSTICS] if with_map else []))
     acker = "pseudo_labels" if with_map else "recorder"
-    nodes = [
+    nodes: list[dict[str, Any]] = [
         {"name": "recorder", "executable": "recorder", "required": False, "params": [str(PARAMS / "recorder.yaml")],
          "parameters": {"output": str(outputs), "topics": topics, "discovery_period": 0.2, "compression": "zstd",
                         **({} if with_map else {"ack_topic": LABELS})}},
@@ -200,7 +201,7 @@ class Scores:
                     self.thresholds[th][2] += int(valid.sum())
 
     def summary(self) -> dict:
-        out = {"network": {"acc": self.net.pixel_accuracy(), "miou": self.net.mean_iou()}}
+        out: dict[str, Any] = {"network": {"acc": self.net.pixel_accuracy(), "miou": self.net.mean_iou()}}
         for mode, name in ((0, "online"), (1, "hindsight")):
             if self.ratio[mode][1]:
                 out[f"pseudo_{name}"] = {
@@ -216,7 +217,8 @@ class Scores:
 def score(bag: Path, net: dict[int, np.ndarray], pseudo: dict) -> tuple[dict, list]:
     per_task: dict[int, Scores] = {}
     total = Scores()
-    missing, examples = 0, []
+    missing = 0
+    examples: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]] = []  # color, truth, net, pseudo
     for bf in read_frames(bag):
         gt = bf.frame.labels
         if gt is None:

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -38,7 +39,7 @@ def read_outputs(bag: Path) -> Recorded:
     rec = Recorded()
     with open_reader(bag) as reader:
         for c, _t, raw in reader.messages([LABELS, PSEUDO, DIAGNOSTICS]):
-            msg = ts.deserialize_cdr(raw, c.msgtype)
+            msg: Any = ts.deserialize_cdr(raw, c.msgtype)     # a generated message class
             if c.topic == LABELS:
                 rec.net[stamp_of(msg.header)] = image_array(msg)
             elif c.topic == PSEUDO:
@@ -60,7 +61,7 @@ def _nanmedian(values: list[float]) -> float:
 def label_free(bag: Path, rec: Recorded) -> tuple[dict, list]:
     """Per task and over all frames: what can be measured without ground truth; and examples."""
     groups: dict[str, dict] = {}
-    examples = []
+    examples: list[tuple[np.ndarray, np.ndarray | None, np.ndarray, np.ndarray | None]] = []  # color, truth, net, pseudo
 
     def group(name: str) -> dict:
         return groups.setdefault(name, {"frames": 0, "predicted": 0, "agree": {0: [0, 0], 1: [0, 0]},

@@ -170,7 +170,8 @@ def _measure(args: argparse.Namespace, lines: str) -> int:
     with CliNode(args.spin_time) as cli:
         topic, cls, qos = _subscribe_setup(cli, args)
         window = RateWindow(args.window)
-        cli.node.create_subscription(cls, topic, lambda raw: window.add(time.monotonic(), len(raw)), qos, raw=True)
+        cli.node.create_subscription(cls, topic, lambda raw: window.add(time.monotonic(), len(raw)), qos,  # type: ignore[arg-type]  # rclpy's hint: the callback's MsgType is unbound
+                                     raw=True)
         if lines == "bw_lines":
             print(f"Subscribed to [{topic}]", flush=True)
         end = time.monotonic() + args.duration if args.duration else math.inf
