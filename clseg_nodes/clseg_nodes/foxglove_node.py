@@ -1,11 +1,12 @@
 """foxglove_bridge: live viewing in the Foxglove app over its WebSocket protocol, with the
 `foxglove-sdk` PyPI package (ROS's foxglove_bridge is a C++ package that is not on PyPI).
 
-The node subscribes to the graph's colour images, network labels, overlay, pseudo labels and map
-cloud, converts each to a Foxglove message (`clseg_nodes/conversions/foxglove.py`) and logs it on a
-channel of the SDK's WebSocket server; the SDK sends it to every connected client that subscribed to
-that channel (and drops it, cheaply, when none did). Connect the app to `ws://<host>:<port>` and load
-`params/foxglove_layout.json` (colour, labels, pseudo labels, confidence, 3D map).
+The node subscribes to the graph's colour images, network labels, overlay, pseudo labels, map
+cloud and map mesh, converts each to a Foxglove message (`clseg_nodes/conversions/foxglove.py`) and
+logs it on a channel of the SDK's WebSocket server; the SDK sends it to every connected client that
+subscribed to that channel (and drops it, cheaply, when none did). Connect the app to
+`ws://<host>:<port>` and load `params/foxglove_layout.json` (colour, labels, pseudo labels,
+confidence, 3D map: mesh and cloud).
 
 Subscribed topics (volatile, depth 2: a viewer never holds the pipeline back)
   color/image_raw (sensor_msgs/Image)                 -> channel /camera/color/image_raw (rgb8)
@@ -14,6 +15,9 @@ Subscribed topics (volatile, depth 2: a viewer never holds the pipeline back)
   pseudo_labels (clseg_msgs/PseudoLabel)              -> /pseudo_labels (palette colours) and
                                                          /pseudo_labels/confidence (mono8, 255 = 1.0)
   semantic_map/cloud (sensor_msgs/PointCloud2)        -> /semantic_map/cloud (foxglove.PointCloud, rgba fields)
+  semantic_map/mesh (visualization_msgs/Marker)       -> /semantic_map/mesh (foxglove.SceneUpdate: one entity with
+                                                         an indexed TriangleListPrimitive, per-vertex colours;
+                                                         a DELETE marker -> a deletion)
 Published topics: none (the WebSocket server is the output).
 Parameters: the table in clseg_nodes/params/foxglove_bridge.py (reference page: docs/nodes/foxglove_bridge.md).
 """
@@ -23,10 +27,11 @@ import time
 from typing import Any, Callable
 
 import foxglove
-from foxglove.channels import PointCloudChannel, RawImageChannel
+from foxglove.channels import PointCloudChannel, RawImageChannel, SceneUpdateChannel
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
+from visualization_msgs.msg import Marker
 
 from clseg_msgs.msg import PseudoLabel
 from clseg_nodes.conversions import foxglove as fc
@@ -61,6 +66,9 @@ class FoxgloveBridgeNode(Node):
         self.channels["/semantic_map/cloud"] = PointCloudChannel("/semantic_map/cloud")
         self.create_subscription(PointCloud2, "semantic_map/cloud", self._forward("/semantic_map/cloud", fc.map_cloud,
                                                                                   limit=False), VIEWER_QOS)
+        self.channels["/semantic_map/mesh"] = SceneUpdateChannel("/semantic_map/mesh")
+        self.create_subscription(Marker, "semantic_map/mesh", self._forward("/semantic_map/mesh", fc.map_mesh,
+                                                                            limit=False), VIEWER_QOS)
         self.create_timer(10.0, self._report)
         self.get_logger().info(f"Foxglove WebSocket server on ws://{p['host']}:{self.port} "
                                f"({len(self.channels)} channels; open it in the app with params/foxglove_layout.json)")

@@ -18,6 +18,11 @@ Published topics
                                                      (one update per received frame).
   semantic_map/cloud (sensor_msgs/PointCloud2)  labelled voxel centres (x, y, z, rgb, label), every
                                                 viz_period while somebody subscribes.
+  semantic_map/mesh (visualization_msgs/Marker) the labelled surface mesh (TRIANGLE_LIST, frame map,
+                                                a palette colour per corner; at most mesh_max_triangles),
+                                                every mesh_period while somebody subscribes (rebuilt
+                                                when the map changed); one DELETE marker when the map
+                                                lost its surface (cleared).
   /diagnostics (diagnostic_msgs/DiagnosticArray) timing, block / voxel counts, memory: every
                                                 report_period and at the end of each task.
   frame_acks (clseg_msgs/FrameAck)              rejected frames, acknowledged as dropped.
@@ -45,6 +50,7 @@ from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
+from visualization_msgs.msg import Marker
 
 from clseg_core.common.nyu40 import PALETTE
 from clseg_core.mapping.admission import FrameRejected
@@ -52,7 +58,7 @@ from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions.core import ConversionError, msg_to_probabilities
-from clseg_nodes.conversions.map import frame_from_msg, update_msg
+from clseg_nodes.conversions.map import frame_from_msg, mesh_delete_marker, mesh_marker, update_msg
 from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.params.mapper import PARAMS
 from clseg_nodes.params.semantic_map import map_kwargs
@@ -73,6 +79,12 @@ class MapperNode(Node):
         self.save_dir = Path(p["save_dir"])
         viz, report, resume = p["viz_period"], p["report_period"], p["resume"]
         self.autosave_period = p["autosave_period"]
+        self.mesh_max_triangles = p["mesh_max_triangles"]
+        # The map's epoch goes up whenever the map is cleared or replaced (its version starts again); the last
+        # mesh message sent and the (epoch, version) it shows, None when none was sent since the map last
+        # had no surface.
+        self._epoch = 0
+        self._mesh: tuple[tuple[int, int], Marker] | None = None
         self.task_id = 0
         # Set when a task's start event switched the map before any frame of that task came: frames of
         # the task before that arrive within STALE_WINDOW_S were in flight when the event overtook them.
@@ -84,6 +96,7 @@ class MapperNode(Node):
         self.rejected = 0
         self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
         self.pub_cloud = self.create_publisher(PointCloud2, "semantic_map/cloud", QoSProfile(depth=1))
+        self.pub_mesh = self.create_publisher(Marker, "semantic_map/mesh", QoSProfile(depth=1))
         self.pub_diag = self.create_publisher(DiagnosticArray, "/diagnostics", QoSProfile(depth=10))
         self.pub_ack = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
         self.create_subscription(RGBDFrame, "frames", self._on_frame, pipeline(50))
@@ -93,6 +106,8 @@ class MapperNode(Node):
         self.create_service(ResetMap, "~/reset_map", self._reset)
         steady = Clock(clock_type=ClockType.STEADY_TIME)
         self.create_timer(viz, self._publish_cloud, clock=steady)
+        if p["mesh_period"] > 0:
+            self.create_timer(p["mesh_period"], self._publish_mesh, clock=steady)
         self.create_timer(report, self._report, clock=steady)
         self.create_timer(0.5, self._snapshot_for_new_replicas, clock=steady)
         if self.autosave_period > 0:
@@ -146,6 +161,7 @@ class MapperNode(Node):
                                     f"{self.map.block_resolution}; starting with an empty map")
             return
         self.map, self.task_id, self._saved_version = loaded, int(meta["task_id"]), loaded.version
+        self._epoch += 1
         self._publish_snapshot()
         self.get_logger().info(f"resumed the map of task {self.task_id} from {self.autosave_path}: "
                                f"{self.map.block_count} blocks, version {self.map.version}")
@@ -177,6 +193,7 @@ class MapperNode(Node):
 
     def _clear(self, why: str) -> None:
         self.map.reset()
+        self._epoch += 1
         header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
         self.pub_updates.publish(update_msg(self.map.export_blocks(np.zeros((0, 3))), header, self.task_id,
                                             snapshot=True))
@@ -266,6 +283,7 @@ class MapperNode(Node):
                            f"mapper {self.map.voxel_size} / {self.map.block_resolution}; the current map is kept")
             return res
         self.map = loaded
+        self._epoch += 1
         self._publish_snapshot()
         res.success, res.message = True, f"loaded {self.map.block_count} blocks from {req.path}"
         self.get_logger().info(res.message)
@@ -293,6 +311,32 @@ class MapperNode(Node):
                             row_step=20 * len(packed), is_dense=True)
         cloud.data = array.array("B", packed.tobytes())
         self.pub_cloud.publish(cloud)
+
+    def _publish_mesh(self) -> None:
+        if self.pub_mesh.get_subscription_count() == 0:
+            return
+        header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
+        state = (self._epoch, self.map.version)
+        if self._mesh is None or self._mesh[0] != state:
+            t0 = time.perf_counter()
+            try:
+                mesh = self.map.labelled_mesh(self.mesh_max_triangles)
+            except (RuntimeError, ValueError) as exc:   # a view for people: it must not stop the mapper
+                self.get_logger().warning(f"no mesh of map version {self.map.version}: {exc}",
+                                          throttle_duration_sec=60.0)
+                return
+            if len(mesh) == 0:              # cleared, or no surface yet (too few observations)
+                if self._mesh is not None:  # viewers drop the mesh of the map before
+                    self.pub_mesh.publish(mesh_delete_marker(header))
+                    self._mesh = None
+                return
+            self._mesh = (state, mesh_marker(mesh, header))
+            self.get_logger().debug(f"mesh of map version {self.map.version}: {len(mesh)} triangles "
+                                    f"({mesh.source_triangles} before decimation) in "
+                                    f"{(time.perf_counter() - t0) * 1e3:.0f} ms")
+        msg = self._mesh[1]
+        msg.header = header
+        self.pub_mesh.publish(msg)
 
     def _report(self) -> None:
         st = self.map.stats()

@@ -1,6 +1,6 @@
 """The Foxglove app layout for the foxglove_bridge node's channels, made with the SDK's layout
 classes (`foxglove.layouts`): colour | network labels | overlay on top, pseudo labels | confidence
-| 3D map (the labelled cloud in its own colours, following `map`) below.
+| 3D map (the labelled mesh and the labelled cloud in their own colours, following `map`) below.
 
     python -m clseg_tools.foxglove_layout [--out params/foxglove_layout.json]
 """
@@ -23,8 +23,10 @@ def _image(topic: str, title: str) -> fl.SplitItem:
 
 def layout_json() -> str:
     three_d = fl.ThreeDeePanel(title="semantic map", config=fl.ThreeDeeConfig(
-        follow_tf="map", topics={"/semantic_map/cloud": fl.BaseRendererPointCloudTopicSettings(
-            visible=True, color_mode="rgba-fields", point_size=3.0)}))
+        follow_tf="map", topics={
+            "/semantic_map/mesh": fl.BaseRendererSceneUpdateTopicSettings(visible=True, compute_vertex_normals=True),
+            "/semantic_map/cloud": fl.BaseRendererPointCloudTopicSettings(
+                visible=True, color_mode="rgba-fields", point_size=3.0)}))
     top = fl.SplitContainer(direction="row", items=[_image("/camera/color/image_raw", "colour"),
                                                     _image("/segmentation/labels", "network labels"),
                                                     _image("/segmentation/overlay", "overlay")])

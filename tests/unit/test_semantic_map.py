@@ -163,6 +163,97 @@ def test_save_load_raycasts_identically(frames, tmp_path):
     assert not m2.raycast(frames[0].K, frames[0].T_map_camera, W, H).hit_mask.any()
 
 
+# --- the labelled mesh (the PLY of save_map, the mapper's semantic_map/mesh) -----------------------
+
+def _visible_label_accuracy(mesh, frames: list[SensorFrame], voxel: float) -> float:
+    """Share of mesh vertices, over the frames, whose label is the ground truth of the pixel they
+    project to, among those that lie on that pixel's measured surface (within two voxels)."""
+    correct = total = 0
+    for f in frames:
+        T_cam_map = np.linalg.inv(f.T_map_camera)
+        p = mesh.vertices.astype(np.float64) @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
+        z = p[:, 2]
+        front = z > 0.1
+        uv = (p[front] @ np.asarray(f.K).T)
+        u, v = np.rint(uv[:, 0] / uv[:, 2]).astype(int), np.rint(uv[:, 1] / uv[:, 2]).astype(int)
+        inside = (u >= 0) & (u < f.width) & (v >= 0) & (v < f.height)
+        idx = np.flatnonzero(front)[inside]
+        u, v = u[inside], v[inside]
+        seen = (np.abs(f.depth[v, u] - z[idx]) < 2 * voxel) & (f.labels[v, u] > 0) & (mesh.labels[idx] > 0)
+        correct += int((mesh.labels[idx][seen] == f.labels[v, u][seen]).sum())
+        total += int(seen.sum())
+    assert total > 1000, total
+    return correct / total
+
+
+def _area(mesh) -> float:
+    t = mesh.vertices[mesh.triangles].astype(np.float64)
+    return 0.5 * float(np.linalg.norm(np.cross(t[:, 1] - t[:, 0], t[:, 2] - t[:, 0]), axis=1).sum())
+
+
+@pytest.fixture(scope="module")
+def mesh_map(frames) -> SemanticMap:
+    m = SemanticMap()
+    for f in frames[:12]:
+        m.integrate(f, labels=f.labels)
+    return m
+
+
+def test_the_labelled_mesh_is_the_map_surface_labelled_with_the_ground_truth(mesh_map, frames, tmp_path):
+    from clseg_core.common.nyu40 import PALETTE
+    mesh = mesh_map.labelled_mesh()
+    assert mesh.vertices.dtype == np.float32 and mesh.vertices.shape[1] == 3 and len(mesh.vertices) > 1000
+    assert mesh.triangles.dtype == np.int32 and mesh.triangles.shape == (mesh.source_triangles, 3)
+    assert mesh.labels.dtype == np.uint8 and mesh.labels.shape == (len(mesh.vertices),) and not mesh.decimated
+    assert mesh.triangles.min() == 0 and mesh.triangles.max() == len(mesh.vertices) - 1
+    np.testing.assert_array_equal(mesh.colors, PALETTE[mesh.labels])
+    np.testing.assert_allclose(np.linalg.norm(mesh.normals, axis=1), 1.0, atol=1e-3)
+    assert (mesh.labels > 0).mean() > 0.9
+    acc = _visible_label_accuracy(mesh, frames[:12:3], mesh_map.voxel_size)
+    print(f"labelled mesh: {len(mesh)} triangles, {len(mesh.vertices)} vertices, label accuracy {acc:.3f}")
+    assert acc > 0.85
+    # export_mesh writes this mesh (Open3D's parallel marching cubes orders vertices differently each call).
+    import open3d as o3d
+    assert mesh_map.export_mesh(tmp_path / "map.ply") == (len(mesh.vertices), len(mesh))
+    ply = o3d.t.io.read_triangle_mesh(str(tmp_path / "map.ply"))
+
+    def corners(v: np.ndarray, t: np.ndarray, c: np.ndarray) -> np.ndarray:
+        rows = np.concatenate([v[t].reshape(-1, 9), c[t].reshape(-1, 9).astype(np.float32)], 1)
+        return rows[np.lexsort(rows.T[::-1])]
+    ply_colours = np.round(ply.vertex.colors.numpy() * 255).astype(np.uint8)
+    np.testing.assert_allclose(corners(ply.vertex.positions.numpy(), ply.triangle.indices.numpy(), ply_colours),
+                               corners(mesh.vertices, mesh.triangles, mesh.colors), atol=1e-6)
+
+
+def test_the_labelled_mesh_is_decimated_to_its_triangle_budget(mesh_map, frames):
+    full = mesh_map.labelled_mesh()
+    assert mesh_map.labelled_mesh(len(full)).triangles.shape == full.triangles.shape      # within budget: as is
+    budget = len(full) // 4
+    small = mesh_map.labelled_mesh(budget)
+    print(f"decimated {len(full)} -> {len(small)} triangles (budget {budget}), area {_area(full):.1f} -> "
+          f"{_area(small):.1f} m^2")
+    assert budget // 3 < len(small) <= budget and small.decimated and small.source_triangles == len(full)
+    assert small.triangles.max() == len(small.vertices) - 1          # no unused vertex left
+    t = small.triangles
+    assert ((t[:, 0] != t[:, 1]) & (t[:, 1] != t[:, 2]) & (t[:, 0] != t[:, 2])).all()
+    assert len(np.unique(np.sort(t, axis=1), axis=0)) == len(t)
+    assert abs(_area(small) - _area(full)) < 0.2 * _area(full)        # the same surface, coarser
+    assert set(np.unique(small.labels)) <= set(np.unique(full.labels))
+    assert _visible_label_accuracy(small, frames[:12:3], 2 * mesh_map.voxel_size) > 0.8
+    assert 0 < len(mesh_map.labelled_mesh(50)) <= 50                  # a tiny budget still holds
+
+
+def test_a_map_without_a_surface_has_an_empty_mesh(mesh_map):
+    import dataclasses
+    assert len(SemanticMap().labelled_mesh()) == 0
+    unobserved = SemanticMap()
+    export = mesh_map.export_blocks()
+    unobserved.apply_blocks(dataclasses.replace(export, weight=np.zeros_like(export.weight)))
+    assert unobserved.block_count == mesh_map.block_count and len(unobserved.labelled_mesh()) == 0
+    with pytest.raises(ValueError, match="observed often enough"):
+        unobserved.export_mesh("never.ply")
+
+
 def test_replica_fed_by_block_updates(frames):
     src, replica = SemanticMap(), SemanticMap()
     seen = 0

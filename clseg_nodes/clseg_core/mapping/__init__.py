@@ -11,7 +11,9 @@ from its integrators and ray caster):
 * queries: `raycast` (the lookup rule and the labelled ray cast), `segments` + `priors` (the
   hindsight refinement: geometric segments and the gravity prior);
 * exchange: `export` (the typed block export the mapper publishes, a replica applies and save()
-  writes); `camera` (pixel rays, shared by measurement and ray cast).
+  writes), `mesh` (the labelled surface mesh as arrays, for the PLY of save_map and the mapper's
+  mesh topic, and its decimation to a triangle budget); `camera` (pixel rays, shared by
+  measurement and ray cast).
 
 Beside the map, on the pseudo labels ray-cast from it: `refine_2d` (the thesis' 2D refinements of a
 label image: superpixels, optical flow, dense CRF) and `label_quality` (their label-free figures).

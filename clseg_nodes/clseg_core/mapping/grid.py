@@ -206,6 +206,27 @@ class BlockGrid:
         # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
         return out["depth"].numpy()[..., 0]
 
+    def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Open3D's marching cubes over the voxels of weight >= weight_threshold: (vertices V x 3
+        float32, triangles T x 3 int32, vertex normals V x 3 float32); all empty when there is no
+        surface. Open3D 0.20 raises instead of returning an empty mesh when no vertex comes out
+        ("Tensor has shape {0}" from setting the vertex attributes): that one error is the empty mesh."""
+        empty = np.zeros((0, 3), np.float32), np.zeros((0, 3), np.int32), np.zeros((0, 3), np.float32)
+        if self.block_count == 0:
+            return empty
+        _, buf = self.blocks()                      # the buffers of inactive slots hold anything
+        if not (self.attr("weight")[buf] >= self.weight_threshold).any():
+            return empty
+        try:
+            mesh = self.vbg.extract_triangle_mesh(self.weight_threshold)
+        except RuntimeError as exc:
+            if "has shape {0}" in str(exc):
+                return empty
+            raise
+        v = mesh.vertex.positions.numpy()
+        n = mesh.vertex.normals.numpy() if "normals" in mesh.vertex else np.zeros_like(v)
+        return v, mesh.triangle.indices.numpy().astype(np.int32, copy=False), n
+
     def ensure_fragments(self, n_blocks: int, width: int, height: int) -> None:
         """Grow ray_cast's range-estimation fragment buffer before it could overflow (BRIEF trap 2).
 

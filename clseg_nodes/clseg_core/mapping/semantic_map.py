@@ -9,7 +9,8 @@ it owns the map's parameters, its version, and the order of the steps, and compo
 * integrate(): `admission` (input checks, pose-jump gate) -> `grid` (TSDF) -> `measurement`
   (pixel -> voxel association, kimera / confidence measurement models);
 * queries: `raycast` (labels by the nearest-labelled-voxel rule), class_probabilities_at,
-  export_mesh; the hindsight refinement (`segments`, `priors`) reads a map from outside;
+  labelled_mesh / export_mesh (`mesh`: the labelled mesh as arrays, its decimation); the
+  hindsight refinement (`segments`, `priors`) reads a map from outside;
 * replication / persistence: export_blocks / apply_blocks with `export.BlockExport`, save / load.
 
 The module docstrings of those parts say what each convention is (voxel order, label space,
@@ -35,9 +36,10 @@ from clseg_core.mapping.camera import RayCache
 from clseg_core.mapping.classes import TOP_K, ClassTable
 from clseg_core.mapping.export import BlockExport
 from clseg_core.mapping.grid import BlockGrid
+from clseg_core.mapping.mesh import LabelledMesh, decimate
 from clseg_core.mapping.measurement import Z_OBJ_M, MeasurementModel, update_classes
 from clseg_core.mapping.raycast import RaycastResult, lookup_rows, raycast
-from clseg_core.common.nyu40 import NUM_CLASSES, PALETTE
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 
 @dataclass
@@ -337,15 +339,30 @@ class SemanticMap:
         m.apply_blocks(data)
         return m
 
-    def export_mesh(self, path: str | Path) -> tuple[int, int]:
-        """Marching-cubes mesh (PLY) with vertices coloured by argmax class (NYU40 palette; black =
-        no label). Returns (vertices, triangles)."""
+    def labelled_mesh(self, max_triangles: int = 0) -> LabelledMesh:
+        """The map's surface as a labelled triangle mesh (arrays, see mesh.LabelledMesh): Open3D's
+        marching cubes over the voxels observed at least weight_threshold times, each vertex labelled
+        with the argmax class by the ray-cast lookup rule (class_probabilities_at; 0 = no labelled
+        voxel near), decimated to at most max_triangles triangles (0 = all; mesh.decimate). Empty
+        (no triangles) when the map has no surface yet."""
+        vertices, triangles, normals = self.grid.extract_mesh()
+        labels, _ = self.class_probabilities_at(vertices)
+        mesh = LabelledMesh(vertices, triangles, normals, labels, len(triangles))
+        return decimate(mesh, int(max_triangles), self.voxel_size)
+
+    def export_mesh(self, path: str | Path, max_triangles: int = 0) -> tuple[int, int]:
+        """labelled_mesh() as PLY, vertices coloured by argmax class (NYU40 palette; black = no
+        label). Returns (vertices, triangles); ValueError when the map has no surface to mesh."""
         if self.block_count == 0:
             raise ValueError("the map is empty: nothing to mesh")
-        mesh = self.grid.vbg.extract_triangle_mesh(self.weight_threshold)
-        v = mesh.vertex.positions.numpy()
-        labels, _ = self.class_probabilities_at(v)
-        mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))
+        m = self.labelled_mesh(max_triangles)
+        if len(m) == 0:
+            raise ValueError("no voxel is observed often enough (weight_threshold) for a surface")
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3c.Tensor(m.vertices)
+        mesh.vertex.normals = o3c.Tensor(m.normals)
+        mesh.vertex.colors = o3c.Tensor(m.colors.astype(np.float32) / 255.0)
+        mesh.triangle.indices = o3c.Tensor(m.triangles)
         if not o3d.t.io.write_triangle_mesh(str(path), mesh):
             raise OSError(f"could not write {path}")
-        return int(len(v)), int(mesh.triangle.indices.shape[0])
+        return len(m.vertices), len(m.triangles)

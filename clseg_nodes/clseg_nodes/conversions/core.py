@@ -6,6 +6,9 @@ checking every element (a 640x480 image would otherwise cost tens of millisecond
 from __future__ import annotations
 
 import array
+import gc
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import cv2
 import numpy as np
@@ -19,6 +22,22 @@ from clseg_msgs.msg import ClassProbabilities
 
 class ConversionError(ValueError):
     """A message cannot be converted; the text says what is wrong with it."""
+
+
+@contextmanager
+def gc_paused() -> Iterator[None]:
+    """Python's cyclic garbage collector off for a conversion that makes or reads tens of thousands of
+    small message objects (a mesh Marker's points): each collection the allocations trigger scans
+    them all again, which cost 5 to 10 times the conversion itself (measured, a 20 000-triangle
+    Marker: 0.6-0.9 s instead of 0.09 s). Nothing made there is cyclic; the collector is turned back
+    on afterwards if it was on."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
 
 
 def stamp_ns(stamp: Time) -> int:

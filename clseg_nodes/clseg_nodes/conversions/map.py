@@ -1,17 +1,22 @@
 """MapBlockUpdate and RGBDFrame <-> the ROS-free map and frame types (the mapper publishes what the
-pseudo-label node's replica applies; one module for the map-update family). The map side is
-clseg_core.mapping.export.BlockExport."""
+pseudo-label node's replica applies; one module for the map-update family), and the mapper's views of
+its map for people: the labelled mesh as a visualization_msgs/Marker. The map side is
+clseg_core.mapping.export.BlockExport and clseg_core.mapping.mesh.LabelledMesh."""
 from __future__ import annotations
 
 import array
 
 import numpy as np
-from std_msgs.msg import Header
+from geometry_msgs.msg import Point
+from std_msgs.msg import ColorRGBA, Header
+from visualization_msgs.msg import Marker
 
 from clseg_core.common.frames import SensorFrame
+from clseg_core.common.nyu40 import PALETTE
 from clseg_core.mapping.export import BlockExport
+from clseg_core.mapping.mesh import LabelledMesh
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame
-from clseg_nodes.conversions.core import ConversionError, camera_info_K, image_to_array, pose_to_T, stamp_ns
+from clseg_nodes.conversions.core import ConversionError, camera_info_K, gc_paused, image_to_array, pose_to_T, stamp_ns
 
 
 def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
@@ -50,3 +55,36 @@ def export_from_msg(msg: MapBlockUpdate) -> BlockExport:
                        label_logp=np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
                        version=int(msg.map_version), voxel_size=float(msg.voxel_size), block_resolution=int(r),
                        num_classes=int(msg.num_classes))
+
+
+MESH_NS, MESH_ID = "semantic_map", 0   # the one mesh marker of the map: each message replaces the last
+# The palette as ColorRGBA, one object per class: a Marker names a colour per triangle corner, and
+# sharing 41 objects instead of making 3 per triangle halves the time to build one. The values are
+# float32 ones, as the message carries them, so that a Marker made here equals the one received.
+_PALETTE_RGBA = [ColorRGBA(r=r, g=g, b=b, a=1.0)
+                 for r, g, b in (PALETTE / np.float32(255.0)).astype(np.float32).astype(np.float64).tolist()]
+
+
+def mesh_marker(mesh: LabelledMesh, header: Header) -> Marker:
+    """The labelled mesh as a TRIANGLE_LIST Marker (ns "semantic_map", id 0, identity pose, scale 1):
+    `points` has the three corners of each triangle in turn and `colors` the palette colour of each
+    corner's vertex label, one entry per point, as RViz and Marker consumers expect."""
+    msg = Marker(header=header, ns=MESH_NS, id=MESH_ID, type=Marker.TRIANGLE_LIST, action=Marker.ADD,
+                 frame_locked=False)
+    msg.pose.orientation.w = 1.0
+    msg.scale.x = msg.scale.y = msg.scale.z = 1.0
+    msg.color = ColorRGBA(r=1.0, g=1.0, b=1.0, a=1.0)
+    corners = mesh.triangles.reshape(-1)
+    # One Point per vertex, shared by the corners that name it (a vertex is in about six triangles):
+    # building Python message objects is what this costs, not the arrays. check_fields=False skips
+    # the per-field type asserts of the generated classes (the values are floats by construction).
+    with gc_paused():
+        points = [Point(x=x, y=y, z=z, check_fields=False) for x, y, z in mesh.vertices.astype(np.float64).tolist()]
+        msg.points = [points[i] for i in corners.tolist()]
+        msg.colors = [_PALETTE_RGBA[c] for c in mesh.labels[corners].tolist()]
+    return msg
+
+
+def mesh_delete_marker(header: Header) -> Marker:
+    """The Marker that removes the mesh marker (the map was cleared)."""
+    return Marker(header=header, ns=MESH_NS, id=MESH_ID, type=Marker.TRIANGLE_LIST, action=Marker.DELETE)

@@ -13,6 +13,17 @@ PARAMS = ParamTable("mapper", MAP + [
           doc="And go on with it: what a respawned mapper needs."),
     Param("save_dir", "maps", "Default directory of ~/save_map"),
     Param("viz_period", 2.0, "Seconds between point clouds", range=(0.1, 3600.0)),
+    Param("mesh_period", 5.0, "Seconds between labelled meshes on semantic_map/mesh (0 = off)", read_only=True,
+          range=(0.0, 3600.0),
+          doc="Sent only while someone subscribes, built in a timer (not per frame) and only when the map "
+              "changed since the last one (else the last one is sent again). On the sample target's first room "
+              "(63 300 triangles before decimation) one mesh of 18 500 triangles cost about 0.5 s of the mapper's "
+              "thread on a loaded 2-core machine: 0.19 s labelled_mesh, 0.05 s the Marker, 0.23 s serialising it "
+              "(`./clseg bench mesh`)."),
+    Param("mesh_max_triangles", 20000, "Most triangles in one mesh message (0 = no limit)", read_only=True,
+          range=(0, 10**7),
+          doc="A larger surface is decimated by vertex clustering (labels carried over by majority). A Marker "
+              "takes 120 bytes per triangle (three points and three colours): 20 000 triangles are 2.4 MB."),
     Param("report_period", 10.0, "Seconds between reports", range=(0.1, 3600.0)),
 ], summary="`params/mapper.yaml` sets them for every graph; the map parameters (from `voxel_size` to "
            "`relocalise_after`) are the pseudo-label node's too.")
