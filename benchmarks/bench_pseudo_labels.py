@@ -145,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
                     totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             for m in methods if not gt else []:
-                sc, prev = Scores(), {}
+                sc = Scores()
+                prev: dict[str, tuple] = {}
                 for f in frames:
                     res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get(on))
                     ids, probs = res.top_k_ids, res.top_k_probs
