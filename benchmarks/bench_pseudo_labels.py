@@ -21,6 +21,7 @@ import time
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -81,7 +82,7 @@ def main(argv: list[str] | None = None) -> int:
                         keep_share=args.keep_share)
     variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
     if args.sweep:
-        grid = [{}]
+        grid: list[dict[str, Any]] = [{}]
         for item in args.sweep:
             name, _, values = item.partition("=")
             grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
@@ -144,7 +145,8 @@ def main(argv: list[str] | None = None) -> int:
                     totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             for m in methods if not gt else []:
-                sc, prev = Scores(), {}
+                sc = Scores()
+                prev: dict[str, tuple] = {}
                 for f in frames:
                     res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get(on))
                     ids, probs = res.top_k_ids, res.top_k_probs

@@ -9,7 +9,8 @@ it owns the map's parameters, its version, and the order of the steps, and compo
 * integrate(): `admission` (input checks, pose-jump gate) -> `grid` (TSDF) -> `measurement`
   (pixel -> voxel association, kimera / confidence measurement models);
 * queries: `raycast` (labels by the nearest-labelled-voxel rule), class_probabilities_at,
-  export_mesh; the hindsight refinement (`segments`, `priors`) reads a map from outside;
+  labelled_mesh / export_mesh (`mesh`: the labelled mesh as arrays, its decimation); the
+  hindsight refinement (`segments`, `priors`) reads a map from outside;
 * replication / persistence: export_blocks / apply_blocks with `export.BlockExport`, save / load.
 
 The module docstrings of those parts say what each convention is (voxel order, label space,
@@ -24,6 +25,7 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import open3d as o3d
@@ -35,9 +37,10 @@ from clseg_core.mapping.camera import RayCache
 from clseg_core.mapping.classes import TOP_K, ClassTable
 from clseg_core.mapping.export import BlockExport
 from clseg_core.mapping.grid import BlockGrid
+from clseg_core.mapping.mesh import LabelledMesh, decimate
 from clseg_core.mapping.measurement import Z_OBJ_M, MeasurementModel, update_classes
 from clseg_core.mapping.raycast import RaycastResult, lookup_rows, raycast
-from clseg_core.common.nyu40 import NUM_CLASSES, PALETTE
+from clseg_core.common.nyu40 import NUM_CLASSES
 
 
 @dataclass
@@ -76,6 +79,26 @@ class MapStats:
 class SemanticMap:
     """TSDF + per-voxel class distribution map with Bayesian label fusion and ray-cast pseudo labels."""
 
+    # The constructor's arguments but block_count, set from self.params in __init__.
+    voxel_size: float
+    block_resolution: int
+    truncation: float
+    depth_min: float
+    depth_max: float
+    r_sub: int | None
+    th_net: float
+    measurement_model: str
+    p_meas: float
+    confidence_weight: float
+    label_band: int
+    weight_threshold: float
+    integrate_color: bool
+    max_translation: float
+    max_rotation_deg: float
+    relocalise_after: int
+    range_map_down_factor: int
+    label_capacity: int
+
     def __init__(self, voxel_size: float = 0.05, block_resolution: int = 8, block_count: int = 1024,
                  truncation: float = 4.0, depth_min: float = 0.1, depth_max: float = 5.0,
                  r_sub: int | None = None, th_net: float = 0.0, measurement_model: str = "kimera",
@@ -106,7 +129,7 @@ class SemanticMap:
             raise ValueError(f"r_sub must be >= 1 or None, got {r_sub}")
         if voxel_size <= 0 or block_resolution < 1 or truncation <= 0 or label_band < 0:
             raise ValueError("voxel_size, block_resolution and truncation must be positive, label_band >= 0")
-        self.params = dict(
+        self.params: dict[str, Any] = dict(
             voxel_size=float(voxel_size), block_resolution=int(block_resolution), block_count=int(block_count),
             truncation=float(truncation), depth_min=float(depth_min), depth_max=float(depth_max),
             r_sub=None if r_sub is None else int(r_sub), th_net=float(th_net),
@@ -300,7 +323,7 @@ class SemanticMap:
         if len(keys) == 0:
             self._version = max(self._version, version)
             return
-        buf, _ = self.grid.activate(o3c.Tensor(keys))
+        buf, _ = self.grid.activate(o3c.Tensor(keys))  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
         self.grid.attr("tsdf")[buf] = np.asarray(update.tsdf, np.float32)[..., None]
         self.grid.attr("weight")[buf] = np.asarray(update.weight, np.float32)[..., None]
         if self.integrate_color:
@@ -323,7 +346,7 @@ class SemanticMap:
         path = Path(path)
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(".npz")
-        data = dict(self.export_blocks())
+        data: dict[str, Any] = dict(self.export_blocks())
         data["params_json"] = np.array(json.dumps(self.params))
         np.savez(path, **data)
         return path
@@ -337,15 +360,30 @@ class SemanticMap:
         m.apply_blocks(data)
         return m
 
-    def export_mesh(self, path: str | Path) -> tuple[int, int]:
-        """Marching-cubes mesh (PLY) with vertices coloured by argmax class (NYU40 palette; black =
-        no label). Returns (vertices, triangles)."""
+    def labelled_mesh(self, max_triangles: int = 0) -> LabelledMesh:
+        """The map's surface as a labelled triangle mesh (arrays, see mesh.LabelledMesh): Open3D's
+        marching cubes over the voxels observed at least weight_threshold times, each vertex labelled
+        with the argmax class by the ray-cast lookup rule (class_probabilities_at; 0 = no labelled
+        voxel near), decimated to at most max_triangles triangles (0 = all; mesh.decimate). Empty
+        (no triangles) when the map has no surface yet."""
+        vertices, triangles, normals = self.grid.extract_mesh()
+        labels, _ = self.class_probabilities_at(vertices)
+        mesh = LabelledMesh(vertices, triangles, normals, labels, len(triangles))
+        return decimate(mesh, int(max_triangles), self.voxel_size)
+
+    def export_mesh(self, path: str | Path, max_triangles: int = 0) -> tuple[int, int]:
+        """labelled_mesh() as PLY, vertices coloured by argmax class (NYU40 palette; black = no
+        label). Returns (vertices, triangles); ValueError when the map has no surface to mesh."""
         if self.block_count == 0:
             raise ValueError("the map is empty: nothing to mesh")
-        mesh = self.grid.vbg.extract_triangle_mesh(self.weight_threshold)
-        v = mesh.vertex.positions.numpy()
-        labels, _ = self.class_probabilities_at(v)
-        mesh.vertex.colors = o3c.Tensor((PALETTE[labels].astype(np.float32) / 255.0).reshape(-1, 3))
-        if not o3d.t.io.write_triangle_mesh(str(path), mesh):
+        m = self.labelled_mesh(max_triangles)
+        if len(m) == 0:
+            raise ValueError("no voxel is observed often enough (weight_threshold) for a surface")
+        mesh = o3d.t.geometry.TriangleMesh()
+        mesh.vertex.positions = o3c.Tensor(m.vertices)  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        mesh.vertex.normals = o3c.Tensor(m.normals)  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        mesh.vertex.colors = o3c.Tensor(m.colors.astype(np.float32) / 255.0)  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        mesh.triangle.indices = o3c.Tensor(m.triangles)  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        if not o3d.t.io.write_triangle_mesh(str(path), mesh):  # type: ignore[arg-type]  # open3d stub: str is accepted
             raise OSError(f"could not write {path}")
-        return int(len(v)), int(mesh.triangle.indices.shape[0])
+        return len(m.vertices), len(m.triangles)
