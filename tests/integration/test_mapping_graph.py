@@ -10,9 +10,12 @@ import yaml
 from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
 from clseg_core.sim.sample import SceneSpec, synth_scenes
+from clseg_core.common.nyu40 import NUM_CLASSES
+from clseg_core.mapping import refine_2d
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.srv import SaveMap
+from clseg_nodes.params.pseudo_labels import PARAMS
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
 
 
@@ -88,14 +91,18 @@ def test_replica_matches_the_mappers_own_map(run):
     assert any(f.endswith(".ply") for f in res.files)
     saved = SemanticMap.load(npz)
     hindsight = pseudo_labels(out)[1]
-    # the node refines its replica before the hindsight pass (refine: true by default); the same
-    # refinement of the mapper's own map must give the same labels
+    # the node refines its replica before the hindsight pass (refine: true by default) and each label in
+    # 2D with its colour image (refine_2d, the dense CRF by default); the same refinements of the
+    # mapper's own map must give the same labels
     refined = refine(saved, RefineConfig())
-    same = []
+    method = PARAMS["refine_2d"].default
+    assert method == "crf"
+    same, memory = [], {}
     for bf in read_frames(bag):
         f = bf.frame
-        mine = saved.raycast(f.K, f.T_map_camera, f.width, f.height, table=refined.table).labels
-        same.append((mine == hindsight[f.stamp_ns]).mean())
+        res = saved.raycast(f.K, f.T_map_camera, f.width, f.height, table=refined.table)
+        ids, _probs = refine_2d.apply(method, f.color, res.top_k_ids, res.top_k_probs, NUM_CLASSES, memory)
+        same.append((ids[0] == hindsight[f.stamp_ns]).mean())
     assert min(same) >= 0.999, f"replica and mapper disagree on {1 - min(same):.4%} of a frame's pixels"
 
 
