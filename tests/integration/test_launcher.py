@@ -4,7 +4,10 @@ from __future__ import annotations
 
 import os
 import signal
+import subprocess
+import sys
 import threading
+import time
 
 import pytest
 import rclpy
@@ -151,3 +154,44 @@ def test_shipped_graph_files_are_valid():
     for path in graphs:
         g = load_graph(path)
         assert g.nodes
+
+
+_SWALLOWING_NODE = """
+import sys, time
+from rclpy.node import Node
+from clseg_nodes.runtime.node import run
+
+class Swallowing(Node):
+    # A callback that catches everything, as third-party code in a callback or a __del__ can: the
+    # KeyboardInterrupt that SIGINT raises inside it never reaches the spin loop.
+    def __init__(self):
+        super().__init__("swallowing")
+        self.create_timer(0.01, self.tick)
+        print("spinning", flush=True)
+
+    def tick(self):
+        try:
+            time.sleep(0.5)
+        except BaseException:
+            pass
+
+sys.exit(run(Swallowing))
+"""
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_whose_exception_a_callback_swallowed_still_stops_the_node(sig):
+    """runtime.node.run remembers the signal and leaves the spin loop at the next spin, so a
+    KeyboardInterrupt lost inside a callback (or a __del__) cannot leave a node running until SIGKILL."""
+    proc = subprocess.Popen([sys.executable, "-c", _SWALLOWING_NODE], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        assert proc.stdout.readline().strip() == "spinning", proc.stdout.read()
+        time.sleep(0.3)                    # inside tick's sleep most of the time
+        proc.send_signal(sig)
+        code = proc.wait(timeout=10)
+        assert code == 0, proc.stdout.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

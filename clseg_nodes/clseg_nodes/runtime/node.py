@@ -4,6 +4,7 @@ from __future__ import annotations
 import importlib
 import signal
 import sys
+import threading
 import time
 from typing import Any, Callable
 
@@ -137,8 +138,19 @@ def message_class(type_name: str) -> type:
     return interface_class(type_name, "msg", noun="message")
 
 
+_INTERRUPTED = threading.Event()    # SIGINT / SIGTERM arrived
+_CLEANING_UP = threading.Event()    # run() is destroying the node: a later signal must not abort that
+
+
 def _interrupt(signum: int, _frame: object) -> None:
-    raise KeyboardInterrupt
+    # Remembered as well as raised: Python runs a signal handler at whatever bytecode the main thread is
+    # at, and an exception raised inside a __del__ or a weakref callback there is printed and dropped
+    # ("Exception ignored in ..."), so the node would spin on. run() checks the flag after every spin.
+    # Not raised once cleanup has begun: the launcher's SIGTERM, 10 s after its SIGINT, used to
+    # interrupt a slow destroy_node and leave the process to be killed.
+    _INTERRUPTED.set()
+    if not _CLEANING_UP.is_set():
+        raise KeyboardInterrupt
 
 
 def _half_built_node(exc: BaseException) -> Node | None:
@@ -178,7 +190,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         finished = getattr(node, "finished", None)
         executor = rclpy.get_global_executor()
         executor.add_node(node)
-        while rclpy.ok() and not (finished is not None and finished.done()):
+        while rclpy.ok() and not _INTERRUPTED.is_set() and not (finished is not None and finished.done()):
             executor.spin_once(timeout_sec=0.1)
         if finished is not None and finished.done() and finished.exception() is not None:
             raise finished.exception()
@@ -192,6 +204,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             half_built = _half_built_node(exc)
         code = 1
     finally:
+        _CLEANING_UP.set()
         if node is not None:
             node.destroy_node()
         if half_built is not None:
