@@ -30,7 +30,7 @@
     replay_label_type: stored
     teacher_lambda: 1.0
     checkpoint_interval: 50
-    settle_time: 2.0
+    settle_time: 10.0
     min_samples: 4
     guard_size: 16             # frames per task never trained on; they judge the new weights
     accept_max_drop: 0.02      # earlier tasks' guard frames may lose at most 2 points
