@@ -11,6 +11,9 @@ uint64 map_version              # MapBlockUpdate.map_version of the map it was r
 uint8 mode                      # how it was made, one of:
 uint8 MODE_ONLINE = 0           #   ray-cast against the map built up to this frame
 uint8 MODE_HINDSIGHT = 1        #   ray-cast against the final map of the task (as in the thesis)
+uint32 task_label_count         # hindsight: how many hindsight labels this task's pass publishes in
+                                # all, so that a subscriber knows when it holds them all (the trainer
+                                # trains then); 0 for online labels
 
 sensor_msgs/Image label         # mono8 NYU40 class id per pixel; 0 = unlabeled (no hit, or
                                 # confidence below th_repro): ignored in training

@@ -206,7 +206,7 @@ class PseudoLabelNode(Node):
         self._previous.pop(PseudoLabel.MODE_HINDSIGHT, None)
         t0 = time.perf_counter()
         for view in views:
-            self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined)
+            self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined, task_label_count=len(views))
         detail = "" if refined is None else (
             f"; refined: {refined.segments} segments over {refined.points} surface points, structural prior on "
             + ", ".join(f"{n} {k}" for k, n in refined.structural.items()) + f" segments, {refined.ms:.0f} ms")
@@ -217,7 +217,7 @@ class PseudoLabelNode(Node):
                                f"(version {self.map.version}){detail}")
         self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
 
-    def _publish(self, view: View, mode: int, refined=None) -> None:
+    def _publish(self, view: View, mode: int, refined=None, task_label_count: int = 0) -> None:
         res = self.map.raycast(view.K, view.T, view.width, view.height,
                                table=None if refined is None else refined.table)
         ids, probs = res.top_k_ids, res.top_k_probs
@@ -232,7 +232,8 @@ class PseudoLabelNode(Node):
         ids = np.where(keep[None], ids, 0).astype(np.uint8)
         probs = np.where(keep[None], probs, 0).astype(np.float32)
         msg = PseudoLabel(header=view.header, frame_index=view.frame_index, task_id=view.task_id,
-                          map_version=self.map.version, mode=mode, labelled_ratio=float(keep.mean()),
+                          map_version=self.map.version, mode=mode, task_label_count=task_label_count,
+                          labelled_ratio=float(keep.mean()),
                           th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
         msg.depth_error_median, msg.depth_inlier_ratio = (
             depth_agreement(res.depth, view.depth) if view.depth is not None else (float("nan"), float("nan")))

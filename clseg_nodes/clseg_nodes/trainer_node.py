@@ -2,8 +2,8 @@
 
 It collects (colour image, label) pairs of the current task — pseudo labels from `/pseudo_labels`
 on the self-supervised track, or the frames' ground truth on the supervised track — and, when a
-task has ended (TaskEvent end, or the StartTask service) and its labels have stopped arriving for
-`settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.learning.continual) in a
+task has ended (TaskEvent end, or the StartTask service) and it holds every hindsight label of the
+task (PseudoLabel.task_label_count), or its labels have stopped arriving for `settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.learning.continual) in a
 background thread, so the executor never blocks. Test-split frames (FrameMeta.split) are never
 trained on. After the task it fills the buffer, writes the weights, the optimizer state and the
 buffer to `output_dir` (a restart continues from there) and publishes the checkpoint, which the
@@ -72,6 +72,11 @@ class TaskState:
     last_label_at: float = 0.0
     first_label_wall: float | None = None
     last_label_wall: float | None = None
+    hindsight_received: int = 0        # hindsight labels of the task that arrived, usable or not
+    hindsight_expected: int = 0        # PseudoLabel.task_label_count: the pass's total (0 = not known)
+
+    def all_labels_in(self) -> bool:
+        return 0 < self.hindsight_expected <= self.hindsight_received
 
 
 class TrainerNode(Node):
@@ -256,6 +261,12 @@ class TrainerNode(Node):
             return
         stamp = stamp_ns(msg.header.stamp)
         with self.state_lock:
+            if int(msg.mode) == PseudoLabel.MODE_HINDSIGHT:
+                # Counted before anything can reject it: the task is trained once the whole pass is in.
+                counted = self._task(int(msg.task_id))
+                counted.hindsight_received += 1
+                counted.hindsight_expected = max(counted.hindsight_expected, int(msg.task_label_count))
+                counted.last_label_at = time.monotonic()
             # A frame gets one hindsight label: its image is not needed afterwards.
             entry = self.images.pop(stamp, None) if self.pl_mode == "hindsight" else self.images.get(stamp)
             if int(msg.task_id) in self.trainer.tasks_done:
@@ -303,10 +314,16 @@ class TrainerNode(Node):
                 s = self.tasks[t]
                 if t in self.trainer.tasks_done or s.ended_at is None:
                     continue
+                if s.all_labels_in():       # the pass said how many: no timing decides what is trained on
+                    return t
                 if not s.samples:           # the hindsight labels come only after the map is refined
                     if now - s.ended_at >= self.label_timeout:
                         return t
                 elif now - max(s.ended_at, s.last_label_at) >= self.settle:
+                    if s.hindsight_expected:
+                        self.get_logger().warning(
+                            f"task {t}: {s.hindsight_received} of its {s.hindsight_expected} hindsight labels "
+                            f"arrived, then none for {self.settle:.1f} s (settle_time); training on those")
                     return t
                 return None  # tasks are trained in order
         return None

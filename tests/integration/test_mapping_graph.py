@@ -106,7 +106,7 @@ def test_replica_matches_the_mappers_own_map(run):
     assert min(same) >= 0.999, f"replica and mapper disagree on {1 - min(same):.4%} of a frame's pixels"
 
 
-def test_hindsight_labels_carry_the_segment_confidence(run):
+def test_hindsight_labels_carry_the_segment_confidence_and_their_count(run):
     _bag, out, _res, log = run
     ts = typestore()
     r = open_reader(out)
@@ -120,6 +120,7 @@ def test_hindsight_labels_carry_the_segment_confidence(run):
                 assert 0.0 <= sc.min() and sc.max() <= 1.0 and (sc > 0).mean() > 0.5
             else:
                 assert sc is None                       # online labels are not refined
+            assert m.task_label_count == (40 if int(m.mode) == 1 else 0)  # the pass's total, for the trainer
             seen[int(m.mode)] += 1
     finally:
         r.close()

@@ -15,8 +15,8 @@ from clseg_core.learning.fast_scnn import ARCHITECTURE
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.learning.replay_buffer import ReplayBuffer
 from clseg_core.sim.synth import generate_scene
-from clseg_msgs.msg import Checkpoint, FrameMeta, RGBDFrame, TaskEvent, TrainerStatus
-from clseg_nodes.conversions.core import array_to_image, to_stamp
+from clseg_msgs.msg import Checkpoint, FrameMeta, PseudoLabel, RGBDFrame, TaskEvent, TrainerStatus
+from clseg_nodes.conversions.core import array_to_image, probabilities_to_msg, to_stamp
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from ros_helpers import SpinningNode, launched, wait_for
 from clseg_nodes.qos import pipeline
@@ -188,3 +188,42 @@ def test_weights_that_forget_the_earlier_tasks_are_refused(tmp_path, frames):
     floats = [k for k, v in kept.items() if v.is_floating_point() and v.numel() > 100]
     assert all(torch.allclose(kept[k].float(), shipped[k].float(), atol=1e-2) for k in floats)  # the previous weights
     assert not all(torch.allclose(refused[k].float(), shipped[k].float(), atol=1e-2) for k in floats)
+
+
+def test_a_task_is_trained_once_every_hindsight_label_is_in_not_after_settle_time(tmp_path, frames):
+    """Each hindsight label carries its pass's total (PseudoLabel.task_label_count): the trainer trains
+    when it holds them all, whatever the gaps between them, instead of guessing from a quiet time (at
+    settle_time 2 s a loaded machine once trained a task on its first label only)."""
+    node = SpinningNode("trainer_label_count")
+    n = node.node
+    pub_frames = n.create_publisher(RGBDFrame, "/frames/colour", pipeline(50))
+    pub_task = n.create_publisher(TaskEvent, "/task_events", LATCHED)
+    pub_labels = n.create_publisher(PseudoLabel, "/pseudo_labels/hindsight", pipeline(50))
+    extra = {"label_source": "pseudo_label", "settle_time": 600.0, "label_timeout": 600.0}
+    try:
+        with launched(_graph(tmp_path, tmp_path / "count", extra)) as g:
+            g.wait_for_line("Fast-SCNN", 90)
+            wait_for(lambda: all(p.get_subscription_count() > 0 for p in (pub_frames, pub_task, pub_labels)), 30,
+                     "the trainer's subscriptions")
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_START))
+            for i, f in enumerate(frames):
+                pub_frames.publish(_frame_msg(f, i, 1))
+            time.sleep(0.5)
+            pub_task.publish(TaskEvent(task_id=1, task_name="room", event=TaskEvent.EVENT_END))
+            for i, f in enumerate(frames):
+                if i == len(frames) - 1:
+                    time.sleep(3.0)                 # a gap longer than the old settle_time
+                    assert "task 1: training on" not in g.output, g.output
+                label = PseudoLabel(frame_index=i, task_id=1, mode=PseudoLabel.MODE_HINDSIGHT,
+                                    task_label_count=len(frames))
+                label.header.stamp = to_stamp(f.stamp_ns)
+                ids = np.stack([f.labels.astype(np.uint8), np.zeros_like(f.labels, np.uint8),
+                                np.zeros_like(f.labels, np.uint8)])
+                probs = np.stack([np.full(f.labels.shape, 0.9, np.float32)] + [np.zeros(f.labels.shape, np.float32)] * 2)
+                label.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, label.header)
+                pub_labels.publish(label)
+            g.wait_for_line("task 1 trained", 120)          # long before settle_time's 600 s
+            assert f"training on {len(frames)} samples" in g.output, g.output
+            assert "then none for" not in g.output, g.output
+    finally:
+        node.close()

@@ -64,9 +64,12 @@ PARAMS = ParamTable("trainer", [
     Param("pretrain_bag", "", "Bag of the pre-training task (ground truth; '' = none)", read_only=True,
           doc="Its labelled training frames fill the buffer as task 0."),
     Param("checkpoint_interval", 0, "Steps between checkpoints (0 = task end only)", range=(0, 10**9), read_only=True),
-    Param("settle_time", 10.0, "Quiet seconds after a task end before training", range=(0.0, 3600.0), read_only=True,
-          doc="Longer than the largest gap between two hindsight labels: with the dense CRF they come 0.4-1 s "
-              "apart, up to 3 s on a loaded 2-core machine (at 2 s a task was once trained on its first label only)."),
+    Param("settle_time", 10.0, "Quiet seconds after a task end before training, unless every hindsight label is in",
+          range=(0.0, 3600.0), read_only=True,
+          doc="A fallback: a task is trained as soon as all of its hindsight labels have arrived (each carries the "
+              "pass's total, PseudoLabel.task_label_count). Only when some never come (online labels, a lost "
+              "message) does the trainer wait for this much quiet; longer than the largest gap between two "
+              "hindsight labels (with the dense CRF 0.4-1 s, up to 3 s on a loaded 2-core machine)."),
     Param("label_timeout", 120.0, "Seconds to wait for a task's first label", range=(0.0, 36000.0), read_only=True,
           doc="After the task's end: the hindsight pass refines the map and ray-casts first."),
     Param("min_samples", 4, "Fewest samples to train a task", range=(2, 10**6), read_only=True),
