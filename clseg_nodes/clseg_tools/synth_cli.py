@@ -26,7 +26,7 @@ def parse_scene(text: str, task_id: int) -> SceneSpec:
 
 
 def _known_style(name: str) -> bool:
-    from clseg_core.sim.synth import get_style
+    from clseg_core.sim.styles import get_style
     try:
         get_style(name)
     except KeyError:
@@ -35,7 +35,7 @@ def _known_style(name: str) -> bool:
 
 
 def main(argv: list[str]) -> int:
-    from clseg_core.sim.synth import STYLES
+    from clseg_core.sim.styles import STYLES
     ap = argparse.ArgumentParser(prog="clseg synth", description=__doc__)
     ap.add_argument("--scene", action="append", default=[], help=f"STYLE:SEED[:FRAMES]; styles: {', '.join(STYLES)}")
     ap.add_argument("--out", type=Path)

@@ -9,8 +9,11 @@ import pytest
 from clseg_core.common.nyu40 import class_id
 from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.sim.pretrain_bank import REPORT_SETS, RoomSpec, bank_bags, bank_rooms, ensure_bank, strided_frames
-from clseg_core.sim.synth import STYLES, get_style, make_K, make_room, render, trajectory
+from clseg_core.sim.render import make_K, render
+from clseg_core.sim.room_builder import make_room
+from clseg_core.sim.styles import STYLES, get_style
 from clseg_core.sim.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random2_style, random_style
+from clseg_core.sim.trajectory import trajectory
 
 
 def test_random_styles_are_deterministic_and_differ():

@@ -1,4 +1,5 @@
-"""The procedural room generator and renderer (clseg_core.sim.synth) and the NYU40 label set."""
+"""The procedural room generator and renderer (clseg_core.sim: styles, room_builder, trajectory, render,
+synth) and the NYU40 label set."""
 from __future__ import annotations
 
 import itertools
@@ -8,7 +9,11 @@ import pytest
 
 from clseg_core.common.frames import SensorFrame
 from clseg_core.common.nyu40 import CLASS_NAMES, NUM_CLASSES, PALETTE, class_id, colorize
-from clseg_core.sim.synth import STYLES, SynthStyle, generate_scene, make_K, make_room, render, trajectory
+from clseg_core.sim.render import make_K, render
+from clseg_core.sim.room_builder import make_room
+from clseg_core.sim.styles import STYLES, SynthStyle
+from clseg_core.sim.synth import generate_scene
+from clseg_core.sim.trajectory import trajectory
 
 W, H = 80, 60
 

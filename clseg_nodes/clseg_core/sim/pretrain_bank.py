@@ -91,7 +91,10 @@ def strided_frames(spec: RoomSpec, width: int, height: int, stride: int | None =
     trajectory (stamps at 30 / stride Hz); deterministic for (spec, size, stride)."""
     import numpy as np
 
-    from clseg_core.sim.synth import _style_key, get_style, make_K, make_room, render, trajectory
+    from clseg_core.sim.render import make_K, render
+    from clseg_core.sim.room_builder import make_room
+    from clseg_core.sim.styles import _style_key, get_style
+    from clseg_core.sim.trajectory import trajectory
     st = get_style(spec.style)
     room = make_room(st, spec.seed)
     stride = spec.stride if stride is None else stride

@@ -2,7 +2,7 @@
 
 A network pre-trained on a few hand-made styles learns those styles' colours ("off-white is wall"),
 not what a wall is. :func:`random_style` draws every appearance knob of a
-:class:`~clseg_core.sim.synth.SynthStyle` at random, so that across many rooms colour, texture and light
+:class:`~clseg_core.sim.styles.SynthStyle` at random, so that across many rooms colour, texture and light
 carry no class information and the network has to use shape, layout and context:
 
     finishes     wall, floor, ceiling, hard, soft, accent and appliance palettes of random colours
@@ -18,16 +18,16 @@ carry no class information and the network has to use shape, layout and context:
                  quality, depth noise and dropouts.
     furniture    shape-family weights and per-item counts scaled by 0.4-1.6.
 
-Room geometry comes from :func:`clseg_core.sim.synth.make_room` as for every style: ``random_<k>`` rooms
+Room geometry comes from :func:`clseg_core.sim.room_builder.make_room` as for every style: ``random_<k>`` rooms
 are one rectangular box (3.5-7 m x 3.5-7 m x 2.4-3 m) of matte finishes -- the family the shipped
 checkpoint was pre-trained on, kept as it was so that its recipe still reproduces it.
 ``random2_<k>`` (:func:`random2_style`) is ``random_<k>`` with the same appearance draws plus, from a
 stream of its own, floor plans (box 40 %, L-shaped, two rooms joined by a doorway, sloped ceiling
-20 % each; :data:`clseg_core.sim.synth.LAYOUTS`) and gloss (lacquered furniture, polished floors,
+20 % each; :data:`clseg_core.sim.styles.LAYOUTS`) and gloss (lacquered furniture, polished floors,
 appliances: a Blinn-Phong highlight of strength 0.1-0.7 on a share of the finishes).
 
 Names: ``random_<k>`` is :func:`random_style` (k), ``random2_<k>`` :func:`random2_style` (k)
-(deterministic per k); :func:`clseg_core.sim.synth.get_style` resolves such names. :data:`HOLDOUT_STYLES` are hand-made styles used only to *report* how the
+(deterministic per k); :func:`clseg_core.sim.styles.get_style` resolves such names. :data:`HOLDOUT_STYLES` are hand-made styles used only to *report* how the
 pre-trained network does on styles it never saw (never in a pre-training bank, never used to tune).
 No ROS imports.
 """
@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from clseg_core.sim.synth import _CORE_FURNITURE, TEXTURE_KINDS, Finish, SynthStyle, Texture, _counts, _tex
+from clseg_core.sim.styles import _CORE_FURNITURE, TEXTURE_KINDS, Finish, SynthStyle, Texture, _counts, _tex
 
 __all__ = ["RANDOM_PREFIX", "RANDOM2_PREFIX", "random_style", "random2_style", "is_random_name",
            "HOLDOUT_STYLES", "color_temperature_rgb"]
