@@ -305,3 +305,14 @@ def test_trajectory_is_deterministic_and_prefix_consistent(room_a):
         np.testing.assert_array_equal(x, y)
         np.testing.assert_allclose(x, z, atol=1e-12)
     assert not np.allclose(a[10], trajectory(room_a, 50, 10)[10])
+
+
+def test_the_clearance_grid_is_the_same_on_every_call():
+    """The camera path follows the clearance grid; cv2.distanceTransform's SIMD path gave results 1-2 ulp
+    apart from call to call, so two generations of the sample differed (poses by up to 7e-8 m)."""
+    from clseg_core.sim.clearance import _clearance_grid
+    room = make_room("source_a", 1)
+    W, D, _H = room.size
+    grids = [_clearance_grid(W, D, list(room.objects)) for _ in range(8)]
+    assert all(g.tobytes() == grids[0].tobytes() for g in grids[1:])
+    assert grids[0].dtype == np.float32 and grids[0].max() > 0.5

@@ -7,8 +7,8 @@ from __future__ import annotations
 import math
 from typing import Sequence
 
-import cv2
 import numpy as np
+from scipy import ndimage
 
 from clseg_core.sim.room import L_FLOORMAT, RoomObject
 
@@ -38,7 +38,10 @@ def _clearance_grid(W: float, D: float, objects: Sequence[RoomObject]) -> np.nda
         j0 = int(math.floor(ob.lo[0] / _CLEAR_RES)) + 1
         j1 = int(math.ceil(ob.hi[0] / _CLEAR_RES)) + 1
         occ[max(i0, 0):max(i1, 0), max(j0, 0):max(j1, 0)] = 0
-    dist = cv2.distanceTransform(occ, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float32)
+    # scipy's exact transform, not cv2.distanceTransform(DIST_MASK_PRECISE): OpenCV's SIMD path gave
+    # results 1-2 ulp apart from call to call (it depends on the buffer's alignment), and the walker's
+    # path with them: two generations of the sample differed by up to 7e-8 m in their poses.
+    dist = ndimage.distance_transform_edt(occ).astype(np.float32)
     # distance from a free cell centre to the nearest occupied cell centre, minus half a cell
     # (the occupied cell's edge) -> conservative distance to the obstacle boundary
     return np.maximum(dist * _CLEAR_RES - 0.5 * _CLEAR_RES, 0.0)[1:-1, 1:-1]
