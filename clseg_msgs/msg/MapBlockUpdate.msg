@@ -23,3 +23,11 @@ float32[] tsdf                  # N * R^3 truncated signed distances (in units o
 float32[] weight                # N * R^3 TSDF integration weights
 uint32[] label_voxels           # M flat voxel indices (see above) of the voxels with a class distribution
 float32[] class_log_probs       # M * num_classes normalised log-probabilities, row-major
+
+# Optional lossless compression of the five arrays above, for a replica on another machine (mapper
+# parameter update_compression): '' = none, the arrays are filled; 'zstd' or 'lz4' (frame format):
+# the five arrays are empty and `compressed` holds them in the order block_keys, tsdf, weight,
+# label_voxels, class_log_probs, each compressed on its own and preceded by its compressed length
+# (uint32, little-endian). A replica holds the same map either way.
+string compression
+uint8[] compressed

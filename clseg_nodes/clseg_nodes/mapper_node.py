@@ -15,7 +15,8 @@ Subscribed topics
                                                 the task before within 2 s of the event are dropped.
 Published topics
   map_updates (clseg_msgs/MapBlockUpdate, reliable)  the blocks each frame touched, for replicas
-                                                     (one update per received frame).
+                                                     (one update per received frame; losslessly
+                                                     compressed with update_compression).
   semantic_map/cloud (sensor_msgs/PointCloud2)  labelled voxel centres (x, y, z, rgb, label), every
                                                 viz_period while somebody subscribes.
   semantic_map/mesh (visualization_msgs/Marker) the labelled surface mesh (TRIANGLE_LIST, frame map,
@@ -80,6 +81,7 @@ class MapperNode(Node):
         viz, report, resume = p["viz_period"], p["report_period"], p["resume"]
         self.autosave_period = p["autosave_period"]
         self.mesh_max_triangles = p["mesh_max_triangles"]
+        self.compression = "" if p["update_compression"] == "none" else p["update_compression"]
         # The map's epoch goes up whenever the map is cleared or replaced (its version starts again); the last
         # mesh message sent and the (epoch, version) it shows, None when none was sent since the map last
         # had no surface.
@@ -168,7 +170,8 @@ class MapperNode(Node):
 
     def _publish_snapshot(self) -> None:
         header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
-        self.pub_updates.publish(update_msg(self.map.export_blocks(), header, self.task_id, snapshot=True))
+        self.pub_updates.publish(update_msg(self.map.export_blocks(), header, self.task_id, snapshot=True,
+                                             compression=self.compression))
 
     def _snapshot_for_new_replicas(self) -> None:
         """A replica that joins late (or was restarted) would hold only the blocks touched after it
@@ -196,7 +199,7 @@ class MapperNode(Node):
         self._epoch += 1
         header = Header(frame_id="map", stamp=self.get_clock().now().to_msg())
         self.pub_updates.publish(update_msg(self.map.export_blocks(np.zeros((0, 3))), header, self.task_id,
-                                            snapshot=True))
+                                            snapshot=True, compression=self.compression))
         self.get_logger().info(f"map cleared: {why}")
 
     def _on_frame(self, msg: RGBDFrame) -> None:
@@ -243,7 +246,8 @@ class MapperNode(Node):
         else:
             export = self.map.export_blocks(self.map.blocks_touched_since(version))
         header = Header(frame_id="map", stamp=msg.header.stamp)
-        self.pub_updates.publish(update_msg(export, header, self.task_id, snapshot=False))
+        self.pub_updates.publish(update_msg(export, header, self.task_id, snapshot=False,
+                                             compression=self.compression))
 
     # --- services -----------------------------------------------------------------------
     def _save(self, req: SaveMap.Request, res: SaveMap.Response) -> SaveMap.Response:

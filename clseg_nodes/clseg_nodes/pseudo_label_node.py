@@ -43,7 +43,7 @@ from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
-from clseg_nodes.conversions.core import (array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
+from clseg_nodes.conversions.core import (ConversionError, array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
                                      probabilities_to_msg, stamp_ns)
 from clseg_nodes.conversions.map import export_from_msg
 from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
@@ -170,7 +170,13 @@ class PseudoLabelNode(Node):
                 self._hindsight(self.task_id)  # the old task's map is about to go
                 self.task_id = msg.task_id
             self.map.reset()
-        self.map.apply_blocks(export_from_msg(msg))
+        try:
+            export = export_from_msg(msg)
+        except ConversionError as exc:
+            self.get_logger().error(f"{exc}: not applied; the replica lacks those blocks until the mapper touches "
+                                    "them again")
+            return
+        self.map.apply_blocks(export)
         if msg.is_snapshot:
             # A snapshot (reset / loaded map) is stamped with the mapper's clock, which under sim time
             # can equal the stamp of the task's first frame: it must not stand in for that frame's update.

@@ -5,8 +5,12 @@ clseg_core.mapping.export.BlockExport and clseg_core.mapping.mesh.LabelledMesh."
 from __future__ import annotations
 
 import array
+import struct
+from typing import Callable
 
+import lz4.frame
 import numpy as np
+import zstandard
 from geometry_msgs.msg import Point
 from std_msgs.msg import ColorRGBA, Header
 from visualization_msgs.msg import Marker
@@ -31,28 +35,71 @@ def frame_from_msg(msg: RGBDFrame) -> SensorFrame:
                        K=camera_info_K(msg.camera_info), T_map_camera=pose_to_T(msg.camera_to_map), labels=labels)
 
 
-def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool) -> MapBlockUpdate:
-    """A MapBlockUpdate from SemanticMap.export_blocks() (colour is not sent)."""
+# MapBlockUpdate.compression -> (compress, decompress); level 1: a 320x240 keyframe's update at 5 cm
+# shrinks about 10x (`./clseg bench map_updates`), higher levels gain under 2 % at twice the time.
+CODECS: dict[str, tuple[Callable[[bytes], bytes], Callable[[bytes], bytes]]] = {
+    "zstd": (zstandard.ZstdCompressor(level=1).compress, lambda b: zstandard.ZstdDecompressor().decompress(b)),
+    "lz4": (lz4.frame.compress, lz4.frame.decompress),
+}
+_FIELDS = (("block_keys", "i"), ("tsdf", "f"), ("weight", "f"), ("label_voxels", "I"), ("class_log_probs", "f"))
+
+
+def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool,
+               compression: str = "") -> MapBlockUpdate:
+    """A MapBlockUpdate from SemanticMap.export_blocks() (colour is not sent); compression '' (none),
+    'zstd' or 'lz4' (see MapBlockUpdate.msg)."""
     msg = MapBlockUpdate(header=header, map_version=int(export.version), task_id=task_id, is_snapshot=snapshot,
                          voxel_size=float(export.voxel_size), block_resolution=int(export.block_resolution),
                          num_classes=int(export.num_classes))
-    msg.block_keys = array.array("i", np.ascontiguousarray(export.block_keys, np.int32).tobytes())
-    msg.tsdf = array.array("f", np.ascontiguousarray(export.tsdf, np.float32).tobytes())
-    msg.weight = array.array("f", np.ascontiguousarray(export.weight, np.float32).tobytes())
-    msg.label_voxels = array.array("I", np.ascontiguousarray(export.label_voxels, np.uint32).tobytes())
-    msg.class_log_probs = array.array("f", np.ascontiguousarray(export.label_logp, np.float32).tobytes())
+    arrays = {"block_keys": np.ascontiguousarray(export.block_keys, np.int32),
+              "tsdf": np.ascontiguousarray(export.tsdf, np.float32),
+              "weight": np.ascontiguousarray(export.weight, np.float32),
+              "label_voxels": np.ascontiguousarray(export.label_voxels, np.uint32),
+              "class_log_probs": np.ascontiguousarray(export.label_logp, np.float32)}
+    if not compression:
+        for name, code in _FIELDS:
+            setattr(msg, name, array.array(code, arrays[name].tobytes()))
+        return msg
+    if compression not in CODECS:
+        raise ValueError(f"unknown map update compression '{compression}'; known: {', '.join(CODECS)}")
+    compress = CODECS[compression][0]
+    parts = [compress(arrays[name].tobytes()) for name, _ in _FIELDS]
+    msg.compression = compression
+    msg.compressed = b"".join(struct.pack("<I", len(p)) + p for p in parts)
     return msg
 
 
+def _decompressed(msg: MapBlockUpdate) -> dict[str, bytes]:
+    """The five arrays' bytes of a compressed update (raises ConversionError naming what is wrong)."""
+    if msg.compression not in CODECS:
+        raise ConversionError(f"map update {msg.map_version}: unknown compression '{msg.compression}' (known: "
+                              f"{', '.join(CODECS)}); update the receiving node")
+    decompress = CODECS[msg.compression][1]
+    data, at, out = bytes(msg.compressed), 0, {}
+    try:
+        for name, _code in _FIELDS:
+            (n,) = struct.unpack_from("<I", data, at)
+            if at + 4 + n > len(data):
+                raise ValueError(f"{name} needs {n} bytes, {len(data) - at - 4} left")
+            out[name] = decompress(data[at + 4:at + 4 + n])
+            at += 4 + n
+    except (struct.error, ValueError, RuntimeError, zstandard.ZstdError) as exc:
+        raise ConversionError(f"map update {msg.map_version}: its {msg.compression} payload is corrupt or truncated "
+                              f"({exc})") from exc
+    return out
+
+
 def export_from_msg(msg: MapBlockUpdate) -> BlockExport:
-    """SemanticMap.apply_blocks() input from a MapBlockUpdate."""
+    """SemanticMap.apply_blocks() input from a MapBlockUpdate (compressed or not)."""
     r = msg.block_resolution
-    n = len(msg.block_keys) // 3
-    return BlockExport(block_keys=np.frombuffer(msg.block_keys, np.int32).reshape(n, 3),
-                       tsdf=np.frombuffer(msg.tsdf, np.float32).reshape(n, r, r, r),
-                       weight=np.frombuffer(msg.weight, np.float32).reshape(n, r, r, r),
-                       label_voxels=np.frombuffer(msg.label_voxels, np.uint32).astype(np.int64),
-                       label_logp=np.frombuffer(msg.class_log_probs, np.float32).reshape(-1, msg.num_classes),
+    raw = _decompressed(msg) if msg.compression else {name: getattr(msg, name) for name, _ in _FIELDS}
+    keys = np.frombuffer(raw["block_keys"], np.int32)
+    n = len(keys) // 3
+    return BlockExport(block_keys=keys.reshape(n, 3),
+                       tsdf=np.frombuffer(raw["tsdf"], np.float32).reshape(n, r, r, r),
+                       weight=np.frombuffer(raw["weight"], np.float32).reshape(n, r, r, r),
+                       label_voxels=np.frombuffer(raw["label_voxels"], np.uint32).astype(np.int64),
+                       label_logp=np.frombuffer(raw["class_log_probs"], np.float32).reshape(-1, msg.num_classes),
                        version=int(msg.map_version), voxel_size=float(msg.voxel_size), block_resolution=int(r),
                        num_classes=int(msg.num_classes))
 

@@ -25,5 +25,11 @@ PARAMS = ParamTable("mapper", MAP + [
           doc="A larger surface is decimated by vertex clustering (labels carried over by majority). A Marker "
               "takes 120 bytes per triangle (three points and three colours): 20 000 triangles are 2.4 MB."),
     Param("report_period", 10.0, "Seconds between reports", range=(0.1, 3600.0)),
+    Param("update_compression", "none", "Lossless compression of map_updates", choices=("none", "zstd", "lz4"),
+          read_only=True,
+          doc="For a map replica on another machine: at 10 keyframes/s of 320x240 at 5 cm (the sample's first "
+              "target room) the updates are 52 MB/s uncompressed, 4.9 MB/s with zstd, 7.1 with lz4; zstd costs "
+              "the mapper up to 18 ms a keyframe and the replica 8 on a loaded 2-core machine, lz4 9 and 3 "
+              "(`./clseg bench map_updates`). On one host leave it off: shared memory carries the raw update."),
 ], summary="`params/mapper.yaml` sets them for every graph; the map parameters (from `voxel_size` to "
            "`relocalise_after`) are the pseudo-label node's too.")
