@@ -1,7 +1,7 @@
 """Mapper and pseudo-label nodes over DDS (player -> pose_intake -> mapper -> pseudo_labels ->
 recorder, lockstep). Ground-truth labels fused into the map and ray-cast back reach high accuracy
 (the thesis' pipeline check); the pseudo-label node's replica, fed only by block updates, gives the
-same labels as the mapper's own map saved through ~/save_map."""
+same labels as the mapper's own map saved through ~/save_map (with zstd-compressed updates)."""
 from __future__ import annotations
 
 import pytest
@@ -30,7 +30,10 @@ def run(tmp_path_factory):
          "parameters": {"output": str(out), "topics": ["/pseudo_labels"], "discovery_period": 0.2}},
         {"name": "pose_intake", "executable": "pose_intake", "remappings": CAMERA_REMAPS,
          "parameters": {"with_prediction": False, "with_ground_truth": True, "with_frame_meta": True}},
-        {"name": "mapper", "executable": "mapper", "params": [mp], "parameters": {"use_ground_truth": True}},
+        # zstd-compressed updates (a replica on another machine's setting): the replica test below then
+        # also shows that the compressed path over DDS gives the mapper's own map
+        {"name": "mapper", "executable": "mapper", "params": [mp],
+         "parameters": {"use_ground_truth": True, "update_compression": "zstd"}},
         {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp], "parameters": {"mode": "both"}},
         {"name": "player", "executable": "player", "required": False,
          "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["pseudo_labels"],
