@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
                     sc.add(f.labels, None, pseudo)
                     totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
-            for m in methods if not gt else []:
+            for m in methods:                  # the GT check too: what the default pipeline does to it
                 sc = Scores()
                 prev: dict[str, tuple] = {}
                 for f in frames:
@@ -155,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
                     cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3)
                     pseudo = {1: (ids[0], probs[0])}
                     sc.add(f.labels, None, pseudo)
-                    totals[(voxel, model, f"{on}+{m}")].add(f.labels, None, pseudo)
+                    totals[(voxel, "GT" if gt else model, f"{on}+{m}")].add(f.labels, None, pseudo)
                 cells.append(_row(sc))
             print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
                   + " | ".join(cells) + " |", flush=True)
