@@ -294,6 +294,16 @@ class GraphRunner:
                 break
             if sig != signal.SIGINT:
                 self.say(f"{', '.join(n for n, _ in alive)} still running, sending {sig.name}")
+            if sig == signal.SIGTERM:
+                # The nodes print where every thread is (runtime.node: faulthandler on SIGUSR1): a node
+                # that ignored SIGINT is most likely stuck in C code, which no Python handler reaches.
+                self.say("their stacks (SIGUSR1):")
+                for _, p in alive:
+                    try:
+                        os.kill(p.pid, signal.SIGUSR1)
+                    except ProcessLookupError:
+                        pass
+                self._pump(0.5)
             for _, p in alive:
                 try:
                     os.killpg(p.pid, sig)

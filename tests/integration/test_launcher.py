@@ -195,3 +195,22 @@ def test_a_signal_whose_exception_a_callback_swallowed_still_stops_the_node(sig)
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+def test_sigusr1_prints_the_nodes_stacks_and_leaves_it_running():
+    """What the launcher sends a node that ignored SIGINT for its shutdown timeout, before SIGTERM: the
+    stacks of all its threads (faulthandler, from C), so that a hang outside Python says where it is."""
+    proc = subprocess.Popen([sys.executable, "-c", _SWALLOWING_NODE], stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, cwd=ROOT)
+    try:
+        assert proc.stdout.readline().strip() == "spinning", proc.stdout.read()
+        proc.send_signal(signal.SIGUSR1)
+        lines = [proc.stdout.readline() for _ in range(3)]
+        assert any("thread 0x" in line.lower() for line in lines), lines
+        assert proc.poll() is None
+        proc.send_signal(signal.SIGINT)
+        assert proc.wait(timeout=10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()

@@ -1,6 +1,7 @@
 """What every clseg node shares: parameter declaration with descriptors and the `main()` pattern."""
 from __future__ import annotations
 
+import faulthandler
 import importlib
 import signal
 import sys
@@ -180,6 +181,9 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+    # SIGUSR1 prints every thread's stack from C (no GIL, no Python handler needed): the launcher sends it
+    # to a node that ignored SIGINT for its shutdown timeout, so a hang in C code says where it is.
+    faulthandler.register(signal.SIGUSR1, all_threads=True)
     node: Node | None = None
     half_built: Node | None = None
     code = 0
