@@ -41,7 +41,9 @@ CODECS: dict[str, tuple[Callable[[bytes], bytes], Callable[[bytes], bytes]]] = {
     "zstd": (zstandard.ZstdCompressor(level=1).compress, lambda b: zstandard.ZstdDecompressor().decompress(b)),
     "lz4": (lz4.frame.compress, lz4.frame.decompress),
 }
-_FIELDS = (("block_keys", "i"), ("tsdf", "f"), ("weight", "f"), ("label_voxels", "I"), ("class_log_probs", "f"))
+# The five arrays: message field, BlockExport field, dtype (its char is the array.array typecode)
+_FIELDS = (("block_keys", "block_keys", np.int32), ("tsdf", "tsdf", np.float32), ("weight", "weight", np.float32),
+           ("label_voxels", "label_voxels", np.uint32), ("class_log_probs", "label_logp", np.float32))
 
 
 def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool,
@@ -51,37 +53,33 @@ def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool
     msg = MapBlockUpdate(header=header, map_version=int(export.version), task_id=task_id, is_snapshot=snapshot,
                          voxel_size=float(export.voxel_size), block_resolution=int(export.block_resolution),
                          num_classes=int(export.num_classes))
-    arrays = {"block_keys": np.ascontiguousarray(export.block_keys, np.int32),
-              "tsdf": np.ascontiguousarray(export.tsdf, np.float32),
-              "weight": np.ascontiguousarray(export.weight, np.float32),
-              "label_voxels": np.ascontiguousarray(export.label_voxels, np.uint32),
-              "class_log_probs": np.ascontiguousarray(export.label_logp, np.float32)}
-    if not compression:
-        for name, code in _FIELDS:
-            setattr(msg, name, array.array(code, arrays[name].tobytes()))
-        return msg
-    if compression not in CODECS:
+    if compression and compression not in CODECS:
         raise ValueError(f"unknown map update compression '{compression}'; known: {', '.join(CODECS)}")
+    data = [(field, dtype, np.ascontiguousarray(export[name], dtype).tobytes()) for field, name, dtype in _FIELDS]
+    if not compression:
+        for field, dtype, raw in data:
+            setattr(msg, field, array.array(np.dtype(dtype).char, raw))
+        return msg
     compress = CODECS[compression][0]
-    parts = [compress(arrays[name].tobytes()) for name, _ in _FIELDS]
     msg.compression = compression
-    msg.compressed = b"".join(struct.pack("<I", len(p)) + p for p in parts)
+    msg.compressed = b"".join(struct.pack("<I", len(c)) + c for c in (compress(raw) for _, _, raw in data))
     return msg
 
 
 def _decompressed(msg: MapBlockUpdate) -> dict[str, bytes]:
-    """The five arrays' bytes of a compressed update (raises ConversionError naming what is wrong)."""
+    """The five arrays' bytes of a compressed update, by message field (raises ConversionError naming
+    what is wrong)."""
     if msg.compression not in CODECS:
         raise ConversionError(f"map update {msg.map_version}: unknown compression '{msg.compression}' (known: "
                               f"{', '.join(CODECS)}); update the receiving node")
     decompress = CODECS[msg.compression][1]
     data, at, out = bytes(msg.compressed), 0, {}
     try:
-        for name, _code in _FIELDS:
+        for field, _name, _dtype in _FIELDS:
             (n,) = struct.unpack_from("<I", data, at)
             if at + 4 + n > len(data):
-                raise ValueError(f"{name} needs {n} bytes, {len(data) - at - 4} left")
-            out[name] = decompress(data[at + 4:at + 4 + n])
+                raise ValueError(f"{field} needs {n} bytes, {len(data) - at - 4} left")
+            out[field] = decompress(data[at + 4:at + 4 + n])
             at += 4 + n
     except (struct.error, ValueError, RuntimeError, zstandard.ZstdError) as exc:
         raise ConversionError(f"map update {msg.map_version}: its {msg.compression} payload is corrupt or truncated "
@@ -92,14 +90,12 @@ def _decompressed(msg: MapBlockUpdate) -> dict[str, bytes]:
 def export_from_msg(msg: MapBlockUpdate) -> BlockExport:
     """SemanticMap.apply_blocks() input from a MapBlockUpdate (compressed or not)."""
     r = msg.block_resolution
-    raw = _decompressed(msg) if msg.compression else {name: getattr(msg, name) for name, _ in _FIELDS}
-    keys = np.frombuffer(raw["block_keys"], np.int32)
-    n = len(keys) // 3
-    return BlockExport(block_keys=keys.reshape(n, 3),
-                       tsdf=np.frombuffer(raw["tsdf"], np.float32).reshape(n, r, r, r),
-                       weight=np.frombuffer(raw["weight"], np.float32).reshape(n, r, r, r),
-                       label_voxels=np.frombuffer(raw["label_voxels"], np.uint32).astype(np.int64),
-                       label_logp=np.frombuffer(raw["class_log_probs"], np.float32).reshape(-1, msg.num_classes),
+    raw = _decompressed(msg) if msg.compression else {field: getattr(msg, field) for field, _, _ in _FIELDS}
+    a = {name: np.frombuffer(raw[field], dtype) for field, name, dtype in _FIELDS}
+    n = len(a["block_keys"]) // 3
+    return BlockExport(block_keys=a["block_keys"].reshape(n, 3), tsdf=a["tsdf"].reshape(n, r, r, r),
+                       weight=a["weight"].reshape(n, r, r, r), label_voxels=a["label_voxels"].astype(np.int64),
+                       label_logp=a["label_logp"].reshape(-1, msg.num_classes),
                        version=int(msg.map_version), voxel_size=float(msg.voxel_size), block_resolution=int(r),
                        num_classes=int(msg.num_classes))
 
