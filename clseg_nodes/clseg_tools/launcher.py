@@ -38,7 +38,7 @@ import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import IO, Any, Protocol, cast
+from typing import IO, Any, Callable, Protocol, cast
 
 import yaml
 
@@ -297,18 +297,11 @@ class GraphRunner:
             if sig == signal.SIGTERM:
                 # The nodes print where every thread is (runtime.node: faulthandler on SIGUSR1): a node
                 # that ignored SIGINT is most likely stuck in C code, which no Python handler reaches.
+                # Only the node itself: a child of it would die of SIGUSR1's default action.
                 self.say("their stacks (SIGUSR1):")
-                for _, p in alive:
-                    try:
-                        os.kill(p.pid, signal.SIGUSR1)
-                    except ProcessLookupError:
-                        pass
+                _send(alive, signal.SIGUSR1, os.kill)
                 self._pump(0.5)
-            for _, p in alive:
-                try:
-                    os.killpg(p.pid, sig)
-                except ProcessLookupError:
-                    pass
+            _send(alive, sig, os.killpg)
             deadline = time.monotonic() + wait
             while time.monotonic() < deadline and any(p.poll() is None for _, p in alive):
                 self._pump(0.05)
@@ -317,6 +310,15 @@ class GraphRunner:
             p.wait()
             if p.stdout:
                 p.stdout.close()
+
+
+def _send(procs: list[tuple[str, subprocess.Popen]], sig: int, kill: Callable[[int, int], None]) -> None:
+    """`kill(pid, sig)` (os.kill: the process, os.killpg: its process group) for each process still there."""
+    for _, p in procs:
+        try:
+            kill(p.pid, sig)
+        except ProcessLookupError:
+            pass
 
 
 def describe_signal(code: int) -> str:
