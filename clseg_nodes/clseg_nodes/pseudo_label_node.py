@@ -43,8 +43,8 @@ from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
-from clseg_nodes.conversions.core import (ConversionError, array_to_image, camera_info_K, depth_to_metres, image_to_array, pose_to_T,
-                                     probabilities_to_msg, stamp_ns)
+from clseg_nodes.conversions.core import (ConversionError, array_to_image, camera_info_K, depth_to_metres,
+                                          image_to_array, pose_to_T, probabilities_to_msg, stamp_ns)
 from clseg_nodes.conversions.map import export_from_msg
 from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.params.semantic_map import map_kwargs

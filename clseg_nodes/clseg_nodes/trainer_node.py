@@ -3,11 +3,12 @@
 It collects (colour image, label) pairs of the current task — pseudo labels from `/pseudo_labels`
 on the self-supervised track, or the frames' ground truth on the supervised track — and, when a
 task has ended (TaskEvent end, or the StartTask service) and it holds every hindsight label of the
-task (PseudoLabel.task_label_count), or its labels have stopped arriving for `settle_time`, trains Fast-SCNN on them mixed with the replay buffer (clseg_core.learning.continual) in a
-background thread, so the executor never blocks. Test-split frames (FrameMeta.split) are never
-trained on. After the task it fills the buffer, writes the weights, the optimizer state and the
-buffer to `output_dir` (a restart continues from there) and publishes the checkpoint, which the
-segmentation node swaps in: its next predictions feed the map.
+task (PseudoLabel.task_label_count), or its labels have stopped arriving for `settle_time`, trains
+Fast-SCNN on them mixed with the replay buffer (clseg_core.learning.continual) in a background thread,
+so the executor never blocks. Test-split frames (FrameMeta.split) are never trained on. After the task
+it fills the buffer, writes the weights, the optimizer state and the buffer to `output_dir` (a restart
+continues from there) and publishes the checkpoint, which the segmentation node swaps in: its next
+predictions feed the map.
 
 Subscribed topics
   frames/colour (clseg_msgs/RGBDFrame)          colour images (and ground truth) of every frame (pose intake's
