@@ -21,7 +21,7 @@ def _scalar(kind: str, rng: np.random.Generator):
     if kind in ("float", "double"):
         return float(np.float32(rng.normal())) if kind == "float" else float(rng.normal())
     if kind.startswith("string") or kind.startswith("wstring"):
-        return "".join(rng.choice(list("abcxyz_/019 ")) for _ in range(int(rng.integers(0, 12))))
+        return "".join(str(rng.choice(list("abcxyz_/019 "))) for _ in range(int(rng.integers(0, 12))))
     if kind in ("octet", "char"):
         return bytes([int(rng.integers(0, 256))]) if kind == "octet" else int(rng.integers(0, 128))
     info = np.iinfo(NUMPY_TYPES[kind])

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Callable, Iterator
 
 import rclpy
+import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
@@ -69,6 +70,7 @@ class LaunchedGraph:
         self._reader.start()
 
     def _read(self) -> None:
+        assert self.proc.stdout is not None
         for line in self.proc.stdout:
             self.lines.append(line.rstrip("\n"))
 
@@ -128,3 +130,35 @@ def pid_alive(pid: int) -> bool:
             return f.read().split()[2] != "Z"
     except FileNotFoundError:
         return False
+
+
+# --- a player and a recorder (test_player_recorder, test_bag_source) ----------------------------------
+COLOR = "/camera/color/image_raw"
+
+
+def graph_file(tmp_path: Path, player: dict, recorder: dict | None, name: str = "g") -> Path:
+    """A graph file of a player (and a recorder, unless None) with these parameters over params/."""
+    nodes = []
+    if recorder is not None:
+        nodes.append({"name": "recorder", "executable": "recorder", "required": False,
+                      "params": [str(ROOT / "params" / "recorder.yaml")],
+                      "parameters": {"discovery_period": 0.2, **recorder}})
+    nodes.append({"name": "player", "executable": "player", "params": [str(ROOT / "params" / "player.yaml")],
+                  "parameters": player})
+    path = tmp_path / f"{name}_graph.yaml"
+    path.write_text(yaml.safe_dump({"graph": {"name": name, "use_sim_time": True, "nodes": nodes}}))
+    return path
+
+
+def play_and_record(tmp_path: Path, bag: Path, lockstep: bool, rate: float) -> tuple[Path, str]:
+    """Play `bag` into a recorder (lockstep: acknowledged frame by frame); (recorded bag, graph output)."""
+    out = tmp_path / "recorded"
+    player = {"bag": str(bag), "rate": rate, "wait_for_subscribers": True}
+    recorder = {"output": str(out)}
+    if lockstep:
+        player.update(lockstep=True, lockstep_nodes=["recorder"])
+        recorder["ack_topic"] = COLOR
+    with launched(graph_file(tmp_path, player, recorder)) as g:
+        code = g.wait(300)
+    assert code == 0, g.output
+    return out, g.output

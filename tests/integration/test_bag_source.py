@@ -9,8 +9,7 @@ from bag_fixtures import write_random_bag
 from clseg_core.io.bag_io import BagError, open_reader, read_frames
 from clseg_core.io.bag_tools import compare, info
 from clseg_tools import broken_bags
-from test_player_recorder import graph_file, play_and_record
-from ros_helpers import launched
+from ros_helpers import graph_file, launched, play_and_record
 
 N_FRAMES = 10
 FULL = ["reference_mcap", "sqlite3", "qos_mismatch_mcap", "qos_mismatch_sqlite3", "split_mcap", "split_sqlite3",

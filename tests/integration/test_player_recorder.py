@@ -16,36 +16,7 @@ from bag_fixtures import SEVEN_SCENES, write_random_bag
 from clseg_core.io import converters as cv
 from clseg_core.io.bag_tools import compare, info, repair
 from clseg_msgs.msg import TaskEvent
-from ros_helpers import ROOT, SpinningNode, launched
-
-COLOR = "/camera/color/image_raw"
-
-
-def graph_file(tmp_path, player: dict, recorder: dict | None, name="g"):
-    nodes = []
-    if recorder is not None:
-        nodes.append({"name": "recorder", "executable": "recorder", "required": False,
-                      "params": [str(ROOT / "params" / "recorder.yaml")],
-                      "parameters": {"discovery_period": 0.2, **recorder}})
-    nodes.append({"name": "player", "executable": "player", "params": [str(ROOT / "params" / "player.yaml")],
-                  "parameters": player})
-    path = tmp_path / f"{name}_graph.yaml"
-    path.write_text(yaml.safe_dump({"graph": {"name": name, "use_sim_time": True, "nodes": nodes}}))
-    return path
-
-
-def play_and_record(tmp_path, bag, lockstep: bool, rate: float):
-    out = tmp_path / "recorded"
-    player = {"bag": str(bag), "rate": rate, "wait_for_subscribers": True}
-    recorder = {"output": str(out)}
-    if lockstep:
-        player.update(lockstep=True, lockstep_nodes=["recorder"])
-        recorder["ack_topic"] = COLOR
-    with launched(graph_file(tmp_path, player, recorder)) as g:
-        code = g.wait(300)
-    assert code == 0, g.output
-    return out, g.output
-
+from ros_helpers import COLOR, ROOT, SpinningNode, graph_file, launched, play_and_record
 
 @pytest.fixture(scope="module")
 def seven_scenes_bag(tmp_path_factory):

@@ -70,7 +70,9 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     # (ROS log stamps; the launcher interleaves the nodes' pipes in its own order).
     def stamp(text: str) -> float:
         line = next(ln for ln in log.splitlines() if text in ln)
-        return float(re.search(r"\[(\d+\.\d+)\]", line).group(1))
+        found = re.search(r"\[(\d+\.\d+)\]", line)
+        assert found, line
+        return float(found.group(1))
     assert stamp("swapped in checkpoint version") < stamp("task 1 trained after")
 
 

@@ -23,7 +23,9 @@ from clseg_nodes.qos import pipeline
 def _pid(g, name: str) -> int:
     """The pid of the latest start of node `name` (the launcher prints one line per start)."""
     lines = [ln for ln in g.lines if ln.startswith(f"[launch] started /{name} ")]
-    return int(re.search(r"pid (\d+)", lines[-1]).group(1))
+    found = re.search(r"pid (\d+)", lines[-1])
+    assert found, lines[-1]
+    return int(found.group(1))
 
 
 def test_mapper_and_pseudo_labels_come_back_with_their_map(tmp_path):

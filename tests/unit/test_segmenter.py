@@ -16,7 +16,9 @@ def _model(seed: int):
     torch.manual_seed(seed)
     model = build_model(41).eval()
     with torch.no_grad():  # spread the logits so that the test is not about near-ties of random weights
-        model.classifier[-1].weight.mul_(20.0)
+        head = model.classifier[-1]
+        assert isinstance(head, torch.nn.Conv2d)
+        head.weight.mul_(20.0)
     return model
 
 

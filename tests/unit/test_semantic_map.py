@@ -70,7 +70,7 @@ def box_room_frames(n: int, width: int = W, height: int = H) -> list[SensorFrame
         d_cam = np.stack([(u - K[0, 2]) / f, (v - K[1, 2]) / f, np.ones_like(u, float)], -1)
         d_map = d_cam @ T[:3, :3].T
         rays = np.concatenate([np.broadcast_to(eye, d_map.shape), d_map], -1).astype(np.float32)
-        hit = scene.cast_rays(o3d.core.Tensor(rays))
+        hit = scene.cast_rays(o3d.core.Tensor.from_numpy(rays))
         t = hit["t_hit"].numpy()
         depth = np.where(np.isfinite(t), t, 0).astype(np.float32)     # t is z-depth: d_cam has z = 1
         gid, prim = hit["geometry_ids"].numpy(), hit["primitive_ids"].numpy()
@@ -99,6 +99,7 @@ def accuracy(m: SemanticMap, frames: list[SensorFrame]) -> tuple[float, float]:
     """(label accuracy over ray-cast hits with a GT label, fraction of GT pixels hit)."""
     correct = total = gt_px = 0
     for f in frames:
+        assert f.labels is not None
         r = m.raycast(f.K, f.T_map_camera, f.width, f.height)
         ok = r.hit_mask & (f.labels > 0)
         correct += int((r.labels[ok] == f.labels[ok]).sum())
@@ -170,6 +171,7 @@ def _visible_label_accuracy(mesh, frames: list[SensorFrame], voxel: float) -> fl
     project to, among those that lie on that pixel's measured surface (within two voxels)."""
     correct = total = 0
     for f in frames:
+        assert f.depth is not None and f.labels is not None
         T_cam_map = np.linalg.inv(f.T_map_camera)
         p = mesh.vertices.astype(np.float64) @ T_cam_map[:3, :3].T + T_cam_map[:3, 3]
         z = p[:, 2]
@@ -474,6 +476,6 @@ def test_a_confirmed_pose_jump_is_accepted_as_a_relocalisation(frames):
     assert m.version == version + 2
     np.testing.assert_allclose(m.last_pose, moved(frames[10]).T_map_camera)
     for f in frames[7:11]:
-        with pytest.raises(FrameRejected, match="pose jump") as exc:
+        with pytest.raises(FrameRejected, match="pose jump") as raised:
             never.integrate(moved(f), labels=f.labels)
-        assert "relocalisation" not in exc.value.reason
+        assert "relocalisation" not in raised.value.reason
