@@ -5,7 +5,6 @@ import faulthandler
 import importlib
 import signal
 import sys
-import threading
 import time
 from typing import Any, Callable
 
@@ -15,6 +14,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from clseg_core.common.allocator import retain_freed_memory
 from clseg_nodes.params import ParamTable
+from clseg_nodes.runtime import interrupt
 from rcl_interfaces.msg import (
     FloatingPointRange,
     IntegerRange,
@@ -139,21 +139,6 @@ def message_class(type_name: str) -> type:
     return interface_class(type_name, "msg", noun="message")
 
 
-_INTERRUPTED = threading.Event()    # SIGINT / SIGTERM arrived
-_CLEANING_UP = threading.Event()    # run() is destroying the node: a later signal must not abort that
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    # Remembered as well as raised: Python runs a signal handler at whatever bytecode the main thread is
-    # at, and an exception raised inside a __del__ or a weakref callback there is printed and dropped
-    # ("Exception ignored in ..."), so the node would spin on. run() checks the flag after every spin.
-    # Not raised once cleanup has begun: the launcher's SIGTERM, 10 s after its SIGINT, used to
-    # interrupt a slow destroy_node and leave the process to be killed.
-    _INTERRUPTED.set()
-    if not _CLEANING_UP.is_set():
-        raise KeyboardInterrupt
-
-
 def _half_built_node(exc: BaseException) -> Node | None:
     """The Node whose constructor raised `exc`, found in the traceback (the outermost frame whose `self`
     is a Node). Its DDS participant, publishers and timers exist already; destroying it before
@@ -179,8 +164,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     # destroyed (bags closed, files flushed) while its context is still valid.
     retain_freed_memory()  # per-frame buffers are reused instead of page-faulted in again
     rclpy.init(args=args if args is not None else sys.argv, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    interrupt.install()
     # SIGUSR1 prints every thread's stack from C (no GIL, no Python handler needed): the launcher sends it
     # to a node that ignored SIGINT for its shutdown timeout, so a hang in C code says where it is.
     faulthandler.register(signal.SIGUSR1, all_threads=True)
@@ -194,7 +178,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
         finished = getattr(node, "finished", None)
         executor = rclpy.get_global_executor()
         executor.add_node(node)
-        while rclpy.ok() and not _INTERRUPTED.is_set() and not (finished is not None and finished.done()):
+        while rclpy.ok() and not interrupt.arrived() and not (finished is not None and finished.done()):
             executor.spin_once(timeout_sec=0.1)
         if finished is not None and finished.done() and finished.exception() is not None:
             raise finished.exception()
@@ -208,7 +192,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
             half_built = _half_built_node(exc)
         code = 1
     finally:
-        _CLEANING_UP.set()
+        interrupt.cleaning_up()
         if node is not None:
             node.destroy_node()
         if half_built is not None:

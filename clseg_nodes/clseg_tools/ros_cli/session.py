@@ -12,8 +12,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import signal
-import threading
 import sys
 import time
 from collections.abc import Callable
@@ -25,6 +23,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, QoSProfile, ReliabilityPolicy
 from rclpy.signals import SignalHandlerOptions
 
+from clseg_nodes.runtime import interrupt
 from clseg_tools.ros_cli.convert import InterfaceError
 
 T = TypeVar("T")
@@ -116,7 +115,7 @@ class CliNode:
     def spin_once(self, timeout_sec: float) -> None:
         """One executor step, then end the verb if Ctrl-C / SIGTERM came meanwhile."""
         self.executor.spin_once(timeout_sec=timeout_sec)
-        check_interrupted()
+        interrupt.check()
 
     def spin(self, seconds: float) -> None:
         deadline = time.monotonic() + seconds
@@ -235,33 +234,12 @@ def describe_qos(qos: QoSProfile) -> str:
     return f"{qos.reliability.name.lower()}, {qos.durability.name.lower()}, depth {qos.depth}"
 
 
-_INTERRUPTED = threading.Event()
-
-
-def _interrupt(signum: int, _frame: object) -> None:
-    # Also remembered, so that the verb ends at its next spin (CliNode.spin_once) even where the
-    # KeyboardInterrupt is lost: one full test run in the background on a loaded machine saw an echo
-    # print on for 20 s after SIGINT (not reproduced since; most likely the exception raised inside
-    # rclpy's executor while it ran the subscription callback).
-    _INTERRUPTED.set()
-    raise KeyboardInterrupt
-
-
-def check_interrupted() -> None:
-    """Raise KeyboardInterrupt if SIGINT / SIGTERM arrived, even if its exception was swallowed."""
-    if _INTERRUPTED.is_set():
-        raise KeyboardInterrupt
-
-
 # --- running a verb --------------------------------------------------------------------------
 def run_verb(fn: Callable[[argparse.Namespace], int], args: argparse.Namespace, streaming: bool = False) -> int:
     """Run a verb: a CliError / InterfaceError is one 'error:' line and exit 1; Ctrl-C ends a streaming
     verb (echo, hz, bw, pub) with 0 as ros2cli does, any other with 130, and so does SIGTERM (`timeout 5
     ./clseg topic hz ...`, a script's kill); a closed pipe (`| head`) ends quietly."""
-    signal.signal(signal.SIGTERM, _interrupt)
-    # Installed even where SIGINT came in ignored (a process a non-interactive shell started in the
-    # background inherits SIG_IGN, and Python then leaves it so): `kill -INT` ends a verb everywhere.
-    signal.signal(signal.SIGINT, _interrupt)
+    interrupt.install()
     try:
         return fn(args)
     except (CliError, InterfaceError) as exc:
