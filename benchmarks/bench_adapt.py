@@ -4,8 +4,9 @@ making anything else worse. This is where the trainer's parameters are chosen (o
 
 Per room (task) of the bags, once: the pre-trained network segments the room's training frames, the
 frames are fused into a SemanticMap (params/mapper.yaml's 5 cm Kimera map), refined with geometric
-segments (clseg_core.mapping.segments, the pseudo-label node's default) and every training frame is
-ray-cast into a hindsight pseudo label (top-3), as the pseudo-label node publishes them. Then per
+segments and the gravity prior (clseg_core.mapping.segments) and every training frame is ray-cast into a
+hindsight pseudo label (top-3) and refined in 2D (`--refine-2d`, by default the pseudo-label node's
+`refine_2d`: the dense CRF), as the pseudo-label node publishes them. Then per
 variant (trainer parameters over params/trainer.yaml) and seed: from the pre-trained weights, task 0's
 ground truth (the replay bag's training frames) fills the replay buffer, the room is trained as task 1
 for the budget, and the acceptance check (accept_max_drop) judges the result.
@@ -33,6 +34,7 @@ import yaml
 from clseg_core.common.allocator import retain_freed_memory
 from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
+from clseg_core.mapping import refine_2d
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.metrics import ConfusionMatrix
 from clseg_core.common.nyu40 import NUM_CLASSES
@@ -70,7 +72,8 @@ def room_data(bags: list[Path]) -> dict[str, dict]:
     return rooms
 
 
-def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[Sample], dict[str, Any]]:
+def pseudo_labels(seg, frames: list, refine_config: RefineConfig,
+                  refine_2d_spec: str = "") -> tuple[list[Sample], dict[str, Any]]:
     """Hindsight pseudo-label samples of a room's training frames and their accuracy against the
     ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong)."""
     smap = SemanticMap(voxel_size=0.05, measurement_model="kimera", block_count=4000)
@@ -82,19 +85,24 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig) -> tuple[list[
     refined = refine(smap, refine_config)
     samples, correct, labelled, pixels = [], 0, 0, 0
     bins = np.zeros((len(CONF_BINS), 2))          # per confidence threshold: labelled, correct
+    previous: dict = {}                           # refine_2d.apply's memory (flow's partner frame)
     for i, f in enumerate(frames):
         res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=None if refined is None else refined.table)
-        keep = res.labels > 0
-        ids = np.where(keep[None], res.top_k_ids, 0)[:3]
-        probs = np.where(keep[None], res.top_k_probs, 0)[:3].astype(np.float32)
+        ids, probs = res.top_k_ids[:3], res.top_k_probs[:3].astype(np.float32)
+        if refine_2d_spec:
+            ids, probs = refine_2d.apply(refine_2d_spec, f.color, ids, probs, NUM_CLASSES, previous)
+        keep = ids[0] > 0
+        ids = np.where(keep[None], ids, 0)
+        probs = np.where(keep[None], probs, 0).astype(np.float32)
+        labels, confidence = ids[0], probs[0]
         samples.append(make_sample(1, i, f.color, top_ids=ids, top_probs=probs, label_source="pseudo_label"))
         gt = f.labels > 0
-        right = (res.labels == f.labels) & keep & gt
+        right = (labels == f.labels) & keep & gt
         correct += int(right.sum())
         labelled += int((keep & gt).sum())
         pixels += int(gt.sum())
         for b, th in enumerate(CONF_BINS):
-            sel = keep & gt & (res.confidence >= th)
+            sel = keep & gt & (confidence >= th)
             bins[b] += (int(sel.sum()), int((right & sel).sum()))
     out: dict[str, Any] = {"network": 100 * net_cm.pixel_accuracy(), "sparse": 100 * correct / max(labelled, 1),
            "dense": 100 * correct / max(pixels, 1)}
@@ -114,6 +122,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="trainer parameters over --params (repeatable); default: the file as it is")
     ap.add_argument("--seeds", default="0")
     ap.add_argument("--accept-max-drop", type=float, default=None, help="default: the params file's (0.02)")
+    ap.add_argument("--refine-2d", default=None, metavar="SPEC",
+                    help="2D refinement of the hindsight labels ('' = none); default: the pseudo-label node's refine_2d")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write every figure to this file")
     args = ap.parse_args(argv)
@@ -126,6 +136,8 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_tools.eval.continual import configs_from_settings, load_model, trainer_settings
 
+    from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
+    spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
     base = trainer_settings(args.params)
     variants = [parse_variant(v) for v in args.variant] or [("params", {})]
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -141,7 +153,7 @@ def main(argv: list[str] | None = None) -> int:
     labels: dict[str, list[Sample]] = {}
     for name, r in rooms.items():
         t = time.perf_counter()
-        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig())
+        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec)
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
               f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
@@ -170,7 +182,7 @@ def main(argv: list[str] | None = None) -> int:
                 guard_size = int(p["guard_size"])
                 guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
                 trainer.begin_task(1)
-                train_part, held = split_guard(labels[name], guard_size)
+                train_part, held = split_guard(labels[name], guard_size, p["guard_split"])
                 for s in train_part:
                     trainer.add(s)
                 min_gain = float(p["accept_min_gain"])

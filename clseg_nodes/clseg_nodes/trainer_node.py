@@ -93,7 +93,7 @@ class TrainerNode(Node):
         self.pretrain_bag, self.interval, self.settle = p["pretrain_bag"], p["checkpoint_interval"], p["settle_time"]
         self.label_timeout, self.min_samples = p["label_timeout"], p["min_samples"]
         self.accept_max_drop, self.accept_min_gain = p["accept_max_drop"], p["accept_min_gain"]
-        self.guard_size, self.ack_frames = p["guard_size"], p["ack_frames"]
+        self.guard_size, self.guard_split, self.ack_frames = p["guard_size"], p["guard_split"], p["ack_frames"]
         self.hmac_key = load_hmac_key(key_spec) if key_spec else None
         self.input_size = config.input_size
 
@@ -379,7 +379,7 @@ class TrainerNode(Node):
             self.last_task_done = task
             return
         self._persist_pending(task, samples)
-        samples, held = split_guard(samples, self.guard_size)
+        samples, held = split_guard(samples, self.guard_size, self.guard_split)
         self.phase = "training"
         self.training_state = state
         self.trainer.begin_task(task)

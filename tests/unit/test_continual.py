@@ -149,7 +149,8 @@ def test_budgets_and_schedule():
 
 
 def _bn_stats(model) -> list[torch.Tensor]:
-    return [m.running_mean.clone() for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    return [m.running_mean.clone() for m in model.modules()
+            if isinstance(m, torch.nn.modules.batchnorm._BatchNorm) and m.running_mean is not None]
 
 
 @pytest.mark.parametrize("freeze", [False, True])
@@ -230,6 +231,18 @@ def test_seeds_summary_gives_mean_and_sd():
     assert rows["task 1 gain (test)"]["sd"] == pytest.approx(2.0)
     assert rows["task 0 forgetting (test)"]["mean"] == pytest.approx(-1.0)
     assert "| self_supervised_replay | task 1 adapted (test) | 74.0 +- 2.0 | 72.0 / 76.0 / 74.0 |" in seeds_md(s)
+
+
+def test_split_guard_sets_aside_spread_or_contiguous_frames():
+    from clseg_core.learning.continual import split_guard
+    samples = list(range(10))
+    assert split_guard(samples, 3) == ([0, 1, 3, 5, 6, 8, 9], [2, 4, 7])       # every k-th, ends excluded
+    assert split_guard(samples, 3, "tail") == ([0, 1, 2, 3, 4, 5, 6], [7, 8, 9])
+    assert split_guard(samples, 3, "head") == ([3, 4, 5, 6, 7, 8, 9], [0, 1, 2])
+    assert split_guard(samples, 8, "tail") == ([0, 1, 2, 3, 4], [5, 6, 7, 8, 9])   # at most half
+    assert split_guard(samples, 0, "tail") == (samples, [])
+    with pytest.raises(ValueError, match="unknown guard split 'middle'; known: spread, tail, head"):
+        split_guard(samples, 3, "middle")
 
 
 def test_acceptance_check_on_the_tasks_own_set_aside_labels(one_torch_thread):

@@ -417,13 +417,24 @@ class Verdict:
         return "; ".join(parts)
 
 
-def split_guard(samples: Sequence[Sample], n: int) -> tuple[list[Sample], list[Sample]]:
-    """(to train on, to guard with): ``n`` samples spread evenly over the sequence (every k-th, so
-    that they cover the whole trajectory) are set aside, never trained on; n <= 0 sets none aside."""
+GUARD_SPLITS = ("spread", "tail", "head")
+
+
+def split_guard(samples: Sequence[Sample], n: int, how: str = "spread") -> tuple[list[Sample], list[Sample]]:
+    """(to train on, to guard with), the samples in trajectory order; ``n`` of them are set aside, never
+    trained on; n <= 0 sets none aside. ``how``: ``spread`` every k-th sample, so that the guard covers
+    the whole trajectory (but each guard frame has a near twin a frame away in training); ``tail`` /
+    ``head`` the last / first n: views the training has no twin of, as the views a robot meets later."""
+    if how not in GUARD_SPLITS:
+        raise ValueError(f"unknown guard split '{how}'; known: {', '.join(GUARD_SPLITS)}")
     samples = list(samples)
     n = min(max(int(n), 0), len(samples) // 2)
     if n == 0:
         return samples, []
+    if how == "tail":
+        return samples[:-n], samples[-n:]
+    if how == "head":
+        return samples[n:], samples[:n]
     picked = set(np.linspace(0, len(samples) - 1, n + 2)[1:-1].round().astype(int).tolist())
     return ([s for i, s in enumerate(samples) if i not in picked], [s for i, s in enumerate(samples) if i in picked])
 

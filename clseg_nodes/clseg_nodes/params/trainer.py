@@ -80,6 +80,11 @@ PARAMS = ParamTable("trainer", [
           "its weights are swapped in (< 0 = off)", range=(-1.0, 1.0), read_only=True),
     Param("guard_size", 16, "Per task, labelled frames set aside (never trained on) to judge later tasks' weights; "
           "0 = judge on the replay buffer", range=(0, 10**5), read_only=True),
+    Param("guard_split", "spread", "Which of the task's own frames are set aside to judge its weights: every k-th "
+          "('spread'), the last ('tail') or the first ('head') guard_size", read_only=True,
+          choices=("spread", "tail", "head"),
+          doc="A spread guard frame has a near twin one frame away in training, so agreement with it rises with any "
+              "fitting; a contiguous block (tail, head) holds views the training has no twin of."),
     Param("device", "cpu", "Torch device of the training: 'cpu', 'cuda' or 'cuda:N'", read_only=True,
           doc="E.g. a trainer host with a GPU, see [two_hosts.md](../two_hosts.md); without one it falls back to "
               "the CPU with a warning."),
