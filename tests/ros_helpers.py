@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -105,8 +106,8 @@ class LaunchedGraph:
 
     def pids(self) -> list[int]:
         """The node pids the launcher reported when it started them."""
-        return [int(line.rsplit("pid ", 1)[1].rstrip(")")) for line in self.lines
-                if line.startswith("[launch] started ") and "pid " in line]
+        found = (re.search(r"\bpid (\d+)", line) for line in self.lines if line.startswith("[launch] started "))
+        return [int(m.group(1)) for m in found if m]   # "(pkg/exe, pid N)" or "(pkg/exe, pid N, respawn K)"
 
 
 @contextmanager

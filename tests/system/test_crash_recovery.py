@@ -42,9 +42,14 @@ def test_mapper_and_pseudo_labels_come_back_with_their_map(tmp_path):
          "parameters": {"use_ground_truth": True, "autosave_period": 0.3, "resume": True, "save_dir": str(maps)}},
         {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp], "respawn": True,
          "respawn_delay": 0.5, "parameters": {"mode": "online"}},
+        # Lockstep on the pseudo labels (the last node of the chain; the mapper acknowledges only the frames
+        # it rejects): while the mapper or the pseudo-label node is down (a respawn took 17 s on a loaded
+        # machine, longer than the 20 s the bag had left) the player publishes at most one frame per
+        # lockstep_timeout, so the bag cannot run out before the node is back and labels frames again.
         {"name": "player", "executable": "player",
          "parameters": {"bag": str(bag), "rate": 0.5, "start_delay": 2.0,
-                        "wait_for_nodes": ["recorder", "pose_intake", "mapper", "pseudo_labels"]}},
+                        "wait_for_nodes": ["recorder", "pose_intake", "mapper", "pseudo_labels"],
+                        "lockstep": True, "lockstep_nodes": ["pseudo_labels"], "lockstep_timeout": 5.0}},
     ]
     path = tmp_path / "graph.yaml"
     path.write_text(yaml.safe_dump({"graph": {"name": "crash", "use_sim_time": True, "nodes": nodes}}))
