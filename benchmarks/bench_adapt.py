@@ -93,7 +93,7 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig,
             ids, probs = refine_2d.apply(refine_2d_spec, f.color, ids, probs, NUM_CLASSES, previous)
         keep = ids[0] > 0
         ids = np.where(keep[None], ids, 0)
-        probs = np.where(keep[None], probs, 0).astype(np.float32)
+        probs = np.where(keep[None], probs, 0)
         labels, confidence = ids[0], probs[0]
         samples.append(make_sample(1, i, f.color, top_ids=ids, top_probs=probs, label_source="pseudo_label"))
         gt = f.labels > 0
@@ -134,9 +134,9 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.learning.replay_buffer import ReplayBuffer
     from clseg_core.learning.segmenter import Segmenter
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
+    from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
     from clseg_tools.eval.continual import configs_from_settings, load_model, trainer_settings
 
-    from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
     spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
     base = trainer_settings(args.params)
     variants = [parse_variant(v) for v in args.variant] or [("params", {})]

@@ -11,7 +11,7 @@ import rclpy
 import yaml
 from rclpy.node import Node
 
-from clseg_core.learning.continual import TrainerConfig
+from clseg_core.learning.continual import GUARD_SPLITS, TrainerConfig
 from clseg_core.learning.replay_buffer import BufferConfig
 from clseg_nodes.runtime.node import declare_table
 from clseg_nodes.params import NODES, Param, ParamTable, table
@@ -158,7 +158,7 @@ def test_table_defaults_agree_with_the_core_classes():
               (tuple(pl["up_axis"].default), field_default(RefineConfig, "up")),
               (pl["refine_2d"].choices, ("",) + tuple(refine_2d.CHOICES)),
               (tr["buffer_fill"].choices, FILL_STRATEGIES), (tr["buffer_sampling"].choices, SAMPLING_STRATEGIES),
-              (tr["replay_label_type"].choices, LABEL_TYPES),
+              (tr["replay_label_type"].choices, LABEL_TYPES), (tr["guard_split"].choices, GUARD_SPLITS),
               (table("segmentation")["checkpoint"].default, str(SHIPPED_CHECKPOINT)),
               (tr["checkpoint"].default, str(SHIPPED_CHECKPOINT))]
     for name, field in (("min_confidence", "min_confidence"), ("batch_size", "batch_size"), ("lr_max", "lr_max"),
