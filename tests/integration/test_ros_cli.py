@@ -3,6 +3,7 @@ mapper and relay, and this test's own 10 Hz and latched publishers. Each command
 process, as a user would run it."""
 from __future__ import annotations
 
+import os
 import re
 import signal
 import subprocess
@@ -275,3 +276,33 @@ def test_errors_name_the_problem(graph):
     for r, text in zip(results, expected):
         err = stderr_of_failure(r)
         assert text in err, f"clseg {' '.join(r.args)}: {err}"
+
+
+# A verb whose DDS teardown never returns, holding the GIL (ctypes.PyDLL keeps it), as Fast DDS 2.14's
+# participant teardown did once in a suite run (see CliNode.close): the process must still end.
+HUNG_TEARDOWN = """
+import ctypes, sys
+from clseg_tools.ros_cli.session import CliError, CliNode, run_verb
+
+def verb(args):
+    with CliNode(0.1) as cli:
+        cli.node.destroy_node = lambda: ctypes.PyDLL(None).sleep(600)
+        if args == "fail":
+            raise CliError("the verb failed")
+        print("the verb's output")
+    return 0
+
+sys.exit(run_verb(verb, sys.argv[1]))
+"""
+
+
+@pytest.mark.parametrize("outcome", ["fail", "succeed"])
+def test_a_hung_dds_teardown_ends_the_process(outcome):
+    r = subprocess.run([sys.executable, "-c", HUNG_TEARDOWN, outcome], capture_output=True, text=True, cwd=ROOT,
+                       timeout=60, env={**os.environ, "CLSEG_CLI_TEARDOWN_TIMEOUT_S": "2"})
+    assert r.returncode == 1, f"exit {r.returncode}\n{r.stdout}\n{r.stderr}"
+    assert "Timeout (0:00:02)!" in r.stderr, r.stderr
+    if outcome == "fail":    # the error line comes out before the teardown
+        assert r.stderr.index("error: the verb failed") < r.stderr.index("Timeout"), r.stderr
+    else:
+        assert r.stdout == "the verb's output\n", r.stdout

@@ -11,6 +11,7 @@ hence a default spin time of 4 s."""
 from __future__ import annotations
 
 import argparse
+import faulthandler
 import os
 import sys
 import time
@@ -28,6 +29,9 @@ from clseg_tools.ros_cli.convert import InterfaceError
 
 T = TypeVar("T")
 DEFAULT_SPIN_TIME = 4.0
+# Longest wait for the DDS participant's teardown (normally well under a second), then exit 1 without
+# it: see CliNode.close. An environment variable so that a test can make it short.
+TEARDOWN_TIMEOUT_S = float(os.environ.get("CLSEG_CLI_TEARDOWN_TIMEOUT_S", "10"))
 
 
 class CliError(Exception):
@@ -55,6 +59,9 @@ def listing(names: list[str], limit: int = 30) -> str:
     return (shown + f", ... ({len(names)} in all)" if len(names) > limit else shown) or "none"
 
 
+_open_sessions: list[CliNode] = []   # created and not closed yet
+
+
 class CliNode:
     """A hidden node (`_clseg_cli_<pid>`, no parameter services, no rosout) and its executor.
 
@@ -68,17 +75,39 @@ class CliNode:
         self.started = time.monotonic()  # discovery starts with the node's participant
         self.executor = SingleThreadedExecutor()
         self.executor.add_node(self.node)
+        _open_sessions.append(self)
 
     def close(self) -> None:
-        self.executor.shutdown(timeout_sec=1.0)
-        self.node.destroy_node()
-        rclpy.try_shutdown()
+        """Destroy the node and its DDS participant, or exit the process (code 1) after
+        TEARDOWN_TIMEOUT_S.
+
+        Fast DDS 2.14 can spin forever in the participant's teardown when a discovery callback is in
+        flight (rmw's destroy_participant -> DomainParticipant::set_listener, a busy wait with no
+        timeout, cf. eProsima/Fast-DDS#6513): seen as a `topic echo` that never exited while other CLI
+        processes started and stopped beside it. It spins holding the GIL, so no Python thread could
+        end it; faulthandler's watchdog is a C thread: it prints 'Timeout' and the stacks to stderr
+        and _exits. Whatever the verb printed is flushed before."""
+        if self not in _open_sessions:
+            return
+        sys.stdout.flush()       # first: a closed pipe raises here, and run_verb closes us again
+        sys.stderr.flush()
+        _open_sessions.remove(self)
+        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
+        try:
+            self.executor.shutdown(timeout_sec=1.0)
+            self.node.destroy_node()
+            rclpy.try_shutdown()
+        finally:
+            faulthandler.cancel_dump_traceback_later()
 
     def __enter__(self) -> CliNode:
         return self
 
-    def __exit__(self, *exc: object) -> None:
-        self.close()
+    def __exit__(self, exc_type: object, *exc: object) -> None:
+        # A failing verb's session is closed by run_verb after it has printed the error: the
+        # teardown may end the process (see close), and the error line must be out by then.
+        if exc_type is None:
+            self.close()
 
     # --- discovery ----------------------------------------------------------------------
     def other_nodes(self) -> list[str]:
@@ -241,13 +270,20 @@ def run_verb(fn: Callable[[argparse.Namespace], int], args: argparse.Namespace, 
     ./clseg topic hz ...`, a script's kill); a closed pipe (`| head`) ends quietly."""
     interrupt.install()
     try:
-        return fn(args)
+        code = fn(args)
     except (CliError, InterfaceError) as exc:
         print(f"error: {exc}", file=sys.stderr)
-        return 1
+        code = 1
     except KeyboardInterrupt:
-        return 0 if streaming else 130
+        code = 0 if streaming else 130
     except BrokenPipeError:
         # stdout is gone: point it at /dev/null so that the interpreter's final flush does not fail too
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-        return 0
+        code = 0
+    finally:
+        try:
+            for session in list(_open_sessions):    # those of a verb that failed (see CliNode.__exit__)
+                session.close()
+        except KeyboardInterrupt:                   # a second Ctrl-C: leave the rest to the exit
+            pass
+    return code
