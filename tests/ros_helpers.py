@@ -17,6 +17,8 @@ import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
+from clseg_nodes.runtime.teardown import bounded_teardown
+
 ROOT = Path(__file__).resolve().parents[1]
 # pose_intake's inputs remapped onto the standard bag layout (bags/README.md), ground truth and frame meta included
 CAMERA_REMAPS = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
@@ -44,9 +46,10 @@ class SpinningNode:
     def close(self) -> None:
         self._running = False
         self._thread.join(timeout=5)
-        self.executor.shutdown()
-        self.node.destroy_node()
-        rclpy.shutdown(context=self.context)
+        with bounded_teardown():   # a Fast DDS teardown hang ends the suite with stacks, not at CI's limit
+            self.executor.shutdown()
+            self.node.destroy_node()
+            rclpy.shutdown(context=self.context)
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str | Callable[[], str]) -> None:

@@ -299,7 +299,7 @@ sys.exit(run_verb(verb, sys.argv[1]))
 @pytest.mark.parametrize("outcome", ["fail", "succeed"])
 def test_a_hung_dds_teardown_ends_the_process(outcome):
     r = subprocess.run([sys.executable, "-c", HUNG_TEARDOWN, outcome], capture_output=True, text=True, cwd=ROOT,
-                       timeout=60, env={**os.environ, "CLSEG_CLI_TEARDOWN_TIMEOUT_S": "2"})
+                       timeout=60, env={**os.environ, "CLSEG_TEARDOWN_TIMEOUT_S": "2"})
     assert r.returncode == 1, f"exit {r.returncode}\n{r.stdout}\n{r.stderr}"
     assert "Timeout (0:00:02)!" in r.stderr, r.stderr
     if outcome == "fail":    # the error line comes out before the teardown

@@ -11,7 +11,6 @@ hence a default spin time of 4 s."""
 from __future__ import annotations
 
 import argparse
-import faulthandler
 import os
 import sys
 import time
@@ -25,13 +24,11 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSPresetProfiles, QoSPro
 from rclpy.signals import SignalHandlerOptions
 
 from clseg_nodes.runtime import interrupt
+from clseg_nodes.runtime.teardown import bounded_teardown
 from clseg_tools.ros_cli.convert import InterfaceError
 
 T = TypeVar("T")
 DEFAULT_SPIN_TIME = 4.0
-# Longest wait for the DDS participant's teardown (normally well under a second), then exit 1 without
-# it: see CliNode.close. An environment variable so that a test can make it short.
-TEARDOWN_TIMEOUT_S = float(os.environ.get("CLSEG_CLI_TEARDOWN_TIMEOUT_S", "10"))
 
 
 class CliError(Exception):
@@ -78,27 +75,16 @@ class CliNode:
         _open_sessions.append(self)
 
     def close(self) -> None:
-        """Destroy the node and its DDS participant, or exit the process (code 1) after
-        TEARDOWN_TIMEOUT_S.
-
-        Fast DDS 2.14 can spin forever in the participant's teardown when a discovery callback is in
-        flight (rmw's destroy_participant -> DomainParticipant::set_listener, a busy wait with no
-        timeout, cf. eProsima/Fast-DDS#6513): seen as a `topic echo` that never exited while other CLI
-        processes started and stopped beside it. It spins holding the GIL, so no Python thread could
-        end it; faulthandler's watchdog is a C thread: it prints 'Timeout' and the stacks to stderr
-        and _exits. Whatever the verb printed is flushed before."""
+        """Destroy the node and its DDS participant; a teardown that hangs ends the process with exit
+        code 1 (runtime/teardown.py says why it can). Once only."""
         if self not in _open_sessions:
             return
         sys.stdout.flush()       # first: a closed pipe raises here, and run_verb closes us again
-        sys.stderr.flush()
         _open_sessions.remove(self)
-        faulthandler.dump_traceback_later(TEARDOWN_TIMEOUT_S, exit=True)
-        try:
+        with bounded_teardown():
             self.executor.shutdown(timeout_sec=1.0)
             self.node.destroy_node()
             rclpy.try_shutdown()
-        finally:
-            faulthandler.cancel_dump_traceback_later()
 
     def __enter__(self) -> CliNode:
         return self
