@@ -26,11 +26,18 @@ name. When a node exits on its own, the others are stopped; the launcher exits 0
 exited 0 and non-zero, naming the node, if it failed. A node with `respawn` is started again
 instead (as ros2 launch's respawn), with a line that names it, its exit code and the signal that
 killed it; the nodes' own persisted state (trainer output_dir, mapper autosave) is what it resumes from.
+
+A node that dies without destroying its DDS participant (kill -9, a crash) leaves its Fast DDS
+shared-memory segment behind in /dev/shm, in RAM until reboot (64 MB each with params/fastdds.xml;
+3.4 GB after a day of test runs here). The launcher runs eProsima's `fastdds shm clean` (shipped with
+the ROS wheels; it removes the segments and ports whose lock no live process holds) when it starts and
+whenever a node was killed by a signal.
 """
 from __future__ import annotations
 
 import os
 import selectors
+import shutil
 import signal
 import subprocess
 import sys
@@ -240,6 +247,7 @@ class GraphRunner:
             ended: str | None = None
             reported: set[str] = set()
             due: dict[str, float] = {}  # respawning nodes -> when to start them
+            clean_dead_shared_memory(self.say)
             try:
                 self.start(Path(scratch))
             except BaseException:
@@ -257,6 +265,8 @@ class GraphRunner:
                     code = self.procs[spec.name].poll()
                     if code is None or spec.name in reported:
                         continue
+                    if code < 0:             # killed: its participant's shared memory is still there
+                        clean_dead_shared_memory(self.say)
                     if spec.respawn:
                         self.respawns[spec.name] = self.respawns.get(spec.name, 0) + 1
                         due[spec.name] = time.monotonic() + spec.respawn_delay
@@ -280,6 +290,8 @@ class GraphRunner:
                 self.say(f"graph '{self.graph.name}' failed: node '{failed}' died")
                 return 1
             unclean = [n for n, p in self.procs.items() if p.returncode not in (0, -signal.SIGINT)]
+            if any(p.returncode < 0 for p in self.procs.values()):
+                clean_dead_shared_memory(self.say)
             if unclean:
                 self.say(f"nodes that did not stop cleanly: {', '.join(unclean)}")
                 return 1
@@ -319,6 +331,23 @@ def _send(procs: list[tuple[str, subprocess.Popen]], sig: int, kill: Callable[[i
             kill(p.pid, sig)
         except ProcessLookupError:
             pass
+
+
+def clean_dead_shared_memory(say: Callable[[str], None]) -> None:
+    """`fastdds shm clean` (see the module docstring), its summary in one line; nothing where the tool
+    is not installed."""
+    tool = shutil.which("fastdds")
+    if tool is None:
+        return
+    try:
+        r = subprocess.run([tool, "shm", "clean"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        say(f"warning: fastdds shm clean failed: {exc}")
+        return
+    if r.returncode != 0:
+        say(f"warning: fastdds shm clean exited {r.returncode}: {(r.stderr or r.stdout).strip()[-300:]}")
+        return
+    say("fastdds shm clean: " + ", ".join(line.strip() for line in r.stdout.splitlines()[1:] if line.strip()))
 
 
 def describe_signal(code: int) -> str:

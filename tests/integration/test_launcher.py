@@ -3,11 +3,13 @@ on SIGINT / SIGTERM, and reports a node that dies by name with a non-zero exit c
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
 import threading
 import time
+from pathlib import Path
 
 import pytest
 import rclpy
@@ -115,6 +117,32 @@ def test_node_killed_while_running_is_named_and_the_rest_stopped(tmp_path):
     assert code == 1, g.output
     assert "node /victim died with exit code -9 (killed by SIGKILL)" in g.output
     assert not pid_alive(bystander_pid)
+
+
+def own_shm_segments(pid: int) -> set[Path]:
+    """The Fast DDS shared-memory segments of process `pid`: those whose lock file (`<segment>_el`) it
+    holds, found through /proc/locks ("N: FLOCK ADVISORY WRITE <pid> <maj>:<min>:<inode> ...")."""
+    inodes = set()
+    for line in Path("/proc/locks").read_text().splitlines():
+        f = line.split()
+        if len(f) > 5 and f[1] == "FLOCK" and f[4] == str(pid):
+            inodes.add(int(f[5].split(":")[2]))
+    return {Path(str(p)[:-3]) for p in Path("/dev/shm").glob("fastrtps_*_el")
+            if re.fullmatch(r"fastrtps_[0-9a-f]{16}_el", p.name) and p.stat().st_ino in inodes}  # not the ports
+
+
+def test_a_killed_nodes_shared_memory_is_freed(tmp_path):
+    graph = write_graph(tmp_path, [{**relay("victim", "/s/in", "/s/out"), "respawn": True, "respawn_delay": 0.2}])
+    with launched(graph) as g:
+        g.wait_for_line("[victim", 60)
+        pid = g.pids()[0]
+        wait_for(lambda: own_shm_segments(pid), 30, "the node's Fast DDS shared-memory segment")
+        segments = own_shm_segments(pid)
+        os.kill(pid, signal.SIGKILL)
+        g.wait_for_line("respawn 1)", 60)   # "started /victim (..., pid N, respawn 1)": cleaned before
+        left = [s for s in segments if s.exists() or Path(f"{s}_el").exists()]
+    assert not left, f"segments of the killed node still in /dev/shm: {left}\n{g.output}"
+    assert "zombie segments cleaned" in g.output, g.output
 
 
 def test_invalid_graph_file_is_refused_before_anything_starts(tmp_path):
