@@ -10,8 +10,9 @@ and its recorded camera position. Lost frames keep the last good pose (and count
     ./clseg bench odometry [--sizes 320x240,640x480] [--frames 50] [--voxel 0.02] [--steps 1,3]
 
 Each sequence is also run on every --steps-th frame (three times the motion between frames, real
-frames), and each with the previous tracker (full size, no colour features) beside the current
-default (half size, ORB + PnP initialisation), in one run.
+frames), and each with the first tracker (full size, no colour features), the default with every frame
+fused, and the default (half size, ORB + PnP initialisation on demand, fused after 1 cm / 1 degree of
+motion), in one run.
 """
 from __future__ import annotations
 
@@ -59,9 +60,13 @@ def sequences(n: int) -> dict[str, list[SensorFrame]]:
     return seqs
 
 
-# Variants compared in one run: the previous tracker (full size, no features) and the current defaults.
-VARIANTS = {"full size, no features (before)": {"track_scale": 1.0, "features": False},
-            "half size + ORB init (default)": {}}
+# Variants compared in one run: the first tracker (full size, no features), the default with every frame
+# fused, and the default (fused after 1 cm / 1 degree of motion). The previous default (features first
+# on every frame, 8 ORB levels) is the previous commit: run this script there for it.
+VARIANTS = {"full size, no features, every frame fused (first)": {"track_scale": 1.0, "features": False,
+                                                                  "fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
+            "default but every frame fused": {"fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
+            "default": {}}
 
 
 def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:
@@ -75,7 +80,7 @@ def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:
         ms.append(r.ms)
     path = sum(float(np.linalg.norm(a.T_map_camera[:3, 3] - b.T_map_camera[:3, 3])) for a, b in zip(frames, frames[1:]))
     return {"errors": errors, "ms": ms[1:], "path": path, "lost": odo.lost, "frames": len(frames),
-            "feature_inits": odo.feature_inits, "feature_only": odo.feature_only}
+            "feature_inits": odo.feature_inits, "feature_only": odo.feature_only, "fused": odo.fused}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -103,7 +108,8 @@ def main(argv: list[str] | None = None) -> int:
                           f"error median {np.median(e):.3f} max {e.max():.3f} final {e[-1]:.3f} "
                           f"({e[-1] / max(r['path'], 1e-9):.1%} of the path); {r['lost']} lost; "
                           f"{np.median(r['ms']):.1f} ms/frame median (p95 {np.percentile(r['ms'], 95):.1f}); "
-                          f"feature start {r['feature_inits']}, features alone {r['feature_only']}", flush=True)
+                          f"{np.mean(r['ms']):.1f} mean; feature start {r['feature_inits']}, features alone "
+                          f"{r['feature_only']}, fused {r['fused']}", flush=True)
     return 0
 
 

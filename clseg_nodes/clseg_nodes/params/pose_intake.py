@@ -20,6 +20,11 @@ PARAMS = ParamTable("pose_intake", [
           "Odometry: start the alignment from ORB feature motion (large motion)", read_only=True,
           doc="OpenCV ORB, PnP + RANSAC with the previous depth: larger motion between frames, and flat close-ups "
               "where depth alone is degenerate (then the feature motion alone stands when 60+ agree)."),
+    Param("odometry_fuse_min_step", 0.01,
+          "Odometry: fuse a frame into the model only after this much camera motion [m] (or 1 degree)",
+          read_only=True, range=(0.0, 0.5),
+          doc="Every frame is tracked; a frame is fused only when the camera moved this far or turned 1 degree "
+              "since the last fused one (fusion is a third of the time per frame). 0 fuses every frame."),
     Param("map_frame", "map", "Fixed frame of the camera poses"),
     Param("camera_frame", "", "Camera frame ('' = colour header frame_id)"),
     Param("sync_tolerance_ms", 20.0, "Max stamp difference of a frame's messages [ms]", range=(0.0, 1000.0)),
