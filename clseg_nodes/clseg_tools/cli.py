@@ -44,7 +44,8 @@ BENCHMARKS = {"transport": "benchmarks.bench_transport", "player": "benchmarks.b
               "odometry": "benchmarks.bench_odometry", "output_scale": "benchmarks.bench_output_scale",
               "pretrain": "benchmarks.bench_pretrain", "pseudo_labels": "benchmarks.bench_pseudo_labels",
               "adapt": "benchmarks.bench_adapt", "bags": "benchmarks.bench_bags",
-              "soak": "benchmarks.bench_soak", "live": "benchmarks.bench_live"}
+              "soak": "benchmarks.bench_soak", "live": "benchmarks.bench_live",
+              "swap_memory": "benchmarks.bench_swap_memory"}
 
 
 def cmd_bench(args: argparse.Namespace, extra: list[str]) -> int:
