@@ -1,7 +1,8 @@
 """Soak: the whole graph (params/replay_graph.yaml: segmentation, pose intake, mapper, pseudo labels,
 trainer) on a looping bag at real time for a long while. Samples every node's resident memory
 (RSS) and counts what flows (camera frames played, network labels, pseudo labels, checkpoints);
-prints per node the RSS after warm-up and at the end, the growth, and the frame counts.
+prints per node the RSS after warm-up and at the end, the growth (also over the second half of the
+window alone: a leak grows there too, a one-time high-water mark does not), and the frame counts.
 
     ./clseg bench soak [--minutes 30] [--bag bags/sample/target] [--rate 1.0] [--warmup 120]
 
@@ -110,12 +111,15 @@ def main(argv: list[str] | None = None) -> int:
         minutes = (tb - ta) / 60
         print(f"\nSoak: {args.bag} looping at rate {args.rate}, {minutes:.1f} min measured after {ta / 60:.1f} min "
               "of warm-up\n")
-        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | peak [MB] |")
-        print("|---|---|---|---|---|")
+        # A leak grows in both halves of the window; a high-water mark (a burst, a hot swap: the nodes keep
+        # freed memory for reuse) is a step, after which the second half stays flat.
+        mid = warm[len(warm) // 2][1]
+        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | peak [MB] |")
+        print("|---|---|---|---|---|---|")
         for name in first:
             peak = max(s[1][name] for s in warm)
             print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
-                  f"| {peak:.0f} |")
+                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {peak:.0f} |")
         print("\n| stream | in the measured window | per second |")
         print("|---|---|---|")
         for k in c1:
