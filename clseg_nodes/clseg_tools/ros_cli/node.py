@@ -34,12 +34,15 @@ def cmd_info(args: argparse.Namespace) -> int:
         ns, _, name = target.rpartition("/")
         ns = ns or "/"
         node = cli.node
-        sections = cli.settle(lambda: [
+        # A list: the whole spin time. A node's endpoints do not come together: under load (a suite run
+        # beside a soak) its publishers were there and its subscriptions and services not yet, 0.5 s
+        # after the last change.
+        sections = cli.discovered(lambda: [
             ("Subscribers", node.get_subscriber_names_and_types_by_node(name, ns)),
             ("Publishers", node.get_publisher_names_and_types_by_node(name, ns)),
             ("Service Servers", node.get_service_names_and_types_by_node(name, ns)),
             ("Service Clients", node.get_client_names_and_types_by_node(name, ns)),
-        ], quiet=0.5)  # a node's endpoints come with it
+        ])
     print(target)
     for title, entries in sections:
         print(f"  {title}:")
