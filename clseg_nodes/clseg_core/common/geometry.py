@@ -58,3 +58,10 @@ def rigid_error(T: np.ndarray) -> str | None:
     if np.linalg.det(R) < 0:
         return "rotation part is a reflection (det < 0)"
     return None
+
+
+def pose_step(Ta: np.ndarray, Tb: np.ndarray) -> tuple[float, float]:
+    """How far camera pose Tb is from Ta (4 x 4 rigid): (distance of the camera centres in metres,
+    rotation angle between them in degrees)."""
+    c = (np.trace(Ta[:3, :3].T @ Tb[:3, :3]) - 1.0) / 2.0
+    return float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3])), float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))

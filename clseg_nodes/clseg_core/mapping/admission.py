@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from clseg_core.common.frames import SensorFrame
-from clseg_core.common.geometry import rigid_error
+from clseg_core.common.geometry import pose_step, rigid_error
 
 
 class FrameRejected(ValueError):
@@ -68,11 +68,6 @@ def check_frame(frame: SensorFrame, labels: np.ndarray | None, top_k_ids: np.nda
     return np.ascontiguousarray(d, dtype=np.float32)
 
 
-def _rotation_angle_deg(Ra: np.ndarray, Rb: np.ndarray) -> float:
-    c = (np.trace(Ra.T @ Rb) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
-
-
 class PoseGate:
     """Pose-jump limits between consecutive accepted frames.
 
@@ -114,7 +109,7 @@ class PoseGate:
 
     @staticmethod
     def _motion(Ta: np.ndarray, Tb: np.ndarray) -> tuple[float, float]:
-        return float(np.linalg.norm(Tb[:3, 3] - Ta[:3, 3])), _rotation_angle_deg(Ta[:3, :3], Tb[:3, :3])
+        return pose_step(Ta, Tb)
 
     def _within_limits(self, Ta: np.ndarray, Tb: np.ndarray) -> bool:
         dt, dr = self._motion(Ta, Tb)

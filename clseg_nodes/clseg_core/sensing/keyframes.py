@@ -4,11 +4,13 @@ from __future__ import annotations
 
 import numpy as np
 
+from clseg_core.common.geometry import pose_step
+
 
 class KeyframeSelector:
     def __init__(self, min_translation_m: float = 0.0, min_rotation_deg: float = 0.0, min_interval_s: float = 0.0) -> None:
         self.min_translation = min_translation_m
-        self.min_rotation = np.radians(min_rotation_deg)
+        self.min_rotation = min_rotation_deg
         self.min_interval_ns = int(min_interval_s * 1e9)
         self._last: tuple[int, np.ndarray] | None = None
 
@@ -18,9 +20,7 @@ class KeyframeSelector:
             self._last = (stamp_ns, T_map_camera)
             return True
         t0, T0 = self._last
-        rel = np.linalg.inv(T0) @ T_map_camera
-        moved = np.linalg.norm(rel[:3, 3])
-        turned = np.arccos(np.clip((np.trace(rel[:3, :3]) - 1) / 2, -1, 1))
+        moved, turned = pose_step(T0, T_map_camera)
         thresholds = [(self.min_translation, moved), (self.min_rotation, turned), (self.min_interval_ns, stamp_ns - t0)]
         if all(th <= 0 for th, _ in thresholds) or any(th > 0 and v >= th for th, v in thresholds):
             self._last = (stamp_ns, T_map_camera)

@@ -51,6 +51,7 @@ import open3d as o3d
 import open3d.core as o3c
 
 from clseg_core.common.frames import SensorFrame
+from clseg_core.common.geometry import pose_step
 from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 
@@ -64,9 +65,8 @@ FEATURE_HOLD_FRAMES = 30
 
 def _moved(T0: np.ndarray, T1: np.ndarray, metres: float, degrees: float) -> bool:
     """Whether the camera pose T1 is at least `metres` or `degrees` away from T0 (4 x 4 camera-to-map)."""
-    step = np.linalg.inv(T0) @ T1
-    angle = np.degrees(np.arccos(np.clip((np.trace(step[:3, :3]) - 1) / 2, -1.0, 1.0)))
-    return bool(np.linalg.norm(step[:3, 3]) >= metres or angle >= degrees)
+    moved, turned = pose_step(T0, T1)
+    return moved >= metres or turned >= degrees
 
 
 class _View:
