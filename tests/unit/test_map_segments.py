@@ -201,3 +201,27 @@ def test_dense_crf_keeps_the_evidence_as_confidence():
     marg_ids, marg = refine_2d.dense_crf(color, ids, probs, NUM_CLASSES,
                                          refine_2d.Refine2dConfig(crf_evidence_confidence=False))
     assert np.array_equal(marg_ids[0], out_ids[0]) and marg[0].mean() > 0.9
+
+
+def test_slic_keeps_its_superpixels_on_a_dark_noisy_image():
+    """A dark image with sensor noise (a room at night): SLIC on the raw pixels breaks into specks that
+    its connectivity step merges into a single superpixel, so the vote labels the whole image with one
+    class. With the default pre-smoothing the four regions keep their own labels."""
+    import numpy as np
+    from clseg_core.mapping import refine_2d
+    from clseg_core.common.nyu40 import NUM_CLASSES
+    rng = np.random.default_rng(0)
+    h, w = 120, 160
+    base = np.zeros((h, w, 3), np.float32)
+    truth = np.zeros((h, w), np.uint8)
+    for (r, c), colour, cls in zip([(0, 0), (0, 1), (1, 0), (1, 1)],
+                                   [(40, 30, 28), (28, 34, 44), (20, 22, 20), (48, 40, 30)], [1, 2, 3, 5]):
+        base[r * h // 2:(r + 1) * h // 2, c * w // 2:(c + 1) * w // 2] = colour
+        truth[r * h // 2:(r + 1) * h // 2, c * w // 2:(c + 1) * w // 2] = cls
+    color = np.clip(base + rng.normal(0, 8, base.shape), 0, 255).astype(np.uint8)
+    ids = np.zeros((3, h, w), np.uint8)
+    probs = np.zeros((3, h, w), np.float32)
+    ids[0], probs[0] = truth, 0.6
+    out_ids, _ = refine_2d.slic_vote(color, ids, probs, NUM_CLASSES)
+    assert (out_ids[0] == truth).mean() > 0.9
+    assert len(np.unique(out_ids[0])) == 4

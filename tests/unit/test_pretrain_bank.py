@@ -12,7 +12,7 @@ from clseg_core.sim.pretrain_bank import REPORT_SETS, RoomSpec, bank_bags, bank_
 from clseg_core.sim.render import make_K, render
 from clseg_core.sim.room_builder import make_room
 from clseg_core.sim.styles import STYLES, get_style
-from clseg_core.sim.synth_random import HOLDOUT_STYLES, color_temperature_rgb, random2_style, random_style
+from clseg_core.sim.synth_random import HOLDOUT_STYLES, color_temperature_rgb, night_style, random2_style, random_style
 from clseg_core.sim.trajectory import trajectory
 
 
@@ -55,6 +55,21 @@ def test_get_style_resolves_random_and_holdout_names():
     assert not set(HOLDOUT_STYLES) & set(STYLES)
 
 
+def test_night_styles_are_their_random_rooms_in_the_dark():
+    """night_<k>: random_<k>'s finishes and furniture mix, only light and camera redrawn; its frames
+    are much darker (the room itself is its own: geometry is seeded by the style's name)."""
+    light_and_camera = {"ambient", "light_intensity", "point_light_intensity", "point_light_falloff_m", "shadows",
+                        "extra_lights", "window_view", "window_brightness", "lamp_emission", "exposure", "gamma",
+                        "vignetting", "blur_sigma", "color_noise_sigma", "name", "description"}
+    day, night = random_style(7), night_style(7)
+    assert get_style("night_7") == night
+    changed = {f for f in day.__dataclass_fields__ if getattr(day, f) != getattr(night, f)}
+    assert changed <= light_and_camera and "ambient" in changed
+    spec_day, spec_night = RoomSpec("random_7", 1007, 2), RoomSpec("night_7", 1007, 2)
+    day_frames, night_frames = list(strided_frames(spec_day, 64, 48)), list(strided_frames(spec_night, 64, 48))
+    assert np.mean([f.color.mean() for f in night_frames]) < 0.7 * np.mean([f.color.mean() for f in day_frames])
+
+
 def test_colour_temperature_is_warm_to_cool():
     warm, cool = color_temperature_rgb(2500), color_temperature_rgb(8000)
     assert warm[0] > warm[2] and cool[2] > cool[0]
@@ -95,8 +110,8 @@ def test_bank_recipe_has_per_room_split_and_report_sets_stay_out():
     bank_styles = {r.style for r in bank_rooms(100000, 1)}
     for name, specs in REPORT_SETS.items():
         assert all(s.seed not in bank_seeds and s.style not in bank_styles for s in specs)
-        if name != "tune":
-            assert all(not s.style.startswith("random_") for s in specs)
+        if name not in ("tune", "tune_night"):
+            assert all(not s.style.startswith(("random_", "night_")) for s in specs)
     assert {s.style for s in REPORT_SETS["holdout"]} == set(HOLDOUT_STYLES)
 
 

@@ -26,6 +26,10 @@ CHOICES = METHODS + ("slic+crf",)   # what the pseudo-label node offers: one met
 class Refine2dConfig:
     slic_segments: int = 200      # the thesis: 100-200 superpixels suffice
     slic_compactness: float = 10.0
+    slic_sigma: float = 1.0       # Gaussian pre-smoothing (px). Without it sensor noise on a dark image
+                                  # breaks SLIC's clusters into specks that its connectivity step merges
+                                  # into one superpixel (a 'tune_night' room: 6 superpixels, 58.9 % instead
+                                  # of 80.7 %); chosen on bags/report/tune + tune_night
     crf_iterations: int = 5
     crf_gauss_sxy: float = 1.0    # thesis 4.2 (after DeepLab): smoothness kernel of 1 px
     crf_bilateral_sxy: float = 67.0  # and a bilateral kernel of 67 px, 3 colour levels
@@ -65,8 +69,8 @@ def slic_vote(color: np.ndarray, ids: np.ndarray, probs: np.ndarray, num_classes
     """Soft vote per SLIC superpixel (thesis 'SLIC-S'): every pixel of a superpixel gets the
     superpixel's pooled distribution (its label: the class with the most probability mass in it)."""
     from skimage.segmentation import slic
-    seg = slic(color, n_segments=cfg.slic_segments, compactness=cfg.slic_compactness, start_label=0,
-               channel_axis=-1)
+    seg = slic(color, n_segments=cfg.slic_segments, compactness=cfg.slic_compactness, sigma=cfg.slic_sigma,
+               start_label=0, channel_axis=-1)
     scores = _scores(ids, probs, num_classes).reshape(-1, num_classes)
     n = int(seg.max()) + 1
     per_segment = np.zeros((n, num_classes), np.float32)

@@ -60,10 +60,12 @@ def bank_rooms(rooms: int, frames: int, family: str = "random") -> list[RoomSpec
 
 
 #: Evaluation rooms outside the bank (room seeds outside its range). ``tune``: unseen rooms of the
-#: randomised family, on which the map's parameters are chosen; the others are report-only (never
-#: used to choose a setting).
+#: randomised family, on which the map's parameters are chosen, and ``tune_night`` the same rooms at
+#: night (:func:`clseg_core.sim.synth_random.night_style`), for the steps that read the colour image; the
+#: others are report-only (never used to choose a setting).
 REPORT_SETS: dict[str, list[RoomSpec]] = {
     "tune": [RoomSpec(f"random_{100000 + i}", 9001 + i, 60) for i in range(4)],
+    "tune_night": [RoomSpec(f"night_{100000 + i}", 9001 + i, 60) for i in range(4)],
     "holdout": [RoomSpec("holdout_office", 7001, 60), RoomSpec("holdout_loft", 7002, 60),
                 RoomSpec("holdout_nursery", 7003, 60)],
     "full_shift": [RoomSpec("target_warm", 7011, 60), RoomSpec("target_dark", 7012, 60)],

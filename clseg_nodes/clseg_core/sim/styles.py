@@ -342,13 +342,15 @@ def get_style(style: str | SynthStyle) -> SynthStyle:
         return synth_random.random_style(int(style[len(synth_random.RANDOM_PREFIX):]))
     if synth_random.is_random_name(style, synth_random.RANDOM2_PREFIX):
         return synth_random.random2_style(int(style[len(synth_random.RANDOM2_PREFIX):]))
+    if synth_random.is_random_name(style, synth_random.NIGHT_PREFIX):
+        return synth_random.night_style(int(style[len(synth_random.NIGHT_PREFIX):]))
     if style in synth_random.HOLDOUT_STYLES:
         return synth_random.HOLDOUT_STYLES[style]
     base, sep, layout = style.partition("@")
     if sep and layout in LAYOUTS:   # e.g. holdout_office@l_shape: that style, always in that floor plan
         return replace(get_style(base), name=style, layouts=((layout, 1.0),))
     raise KeyError(f"unknown synth style {style!r}; known: {sorted(STYLES)}, "
-                   f"{sorted(synth_random.HOLDOUT_STYLES)}, random_<k> and random2_<k> (k = 0, 1, ...), "
+                   f"{sorted(synth_random.HOLDOUT_STYLES)}, random_<k>, random2_<k> and night_<k> (k = 0, 1, ...), "
                    f"and STYLE@LAYOUT with a layout of {list(LAYOUTS)}")
 
 

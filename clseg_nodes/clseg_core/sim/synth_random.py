@@ -42,11 +42,13 @@ import numpy as np
 
 from clseg_core.sim.styles import _CORE_FURNITURE, TEXTURE_KINDS, Finish, SynthStyle, Texture, _counts, _tex
 
-__all__ = ["RANDOM_PREFIX", "RANDOM2_PREFIX", "random_style", "random2_style", "is_random_name",
+__all__ = ["RANDOM_PREFIX", "RANDOM2_PREFIX", "NIGHT_PREFIX", "random_style", "random2_style", "night_style",
+           "is_random_name",
            "HOLDOUT_STYLES", "color_temperature_rgb"]
 
 RANDOM_PREFIX = "random_"
 RANDOM2_PREFIX = "random2_"
+NIGHT_PREFIX = "night_"
 # random2: floor plans and, per palette, the share of glossy finishes
 RANDOM2_LAYOUTS = (("box", 0.4), ("l_shape", 0.2), ("two_rooms", 0.2), ("sloped", 0.2))
 _GLOSSY_SHARE = {"wall": 0.1, "floor": 0.35, "ceiling": 0.0, "hard": 0.4, "soft": 0.05, "accent": 0.3,
@@ -171,6 +173,24 @@ def random2_style(k: int) -> SynthStyle:
                    description=f"domain-randomised style {int(k)} with floor plans and gloss "
                                "(clseg_core.sim.synth_random.random2_style)",
                    layouts=RANDOM2_LAYOUTS, **palettes)
+
+
+def night_style(k: int) -> SynthStyle:
+    """``random_<k>``'s finishes and furniture mix at night (in a room of its own: room geometry is seeded
+    by the style's name): weak ambient and directional light, one short-range
+    point light with hard shadows, a night window, high gain and strong noise (the kind of light of the
+    hand-made ``target_dark``, drawn at random from a stream of its own). For choosing the parameters of
+    steps that read the colour image (the 2D refinements) on dark images that are not report rooms."""
+    base = random_style(k)
+    rng = np.random.default_rng([int(k) & 0xFFFFFFFF, 0xD0A1, 0x0417])
+    u = lambda a, b: float(rng.uniform(a, b))  # noqa: E731
+    return replace(base, name=f"{NIGHT_PREFIX}{int(k)}",
+                   description=f"domain-randomised style {int(k)} at night (clseg_core.sim.synth_random.night_style)",
+                   ambient=u(0.03, 0.1), light_intensity=u(0.02, 0.12), point_light_intensity=u(0.8, 1.4),
+                   point_light_falloff_m=u(1.2, 2.2), shadows=u(0.6, 0.95), extra_lights=(),
+                   window_view=_vec3(np.array(_color(rng, 0.3, (0.05, 0.25)))), window_brightness=u(0.6, 1.0),
+                   lamp_emission=u(0.8, 1.4), exposure=u(0.45, 1.2), gamma=u(1.7, 2.1),
+                   vignetting=u(0.2, 0.5), blur_sigma=u(0.5, 1.0), color_noise_sigma=u(5.0, 10.0))
 
 
 #: Hand-made styles for *reporting only*: the pre-training bank never contains them and no
