@@ -34,12 +34,12 @@ import yaml
 from clseg_core.common.allocator import retain_freed_memory
 from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
-from clseg_core.mapping import refine_2d
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.metrics import ConfusionMatrix
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.learning.replay_buffer import Sample, make_sample
 from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.view_label import view_label
 from clseg_core.learning.training import FrameSet, evaluate_frames, load_splits
 from clseg_core.common.paths import ROOT
 
@@ -87,10 +87,10 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig,
     bins = np.zeros((len(CONF_BINS), 2))          # per confidence threshold: labelled, correct
     previous: dict = {}                           # refine_2d.apply's memory (flow's partner frame)
     for i, f in enumerate(frames):
-        res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=None if refined is None else refined.table)
-        ids, probs = res.top_k_ids[:3], res.top_k_probs[:3].astype(np.float32)
-        if refine_2d_spec:
-            ids, probs = refine_2d.apply(refine_2d_spec, f.color, ids, probs, NUM_CLASSES, previous)
+        _res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
+                                      table=None if refined is None else refined.table, color=f.color,
+                                      refine_2d_spec=refine_2d_spec, memory=previous)
+        ids, probs = ids[:3], probs[:3].astype(np.float32)
         keep = ids[0] > 0
         ids = np.where(keep[None], ids, 0)
         probs = np.where(keep[None], probs, 0)

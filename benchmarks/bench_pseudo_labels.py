@@ -33,6 +33,7 @@ from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.metrics import ConfusionMatrix
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.view_label import view_label
 from clseg_tools.eval.evaluate import Scores
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -148,11 +149,10 @@ def main(argv: list[str] | None = None) -> int:
                 sc = Scores()
                 prev: dict[str, tuple] = {}
                 for f in frames:
-                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=tables.get(on))
-                    ids, probs = res.top_k_ids, res.top_k_probs
                     t = time.perf_counter()
-                    ids, probs = refine_2d.apply(m, f.color, ids, probs, NUM_CLASSES, prev)
-                    cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3)
+                    res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height, table=tables.get(on),
+                                                 color=f.color, refine_2d_spec=m, memory=prev)
+                    cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
                     pseudo = {1: (ids[0], probs[0])}
                     sc.add(f.labels, None, pseudo)
                     totals[(voxel, "GT" if gt else model, f"{on}+{m}")].add(f.labels, None, pseudo)

@@ -42,6 +42,7 @@ from clseg_core.mapping.label_quality import depth_agreement
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.view_label import view_label
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, PseudoLabel, RGBDFrame, TaskEvent
 from clseg_nodes.conversions.core import (ConversionError, array_to_image, camera_info_K, depth_to_metres,
                                           image_to_array, pose_to_T, probabilities_to_msg, stamp_ns)
@@ -224,13 +225,11 @@ class PseudoLabelNode(Node):
         self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
 
     def _publish(self, view: View, mode: int, refined=None, task_label_count: int = 0) -> None:
-        res = self.map.raycast(view.K, view.T, view.width, view.height,
-                               table=None if refined is None else refined.table)
-        ids, probs = res.top_k_ids, res.top_k_probs
-        refine_here = self.refine_2d and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
-        if refine_here and view.color is not None and view.color.shape[:2] == ids.shape[1:]:
-            ids, probs = refine_2d.apply(self.refine_2d, view.color, ids, probs, NUM_CLASSES,
-                                         self._previous.setdefault(mode, {}))
+        refine_here = bool(self.refine_2d) and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
+        res, ids, probs = view_label(self.map, view.K, view.T, view.width, view.height,
+                                     table=None if refined is None else refined.table, color=view.color,
+                                     refine_2d_spec=self.refine_2d if refine_here else "",
+                                     memory=self._previous.setdefault(mode, {}))
         keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
         keep &= ids[0] > 0
         labels = np.where(keep, ids[0], 0).astype(np.uint8)

@@ -10,10 +10,9 @@ import yaml
 from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
 from clseg_core.sim.sample import SceneSpec, synth_scenes
-from clseg_core.common.nyu40 import NUM_CLASSES
-from clseg_core.mapping import refine_2d
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.view_label import view_label
 from clseg_msgs.srv import SaveMap
 from clseg_nodes.params.pseudo_labels import PARAMS
 from ros_helpers import CAMERA_REMAPS, ROOT, SpinningNode, launched, wait_for
@@ -103,8 +102,8 @@ def test_replica_matches_the_mappers_own_map(run):
     same, memory = [], {}
     for bf in read_frames(bag):
         f = bf.frame
-        res = saved.raycast(f.K, f.T_map_camera, f.width, f.height, table=refined.table)
-        ids, _probs = refine_2d.apply(method, f.color, res.top_k_ids, res.top_k_probs, NUM_CLASSES, memory)
+        _res, ids, _probs = view_label(saved, f.K, f.T_map_camera, f.width, f.height, table=refined.table,
+                                       color=f.color, refine_2d_spec=method, memory=memory)
         same.append((ids[0] == hindsight[f.stamp_ns]).mean())
     assert min(same) >= 0.999, f"replica and mapper disagree on {1 - min(same):.4%} of a frame's pixels"
 

@@ -16,7 +16,8 @@ from its integrators and ray caster):
   measurement and ray cast).
 
 Beside the map, on the pseudo labels ray-cast from it: `refine_2d` (the thesis' 2D refinements of a
-label image: superpixels, optical flow, dense CRF) and `label_quality` (their label-free figures).
+label image: superpixels, optical flow, dense CRF), `view_label` (one view's pseudo label: ray cast, then
+the 2D refinement) and `label_quality` (their label-free figures).
 
 Import from the module that owns a name; this package re-exports nothing. No ROS imports.
 """
