@@ -15,8 +15,8 @@ import sys
 import threading
 
 
-def measure(swaps: int, frames: int, arenas: int) -> list[float]:
-    from clseg_core.common.allocator import retain_freed_memory
+def measure(swaps: int, frames: int, arenas: int, trim: bool) -> list[float]:
+    from clseg_core.common.allocator import release_freed_memory, retain_freed_memory
     retain_freed_memory(arenas=arenas)
     import numpy as np
     import torch
@@ -47,6 +47,9 @@ def measure(swaps: int, frames: int, arenas: int) -> list[float]:
     for _ in range(swaps):
         state = {k: v + 1e-3 * torch.randn_like(v) if v.is_floating_point() else v for k, v in model.state_dict().items()}
         in_thread(seg.load_state_dict, state)
+        del state
+        if trim:                  # as the segmentation node does after a swap
+            release_freed_memory()
         in_thread(segment)
         out.append(rss_mb())
     return out
@@ -56,16 +59,21 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--swaps", type=int, default=8)
     ap.add_argument("--frames", type=int, default=30, help="frames segmented before and after each swap")
-    ap.add_argument("--arenas", type=int, default=None, help=argparse.SUPPRESS)  # the child process's setting
+    ap.add_argument("--arenas", type=int, default=None, help=argparse.SUPPRESS)  # the child process's settings
+    ap.add_argument("--trim", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.arenas is not None:
-        print(" ".join(f"{v:.0f}" for v in measure(args.swaps, args.frames, args.arenas)))
+        print(" ".join(f"{v:.0f}" for v in measure(args.swaps, args.frames, args.arenas, args.trim)))
         return 0
     from clseg_core.common.allocator import ARENAS
     print(f"segmenter hot swaps (onnxruntime, 320x240): RSS [MB] after {args.frames} frames, then after each swap")
-    for label, arenas in ((f"{ARENAS} malloc arena(s) (the nodes' setting)", ARENAS), ("glibc's default arenas", 0)):
+    settings = ((f"{ARENAS} malloc arena(s), freed memory released after each swap (the nodes' setting)", ARENAS, True),
+                (f"{ARENAS} malloc arena(s), not released", ARENAS, False),
+                ("glibc's default arenas, not released", 0, False))
+    for label, arenas, trim in settings:
         r = subprocess.run([sys.executable, "-m", "benchmarks.bench_swap_memory", "--swaps", str(args.swaps),
-                            "--frames", str(args.frames), "--arenas", str(arenas)], capture_output=True, text=True)
+                            "--frames", str(args.frames), "--arenas", str(arenas)] + (["--trim"] if trim else []),
+                           capture_output=True, text=True)
         if r.returncode != 0:
             print(f"  {label}: failed\n{r.stderr[-2000:]}")
             return 1

@@ -40,6 +40,7 @@ from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
 from std_msgs.msg import Header, UInt64
 
+from clseg_core.common.allocator import release_freed_memory
 from clseg_core.common.run_events import RunEvents
 from clseg_core.learning.checkpoint import (SHIPPED_CHECKPOINT, CheckpointError, load_checkpoint_bytes, load_hmac_key,
                                    load_weights, model_shapes)
@@ -187,6 +188,8 @@ class SegmentationNode(Node):
                                       f"{meta.architecture}/{meta.num_classes}")
             t0 = time.perf_counter()
             self.segmenter.load_state_dict(state)
+            del state
+            release_freed_memory()   # the swap's two networks' high-water mark (common/allocator.py)
         except CheckpointError as exc:
             self.get_logger().error(f"checkpoint version {msg.version} refused, keeping version {self.version}: {exc}")
             return

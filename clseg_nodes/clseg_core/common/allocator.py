@@ -15,7 +15,8 @@ own peak. A checkpoint hot swap re-exports the network in one thread while frame
 another: measured with `./clseg bench swap_memory` (8 swaps of the onnxruntime segmenter, swap and
 predict in their own threads), RSS grew 784 -> 1064 MB (+36 %, still rising at swap 5) with glibc's
 arenas, 773 -> 880 MB with one (+14 %, all of it at the first swap, when two networks coexist; flat
-from swap 2). Every node process calls it
+from swap 2). That first step is a high-water mark the trim threshold keeps: the segmentation node
+gives it back after each swap (`release_freed_memory`; 773 -> 753 MB over 8 swaps). Every node process calls it
 (`clseg_nodes.runtime.node.run`), so do `./clseg` and the benchmarks. A process's resident memory
 then stays at its peak instead of shrinking between frames. It is a no-op where the C library is
 not glibc.
@@ -56,3 +57,20 @@ def retain_freed_memory(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: in
     if not ok:
         log.warning("mallopt refused the allocator settings; frames may page-fault their buffers in again")
     return ok
+
+
+def release_freed_memory() -> bool:
+    """Give the heap's free memory back to the kernel now (glibc's malloc_trim(0)); True when some was.
+
+    For a one-off peak, not for every frame: a checkpoint hot swap holds two networks (and the
+    export's scratch) for a moment, and with the trim threshold above that high-water mark would stay
+    resident for the process's life. The next frame page-faults its buffers in once. A no-op where the
+    C library is not glibc."""
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        trim = libc.malloc_trim
+    except (OSError, AttributeError):
+        return False
+    trim.argtypes = (ctypes.c_size_t,)
+    trim.restype = ctypes.c_int
+    return bool(trim(0))
