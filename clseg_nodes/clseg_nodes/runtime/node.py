@@ -12,7 +12,7 @@ import rclpy
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
-from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.common.allocator import release_freed_memory, retain_freed_memory
 from clseg_nodes.params import ParamTable
 from clseg_nodes.runtime import interrupt
 from rcl_interfaces.msg import (
@@ -153,6 +153,13 @@ def _half_built_node(exc: BaseException) -> Node | None:
     return None
 
 
+# Seconds between giving a node's free heap memory back to the kernel. The retained heap (allocator.py) keeps
+# per-frame buffers mapped; without a release now and then it would also keep every one-off peak (a
+# burst of queued frames while segmentation swaps weights, a large task's training batch) for the
+# process's life. One release costs the next frame its page faults once (a few ms).
+MEMORY_RELEASE_PERIOD_S = 30.0
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Initialise rclpy, spin the node until Ctrl-C / SIGTERM, always destroy it.
 
@@ -173,6 +180,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = node_factory()
+        node.create_timer(MEMORY_RELEASE_PERIOD_S, release_freed_memory)
         # A node that finishes on its own (the bag player) exposes a Future `finished`. The wait
         # times out every 0.1 s so that the Python signal handlers above get to run.
         finished = getattr(node, "finished", None)
