@@ -100,6 +100,7 @@ class PoseIntakeNode(Node):
         self.published = 0
         self.waiting_for_tf: deque[tuple[int, dict]] = deque()
         self.dropped_reported: dict[str, int] = {}
+        self.drop_details: dict[str, str] = {}   # reason -> the last dropped frame's detail, for the report
 
         sensor = QoSProfile(depth=10)
         self.create_subscription(Image, "color/image_raw", lambda m: self._add("color", m), sensor)
@@ -222,7 +223,7 @@ class PoseIntakeNode(Node):
                         self._emit_odometry(*self.waiting_for_tf.popleft())
                     return
                 self.waiting_for_tf.popleft()
-                self._drop(parts["color"], f"no pose in tf ({exc})")
+                self._drop(parts["color"], "no pose in tf", str(exc))
                 continue
             self.waiting_for_tf.popleft()
             self.tf_poses_found += 1
@@ -246,7 +247,7 @@ class PoseIntakeNode(Node):
                 rgb = None
             result = self.odometry.track(depth_to_metres(image_to_array(depth), depth.encoding), K, rgb)
         except (ConversionError, ValueError) as exc:
-            self._drop(color, f"odometry cannot use this frame ({exc})")
+            self._drop(color, "odometry cannot use this frame", str(exc))
             return
         if not result.tracked:
             self._drop(color, "odometry lost tracking")
@@ -260,9 +261,13 @@ class PoseIntakeNode(Node):
     def _emit(self, stamp: int, parts: dict, T: np.ndarray) -> None:
         color, depth = parts["color"], parts["depth"]
         info = parts["info"]
-        problem = self._check(color, depth, info, parts.get("prediction"), T)
+        problem = self._check(color, depth, info, parts.get("prediction"))
         if problem:
             self._drop(color, problem)
+            return
+        err = rigid_error(T)
+        if err:
+            self._drop(color, "camera pose is not rigid", err)
             return
         key = self.keyframes(stamp, T)
         if self.keyframes_only and not key:
@@ -283,8 +288,7 @@ class PoseIntakeNode(Node):
             msg.depth, msg.prediction = Image(), ClassProbabilities()
             self.pub_colour.publish(msg)
 
-    def _check(self, color: Image, depth: Image, info: CameraInfo, pred: ClassProbabilities | None,
-               T: np.ndarray) -> str | None:
+    def _check(self, color: Image, depth: Image, info: CameraInfo, pred: ClassProbabilities | None) -> str | None:
         try:
             camera_info_K(info)
         except ValueError as exc:
@@ -299,12 +303,15 @@ class PoseIntakeNode(Node):
         if pred is not None and not (0 < pred.height <= color.height and 0 < pred.width <= color.width):
             return (f"prediction {pred.width}x{pred.height} does not fit colour {color.width}x{color.height} "
                     "(it must be the colour size or a coarser grid over it)")
-        err = rigid_error(T)
-        return f"camera pose is not rigid: {err}" if err else None
+        return None
 
-    def _drop(self, color: Image, reason: str) -> None:
+    def _drop(self, color: Image, reason: str, detail: str = "") -> None:
+        """Count a dropped frame by `reason` (a fixed text: the counts' keys, so they stay few however long
+        the node runs) and acknowledge it with the frame's own `detail` (stamps, gaps, errors)."""
         self.sync.dropped[reason] += 1
-        self._ack_dropped(color, reason)
+        if detail:
+            self.drop_details[reason] = detail
+        self._ack_dropped(color, f"{reason} ({detail})" if detail else reason)
 
     def _ack_dropped(self, color: Image, reason: str) -> None:
         """Acknowledge a dropped frame, so that a lockstep player does not wait for it."""
@@ -316,7 +323,8 @@ class PoseIntakeNode(Node):
                if n > self.dropped_reported.get(r, 0)}
         if new:
             self.get_logger().warning(f"{self.published} frames published; dropped since last report: "
-                                      + ", ".join(f"{n} ({r})" for r, n in sorted(new.items())))
+                                      + ", ".join(f"{n} ({r}" + (f"; last: {self.drop_details[r]}" if r in self.drop_details
+                                                                   else "") + ")" for r, n in sorted(new.items())))
             self.dropped_reported = dict(self.sync.dropped)
         if self.stale_messages > self.stale_reported:
             self.get_logger().info(f"{self.stale_messages - self.stale_reported} messages sent before a time jump "

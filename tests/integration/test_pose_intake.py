@@ -152,3 +152,24 @@ def test_a_looping_bag_resets_sync_and_keeps_frames_coming(tmp_path):
     frames = recorded_frames(out)
     assert len(frames) >= 25, (len(frames), g.output[-3000:])  # 10 per pass, three passes begun
     assert "ack timeouts" not in g.output or "0 ack timeouts" in g.output
+
+
+def test_drop_counts_stay_few_however_long_the_node_runs():
+    """Dropped frames are counted by a fixed reason and acknowledged with their own detail: a detail with a
+    stamp in it (a tf gap) once made a new count per frame, which grew the node's memory and its report
+    without bound on a robot whose tf lags."""
+    import rclpy
+    from sensor_msgs.msg import Image
+    from clseg_nodes.pose_intake_node import PoseIntakeNode
+    rclpy.init(args=[])       # the node is built on the default context
+    try:
+        node = PoseIntakeNode()
+        try:
+            for i in range(500):
+                node._drop(Image(), "no pose in tf", f"map -> camera at {i} ns is 50.0 ms after the newest transform")
+            assert dict(node.sync.dropped) == {"no pose in tf": 500}
+            assert node.drop_details == {"no pose in tf": "map -> camera at 499 ns is 50.0 ms after the newest transform"}
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
