@@ -72,6 +72,16 @@ def rss_mb(pid: int) -> float:
         return float("nan")
 
 
+def shmem_mb(pid: int) -> float:
+    """Shared-memory pages in the process's RSS (RssShmem): Fast DDS's shared-memory transport segment, whose
+    pages count once touched and are not heap memory (no allocator setting gives them back)."""
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            return next(int(line.split()[1]) for line in f if line.startswith("RssShmem:")) / 1e3
+    except (OSError, StopIteration):
+        return float("nan")
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="clseg bench soak", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -86,7 +96,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with tempfile.TemporaryDirectory(prefix="clseg_soak_") as tmp:
         out = Path(tmp)
-        samples: list[tuple[float, dict[str, float], dict[str, int]]] = []
+        samples: list[tuple[float, dict[str, float], dict[str, int], dict[str, float]]] = []
         with graph_with_probe(soak_graph(args.bag, args.rate, out), Counter) as g:
             counter = g.probe
             t0 = time.monotonic()
@@ -96,7 +106,8 @@ def main(argv: list[str] | None = None) -> int:
                     time.sleep(args.sample_period)
                     t = time.monotonic() - t0
                     rss = {name: rss_mb(p.pid) for name, p in g.runner.procs.items()}
-                    samples.append((t, rss, dict(counter.counts)))
+                    shm = {name: shmem_mb(p.pid) for name, p in g.runner.procs.items()}
+                    samples.append((t, rss, dict(counter.counts), shm))
                     print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
                           + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
             except KeyboardInterrupt:
@@ -107,19 +118,20 @@ def main(argv: list[str] | None = None) -> int:
         if len(warm) < 2:
             print("[soak] too short to measure growth" + (f"; graph: {died}" if died else ""))
             return 1
-        (ta, first, c0), (tb, last, c1) = warm[0], warm[-1]
+        (ta, first, c0, shm0), (tb, last, c1, shm1) = warm[0], warm[-1]
         minutes = (tb - ta) / 60
         print(f"\nSoak: {args.bag} looping at rate {args.rate}, {minutes:.1f} min measured after {ta / 60:.1f} min "
               "of warm-up\n")
         # A leak grows in both halves of the window; a high-water mark (a burst, a hot swap: the nodes keep
         # freed memory for reuse) is a step, after which the second half stays flat.
         mid = warm[len(warm) // 2][1]
-        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | peak [MB] |")
-        print("|---|---|---|---|---|---|")
+        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | peak [MB] "
+              "| of it DDS shared memory, after warm-up → end [MB] |")
+        print("|---|---|---|---|---|---|---|")
         for name in first:
             peak = max(s[1][name] for s in warm)
             print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
-                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {peak:.0f} |")
+                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {peak:.0f} | {shm0[name]:.0f} → {shm1[name]:.0f} |")
         print("\n| stream | in the measured window | per second |")
         print("|---|---|---|")
         for k in c1:
