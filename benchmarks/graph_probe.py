@@ -1,5 +1,5 @@
 """A graph file running in a thread of this process beside a probe node spun here (the whole-graph
-benchmarks: `bench soak`, `bench live`); both are stopped together, also on an exception or Ctrl-C."""
+benchmarks: `bench soak`, `bench live`); both are stopped together, also on an exception, Ctrl-C or SIGTERM."""
 from __future__ import annotations
 
 import io
@@ -14,7 +14,7 @@ import rclpy
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 
-from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from benchmarks.spinning import BackgroundSpinner
 
 
@@ -40,7 +40,8 @@ def graph_with_probe(graph_file: Path, make_probe: Callable[[], ProbeT]) -> Iter
     thread = threading.Thread(target=runner.run, daemon=True)
     thread.start()
     try:
-        yield RunningGraph(runner, probe, thread, log)
+        with sigterm_as_interrupt():     # SIGTERM ends the benchmark as Ctrl-C does, nodes stopped below
+            yield RunningGraph(runner, probe, thread, log)
     finally:
         runner.request_stop()
         thread.join(timeout=120)

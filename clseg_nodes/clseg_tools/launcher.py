@@ -42,7 +42,10 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import IO, Any, Callable, Protocol, cast
@@ -357,6 +360,26 @@ def describe_signal(code: int) -> str:
         except ValueError:
             return ""
     return ""
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """While active, SIGTERM raises KeyboardInterrupt in the main thread as Ctrl-C does, so that a caller
+    running a graph in a thread (`./clseg eval`, the whole-graph benchmarks) stops its nodes on the way
+    out. Python's default SIGTERM ends the process at once, and the nodes, in sessions of their own,
+    would keep running. Outside the main thread it does nothing (only there can handlers be set)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def interrupt(_signum: int, _frame: object) -> None:
+        raise KeyboardInterrupt("SIGTERM")
+
+    previous = signal.signal(signal.SIGTERM, interrupt)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def launch(graph_file: Path, out: TextOut = sys.stdout) -> int:

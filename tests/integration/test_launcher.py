@@ -242,3 +242,28 @@ def test_sigusr1_prints_the_nodes_stacks_and_leaves_it_running():
         if proc.poll() is None:
             proc.kill()
             proc.wait()
+
+
+SIGTERM_CHILD = """
+import signal, sys, time
+from clseg_tools.launcher import sigterm_as_interrupt
+try:
+    with sigterm_as_interrupt():
+        print("ready", flush=True)
+        time.sleep(30)
+except KeyboardInterrupt as exc:
+    print(f"interrupted by {exc}", flush=True)
+finally:
+    print("nodes stopped", flush=True)   # where ./clseg eval and the graph benchmarks stop their graph
+print("handler restored" if signal.getsignal(signal.SIGTERM) is signal.SIG_DFL else "handler left set", flush=True)
+"""
+
+
+def test_sigterm_stops_a_graph_running_in_a_thread_like_ctrl_c():
+    """`./clseg eval` and the whole-graph benchmarks run the graph in a thread; with Python's default
+    SIGTERM the process ended at once and left the nodes (in sessions of their own) running."""
+    proc = subprocess.Popen([sys.executable, "-c", SIGTERM_CHILD], stdout=subprocess.PIPE, text=True)
+    assert proc.stdout is not None and proc.stdout.readline().strip() == "ready"
+    proc.send_signal(signal.SIGTERM)
+    out, _ = proc.communicate(timeout=20)
+    assert out.split("\n")[:3] == ["interrupted by SIGTERM", "nodes stopped", "handler restored"], out

@@ -29,7 +29,7 @@ from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.common.run_events import ENV as EVENTS_ENV
 from clseg_core.common.run_events import read_events
 from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
-from clseg_tools.launcher import GraphRunner, load_graph
+from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from clseg_tools.eval.two_hosts import TwoHosts
 from clseg_core.common.paths import ROOT
 
@@ -159,13 +159,14 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
 
     last_len, last_change = 0, time.monotonic()
     try:
-        while thread.is_alive() and not finished() and not player_failed():
-            time.sleep(0.5)
-            if len(log.lines) != last_len:
-                last_len, last_change = len(log.lines), time.monotonic()
-            elif time.monotonic() - last_change > idle_timeout:
-                break
-    finally:  # also on Ctrl-C or a caller's timeout: never leave the nodes running
+        with sigterm_as_interrupt():
+            while thread.is_alive() and not finished() and not player_failed():
+                time.sleep(0.5)
+                if len(log.lines) != last_len:
+                    last_len, last_change = len(log.lines), time.monotonic()
+                elif time.monotonic() - last_change > idle_timeout:
+                    break
+    finally:  # also on Ctrl-C, SIGTERM or a caller's timeout: never leave the nodes running
         runner.request_stop()
         thread.join(timeout=120)
         log.file.close()
