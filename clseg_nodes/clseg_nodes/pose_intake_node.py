@@ -323,8 +323,8 @@ class PoseIntakeNode(Node):
                if n > self.dropped_reported.get(r, 0)}
         if new:
             self.get_logger().warning(f"{self.published} frames published; dropped since last report: "
-                                      + ", ".join(f"{n} ({r}" + (f"; last: {self.drop_details[r]}" if r in self.drop_details
-                                                                   else "") + ")" for r, n in sorted(new.items())))
+                                      + ", ".join(f"{n} ({r}; last: {self.drop_details[r]})" if r in self.drop_details
+                                                  else f"{n} ({r})" for r, n in sorted(new.items())))
             self.dropped_reported = dict(self.sync.dropped)
         if self.stale_messages > self.stale_reported:
             self.get_logger().info(f"{self.stale_messages - self.stale_reported} messages sent before a time jump "

@@ -188,8 +188,6 @@ class SegmentationNode(Node):
                                       f"{meta.architecture}/{meta.num_classes}")
             t0 = time.perf_counter()
             self.segmenter.load_state_dict(state)
-            del state
-            release_freed_memory()   # the swap's two networks' high-water mark (common/allocator.py)
         except CheckpointError as exc:
             self.get_logger().error(f"checkpoint version {msg.version} refused, keeping version {self.version}: {exc}")
             return
@@ -198,6 +196,8 @@ class SegmentationNode(Node):
                                f"{msg.training_step}) in {(time.perf_counter() - t0) * 1e3:.0f} ms")
         self.events.emit("checkpoint_swapped", version=int(msg.version), task=int(msg.task_id))
         self.pub_version.publish(UInt64(data=int(msg.version)))  # after the log line: the weights gate's order
+        del state
+        release_freed_memory()   # the swap's two networks' high-water mark (common/allocator.py)
 
     def _report(self) -> None:
         ms = self.stats["infer_ms"]

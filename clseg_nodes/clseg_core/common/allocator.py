@@ -26,6 +26,7 @@ from __future__ import annotations
 import ctypes
 import ctypes.util
 import logging
+from typing import Any
 
 log = logging.getLogger(__name__)
 
@@ -39,14 +40,20 @@ TRIM_THRESHOLD = 512 * 1024 * 1024
 ARENAS = 1
 
 
+def _glibc(name: str) -> Any | None:
+    """glibc's function `name` (None where the C library has no such function)."""
+    try:
+        return getattr(ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6"), name)
+    except (OSError, AttributeError):
+        return None
+
+
 def retain_freed_memory(mmap_threshold: int = MMAP_THRESHOLD, trim_threshold: int = TRIM_THRESHOLD,
                         arenas: int = ARENAS) -> bool:
     """Apply the malloc settings above to this process (call it before threads start: arenas are
     made when a thread first allocates); True when glibc accepted them. arenas 0: glibc's default."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        mallopt = libc.mallopt
-    except (OSError, AttributeError):
+    mallopt = _glibc("mallopt")
+    if mallopt is None:
         log.debug("no glibc mallopt; allocator settings left as they are")
         return False
     mallopt.argtypes = (ctypes.c_int, ctypes.c_int)
@@ -66,10 +73,8 @@ def release_freed_memory() -> bool:
     export's scratch) for a moment, and with the trim threshold above that high-water mark would stay
     resident for the process's life. The next frame page-faults its buffers in once. A no-op where the
     C library is not glibc."""
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        trim = libc.malloc_trim
-    except (OSError, AttributeError):
+    trim = _glibc("malloc_trim")
+    if trim is None:
         return False
     trim.argtypes = (ctypes.c_size_t,)
     trim.restype = ctypes.c_int

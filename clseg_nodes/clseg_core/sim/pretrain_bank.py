@@ -60,8 +60,9 @@ def bank_rooms(rooms: int, frames: int, family: str = "random") -> list[RoomSpec
 
 
 #: Evaluation rooms outside the bank (room seeds outside its range). ``tune``: unseen rooms of the
-#: randomised family, on which the map's parameters are chosen, and ``tune_night`` the same rooms at
-#: night (:func:`clseg_core.sim.synth_random.night_style`), for the steps that read the colour image; the
+#: randomised family, on which the map's parameters are chosen, and ``tune_night`` (rooms of their own
+#: with those styles' finishes at night, :func:`clseg_core.sim.synth_random.night_style`), for the steps
+#: that read the colour image; the
 #: others are report-only (never used to choose a setting).
 REPORT_SETS: dict[str, list[RoomSpec]] = {
     "tune": [RoomSpec(f"random_{100000 + i}", 9001 + i, 60) for i in range(4)],
