@@ -386,6 +386,8 @@ class TrainerNode(Node):
         for s in samples:
             self.trainer.add(s)
         aside = f"; {len(held)} set aside to judge later tasks' weights" if held else ""
+        if self.trainer.config.merge < 1.0:
+            aside += f"; keeps {self.trainer.config.merge:g} of the weight change (merge)"
         self.get_logger().info(f"task {task}: training on {len(samples)} samples + replay ({summary(self.trainer.buffer)}),"
                                f" budget {self.budget}{aside}")
 

@@ -164,7 +164,7 @@ def test_table_defaults_agree_with_the_core_classes():
     for name, field in (("min_confidence", "min_confidence"), ("batch_size", "batch_size"), ("lr_max", "lr_max"),
                         ("lr_start", "lr_start"), ("pct_start", "pct_start"), ("momentum", "momentum"),
                         ("weight_decay", "weight_decay"), ("freeze_bn", "freeze_bn"),
-                        ("distill_lambda", "distill_lambda"), ("seed", "seed")):
+                        ("distill_lambda", "distill_lambda"), ("merge", "merge"), ("seed", "seed")):
         pairs.append((tr[name].default, field_default(TrainerConfig, field)))
     pairs.append(((tr["input_height"].default, tr["input_width"].default), field_default(TrainerConfig, "input_size")))
     for name, field in (("buffer_task_dependent", "task_dependent"), ("buffer_size", "size"), ("buffer_fill", "fill"),

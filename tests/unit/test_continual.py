@@ -190,6 +190,32 @@ def test_distillation_holds_the_network_near_its_start(one_torch_thread):
     assert drift(20.0) < 0.5 * drift(0.0)
 
 
+def test_merge_keeps_that_share_of_the_trained_change(one_torch_thread):
+    """Same data, same seed: merge 0.5 ends halfway between the task's start and the weights merge 1.0
+    trains to, tensor for tensor; merge 0 gives the start back."""
+    def trained(merge: float) -> tuple[dict, dict]:
+        torch.manual_seed(0)
+        model = build_model(NUM_CLASSES)
+        start = {k: v.clone() for k, v in model.state_dict().items()}
+        trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")),
+                                   TrainerConfig(batch_size=2, input_size=(24, 32), lr_max=0.05, merge=merge))
+        trainer.begin_task(1)
+        for s in _tiny_samples(1, 4):
+            trainer.add(s)
+        trainer.train(Budget(steps=3))
+        return start, model.state_dict()
+    start, full = trained(1.0)
+    _, half = trained(0.5)
+    _, none = trained(0.0)
+    moved = [k for k, v in full.items() if v.is_floating_point() and not torch.equal(v, start[k])]
+    assert moved                                      # training changed the weights (and BN statistics)
+    for k in moved:
+        torch.testing.assert_close(half[k], start[k] + 0.5 * (full[k] - start[k]), rtol=1e-5, atol=1e-6)
+        torch.testing.assert_close(none[k], start[k], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="merge"):
+        TrainerConfig(merge=1.5)
+
+
 def test_acceptance_check_refuses_forgetting_and_rolls_back(one_torch_thread):
     from clseg_core.learning.continual import AcceptanceCheck
     # no replay draws (ratio 0), so that training on task 1 alone forgets task 0

@@ -75,6 +75,7 @@ class TrainerConfig:
     augment_current: bool = True
     freeze_bn: bool = False                           # keep BatchNorm running statistics (eval mode) while training
     distill_lambda: float = 0.0                       # weight of KL(previous network || network) on all pixels
+    merge: float = 1.0                                # share of a train() call's weight change that is kept
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -82,6 +83,8 @@ class TrainerConfig:
             raise ValueError("batch_size must be at least 2 (BatchNorm of the 1x1 pyramid-pooling bin)")
         if self.crop_size is not None and (self.crop_size[0] > self.input_size[0] or self.crop_size[1] > self.input_size[1]):
             raise ValueError(f"crop_size {self.crop_size} is larger than input_size {self.input_size}")
+        if not 0.0 <= self.merge <= 1.0:
+            raise ValueError(f"merge must be within [0, 1], got {self.merge}")
 
 
 @dataclass(frozen=True)
@@ -278,6 +281,7 @@ class ContinualTrainer:
             raise RuntimeError("the current task has no samples to train on")
         c = self.config
         total = self.planned_steps(budget)
+        start = copy.deepcopy(self.model.state_dict()) if c.merge < 1.0 else None
         self.model.train()
         if c.freeze_bn:   # one room's statistics would replace those of the whole pre-training set
             for m in self.model.modules():
@@ -317,6 +321,9 @@ class ContinualTrainer:
                 on_step(record)
                 outside += time.perf_counter() - t_cb  # evaluation / checkpointing is not training time
         seconds = time.perf_counter() - t0 - outside
+        if start is not None:
+            with lock if lock is not None else nullcontext():
+                merge_weights(self.model, start, c.merge)
         result = TaskResult(self.task_id, task_step, images, replayed_total, seconds,
                             loss_sum / task_step if task_step else math.nan, stopped)
         log.info("task %d: %d steps (%s), %d images (%d replayed), loss %.4f, %.2f images/s", self.task_id, task_step,
@@ -388,6 +395,18 @@ class ContinualTrainer:
             opt_state, extra = load_optimizer_state(opt_path)
             self.optimizer.load_state_dict(opt_state)
             self.tasks_done = [int(t) for t in extra.get("tasks_done", [])]
+
+
+def merge_weights(model: nn.Module, start: dict[str, torch.Tensor], keep: float) -> None:
+    """Move `model` back towards the weights `start` (a state_dict of the same model): each floating-point
+    tensor becomes start + keep * (trained - start), integer ones (BatchNorm's batch counters) stay.
+    Weight-space ensembling of the fine-tuned and the initial network (WiSE-FT, Wortsman et al., CVPR 2022):
+    with both in one basin (a fine-tuning step from the same start), the interpolation keeps much of the
+    gain where fine-tuning helped and gives back much of the loss where it hurt."""
+    with torch.no_grad():
+        for name, value in model.state_dict().items():
+            if value.is_floating_point():
+                value.copy_(start[name].to(value.device) + keep * (value - start[name].to(value.device)))
 
 
 @dataclass

@@ -46,6 +46,11 @@ PARAMS = ParamTable("trainer", [
           range=(0.0, 1e3), read_only=True,
           doc="KL(network at the task's start ‖ network) on every pixel of every trained image (LwF; the thesis's "
               "soft-teacher term, here on current and replayed images)."),
+    Param("merge", 1.0, "Share of a task's trained weight change that its final weights keep", range=(0.0, 1.0),
+          read_only=True,
+          doc="At the end of a task's training every weight becomes start + merge * (trained - start), the start "
+              "being the weights the task began with (weight-space ensembling, WiSE-FT). 1 keeps the trained "
+              "weights. Checkpoints written during training (`checkpoint_interval`) hold the unmerged weights."),
     Param("buffer_task_dependent", True, "One memory per task", read_only=True),
     Param("buffer_size", "P-10", "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
           doc="`F-<n>` a fixed count, `F-0` no replay."),
@@ -109,7 +114,8 @@ def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[Train
                             weight_decay=float(v["weight_decay"]),
                             input_size=(int(v["input_height"]), int(v["input_width"])), crop_size=crop,
                             min_confidence=float(v["min_confidence"]), freeze_bn=bool(v["freeze_bn"]),
-                            distill_lambda=float(v["distill_lambda"]), seed=int(v["seed"]))
+                            distill_lambda=float(v["distill_lambda"]), merge=float(v["merge"]),
+                            seed=int(v["seed"]))
     buffer = BufferConfig(task_dependent=bool(v["buffer_task_dependent"]),
                           size="F-0" if no_replay else str(v["buffer_size"]), fill=str(v["buffer_fill"]),
                           sampling=str(v["buffer_sampling"]), replay_ratio=float(v["replay_ratio"]),
