@@ -73,12 +73,16 @@ def rss_mb(pid: int) -> float:
 
 
 def shmem_mb(pid: int) -> float:
-    """Shared-memory pages in the process's RSS (RssShmem): Fast DDS's shared-memory transport segment, whose
-    pages count once touched and are not heap memory (no allocator setting gives them back)."""
-    try:
-        with open(f"/proc/{pid}/status") as f:
+    """Shared-memory pages in the RSS of the same processes as rss_mb (RssShmem; psutil does not report it on its
+    own): Fast DDS's shared-memory transport segment, whose pages count once touched and are not heap memory
+    (no allocator setting gives them back)."""
+    def one(p: psutil.Process) -> float:
+        with open(f"/proc/{p.pid}/status") as f:
             return next(int(line.split()[1]) for line in f if line.startswith("RssShmem:")) / 1e3
-    except (OSError, StopIteration):
+    try:
+        proc = psutil.Process(pid)
+        return sum(one(p) for p in [proc, *proc.children(recursive=True)])
+    except (psutil.NoSuchProcess, OSError, StopIteration):
         return float("nan")
 
 

@@ -398,7 +398,7 @@ class ContinualTrainer:
 
 
 def merge_weights(model: nn.Module, start: dict[str, torch.Tensor], keep: float) -> None:
-    """Move `model` back towards the weights `start` (a state_dict of the same model): each floating-point
+    """Move `model` back towards the weights `start` (a state_dict of the same model, on its device): each floating-point
     tensor becomes start + keep * (trained - start), integer ones (BatchNorm's batch counters) stay.
     Weight-space ensembling of the fine-tuned and the initial network (WiSE-FT, Wortsman et al., CVPR 2022):
     with both in one basin (a fine-tuning step from the same start), the interpolation keeps much of the
@@ -406,7 +406,7 @@ def merge_weights(model: nn.Module, start: dict[str, torch.Tensor], keep: float)
     with torch.no_grad():
         for name, value in model.state_dict().items():
             if value.is_floating_point():
-                value.copy_(start[name].to(value.device) + keep * (value - start[name].to(value.device)))
+                value.copy_(start[name] + keep * (value - start[name]))
 
 
 @dataclass
