@@ -11,8 +11,9 @@ and its recorded camera position. Lost frames keep the last good pose (and count
 
 Each sequence is also run on every --steps-th frame (three times the motion between frames, real
 frames), and each with the first tracker (full size, no colour features), the default with every frame
-fused, and the default (half size, ORB + PnP initialisation on demand, fused after 1 cm / 1 degree of
-motion), in one run.
+fused, the default without its constant-velocity guess (the previous default), and the default (half
+size; while the motion is large, the last step repeated as the first guess, ORB + PnP initialisation
+when that fails; fused after 1 cm / 1 degree of motion), in one run.
 """
 from __future__ import annotations
 
@@ -61,11 +62,14 @@ def sequences(n: int) -> dict[str, list[SensorFrame]]:
 
 
 # Variants compared in one run: the first tracker (full size, no features), the default with every frame
-# fused, and the default (fused after 1 cm / 1 degree of motion). The previous default (features first
+# fused, the default without its constant-velocity guess for large motion, and the default (fused after
+# 1 cm / 1 degree of motion). The previous default (features first
 # on every frame, 8 ORB levels) is the previous commit: run this script there for it.
-VARIANTS = {"full size, no features, every frame fused (first)": {"track_scale": 1.0, "features": False,
-                                                                  "fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
+VARIANTS: dict[str, dict[str, object]] = {"full size, no features, every frame fused (first)": {"track_scale": 1.0, "features": False,
+                                                                  "fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0,
+                                                                  "predict_motion": False},
             "default but every frame fused": {"fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
+            "default without the constant-velocity guess (previous default)": {"predict_motion": False},
             "default": {}}
 
 
@@ -80,7 +84,8 @@ def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:
         ms.append(r.ms)
     path = sum(float(np.linalg.norm(a.T_map_camera[:3, 3] - b.T_map_camera[:3, 3])) for a, b in zip(frames, frames[1:]))
     return {"errors": errors, "ms": ms[1:], "path": path, "lost": odo.lost, "frames": len(frames),
-            "feature_inits": odo.feature_inits, "feature_only": odo.feature_only, "fused": odo.fused}
+            "feature_inits": odo.feature_inits, "feature_only": odo.feature_only, "fused": odo.fused,
+            "predicted": odo.predicted}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
                           f"({e[-1] / max(r['path'], 1e-9):.1%} of the path); {r['lost']} lost; "
                           f"{np.median(r['ms']):.1f} ms/frame median (p95 {np.percentile(r['ms'], 95):.1f}); "
                           f"{np.mean(r['ms']):.1f} mean; feature start {r['feature_inits']}, features alone "
-                          f"{r['feature_only']}, fused {r['fused']}", flush=True)
+                          f"{r['feature_only']}, predicted {r['predicted']}, fused {r['fused']}", flush=True)
     return 0
 
 

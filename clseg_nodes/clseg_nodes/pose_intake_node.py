@@ -77,7 +77,7 @@ class PoseIntakeNode(Node):
         period = p["report_period"]
         self.odometry_fallback = p["odometry_fallback"]
         self._odometry_args = {k: p[f"odometry_{k}"] for k in ("voxel_size", "depth_max", "min_fitness",
-                                                                "track_scale", "features")}
+                                                                "track_scale", "features", "predict_motion")}
         self._odometry_args["fuse_min_step_m"] = p["odometry_fuse_min_step"]
         self.odometry: RgbdOdometry | None = None
         self.tf_poses_found = 0

@@ -31,10 +31,20 @@ def test_synthetic_room_with_four_times_the_motion_is_tracked():
 def test_real_close_up_with_large_motion_is_tracked_with_colour_features():
     from clseg_core.io.converters import seven_scenes
     frames = resized(list(seven_scenes(SEVEN_SCENES / "seq-b"))[:40:2], 320, 240)  # 5 cm between frames
-    _, before_errors = _run(frames, features=False)
+    _, before_errors = _run(frames, features=False, predict_motion=False)
     odo, errors = _run(frames)
-    assert odo.lost <= 1 and odo.feature_inits >= len(frames) - 2
+    # Each frame starts from the colour features or, once two frames are tracked, from the last step.
+    assert odo.lost <= 1 and odo.feature_inits + odo.predicted >= len(frames) - 2
     assert np.median(errors) < 0.05 < np.median(before_errors), (np.median(errors), np.median(before_errors))
+
+
+def test_large_motion_starts_from_the_last_step_and_needs_fewer_features():
+    frames = resized(list(generate_scene("source_a", 0, 60, 640, 480))[::4], 320, 240)
+    without, errors_without = _run(frames, predict_motion=False)
+    odo, errors = _run(frames)
+    assert odo.lost == 0 and odo.predicted >= len(frames) // 2
+    assert odo.feature_inits < without.feature_inits, (odo.feature_inits, without.feature_inits)
+    assert np.median(errors) < 0.04, errors
 
 
 def test_bad_track_scale_is_refused():

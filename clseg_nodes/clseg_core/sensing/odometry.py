@@ -30,7 +30,10 @@ instead of "no motion". The depth alignment has the last word (the result is che
 The features cost a quarter of the time per frame and a slowly moving camera does not need them, so
 they are made on demand: tried first while the motion is large (a step of 2 cm or 2 degrees within
 the last 30 frames, or a frame only the features could track), otherwise only when the alignment
-from "no motion" failed, and then the frame is aligned again from their motion. 500 features over
+from "no motion" failed, and then the frame is aligned again from their motion. While the motion is
+large, the last step repeated (a constant-velocity guess; `predict_motion`) is tried before the
+features, and they are made only when its alignment fails: a camera on a robot or in a hand moves
+smoothly from one frame to the next, and the guess costs nothing. 500 features over
 4 pyramid levels (OpenCV's default is 8): between two frames of a video the scale hardly changes;
 300 features were too few at 5 cm per frame on 7-Scenes seq-b.
 
@@ -104,7 +107,7 @@ class RgbdOdometry:
                  iterations: tuple[int, ...] = (6, 3, 1), initial_pose: np.ndarray | None = None,
                  track_scale: float = 0.5, features: bool = True, min_feature_inliers: int = 30,
                  orb_features: int = 500, orb_levels: int = 4, fuse_min_step_m: float = 0.01,
-                 fuse_min_step_deg: float = 1.0) -> None:
+                 fuse_min_step_deg: float = 1.0, predict_motion: bool = True) -> None:
         if track_scale not in (1.0, 0.5, 0.25):
             raise ValueError(f"track_scale must be 1.0, 0.5 or 0.25, not {track_scale}")
         self.voxel_size, self.depth_min, self.depth_max = voxel_size, depth_min, depth_max
@@ -114,6 +117,7 @@ class RgbdOdometry:
         self.features, self.min_feature_inliers = features, min_feature_inliers
         self._orb = cv2.ORB.create(nfeatures=orb_features, nlevels=orb_levels, fastThreshold=10) if features else None
         self.fuse_min_step_m, self.fuse_min_step_deg = fuse_min_step_m, fuse_min_step_deg
+        self.predict_motion = predict_motion
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True) if features else None
         self.min_fitness, self.max_step_m = min_fitness, max_step_m
         self.criteria = [o3d.t.pipelines.odometry.OdometryConvergenceCriteria(n) for n in iterations]
@@ -133,10 +137,12 @@ class RgbdOdometry:
         self._blank: tuple[np.ndarray, o3d.t.geometry.Image] | None = None  # black colour of the frame size
         self._prev: tuple[_View, np.ndarray] | None = None  # colour (features made on demand) and depth of the last good frame
         self._feature_hold = 0  # frames left in which the feature motion is tried first (motion was large)
+        self._velocity: np.ndarray | None = None  # the last step (previous camera -> this one) between two tracked frames
         self.frames = 0
         self.lost = 0
         self.feature_inits = 0  # frames whose alignment started from the feature motion
         self.feature_only = 0   # frames tracked by the feature motion alone (degenerate depth)
+        self.predicted = 0      # frames tracked from the constant-velocity guess (no features needed)
         self.fused = 0          # frames fused into the model
 
     def track(self, depth_m: np.ndarray, K: np.ndarray, color: np.ndarray | None = None) -> TrackResult:
@@ -160,7 +166,15 @@ class RgbdOdometry:
         blank = self._blank[0]
         view = _View(color) if self._orb is not None and color is not None else None
         tracked, fitness, rmse, T_guess, delta = True, 1.0, 0.0, self._T, np.eye(4)
-        if self._started:
+        predicted = False
+        if self._started and self._feature_hold > 0 and self.predict_motion and self._velocity is not None:
+            # Motion has been large: first the last step again (a camera on a robot or in a hand moves
+            # smoothly), which needs no features; they come in only when that alignment fails.
+            T_guess = self._T @ self._velocity
+            tracked, fitness, rmse, delta = self._align(small, Ks, T_guess)
+            predicted = tracked
+            self.predicted += int(predicted)
+        if self._started and not predicted:
             init, inliers = None, 0
             if self._feature_hold > 0 and view is not None:      # motion has been large: features first
                 init, inliers = self._feature_motion(view, K)
@@ -195,9 +209,12 @@ class RgbdOdometry:
                     self._feature_hold = FEATURE_HOLD_FRAMES
                 else:
                     self._feature_hold = max(0, self._feature_hold - 1)
+                self._velocity = np.linalg.inv(self._T) @ T if self._started else None
                 self._T, self._started = T, True
                 if view is not None:
                     self._prev = (view, depth)
+        if not tracked:
+            self._velocity = None            # the next step is not known to follow on from the last one
         self.frames += 1
         self.lost += int(not tracked)
         return TrackResult(self._T.copy(), tracked, fitness, rmse, (time.perf_counter() - t0) * 1e3)

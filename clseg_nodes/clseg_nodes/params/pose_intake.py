@@ -20,6 +20,10 @@ PARAMS = ParamTable("pose_intake", [
           "Odometry: start the alignment from ORB feature motion (large motion)", read_only=True,
           doc="OpenCV ORB, PnP + RANSAC with the previous depth: larger motion between frames, and flat close-ups "
               "where depth alone is degenerate (then the feature motion alone stands when 60+ agree)."),
+    Param("odometry_predict_motion", True,
+          "Odometry: while the motion is large, start the alignment from the last step repeated", read_only=True,
+          doc="A constant-velocity guess, tried before the colour features (which run only when its alignment "
+              "fails): 7-Scenes seq-b at 1 cm per frame 20–27 -> 13–14 ms a frame, the same errors (docs/benchmarks.md)."),
     Param("odometry_fuse_min_step", 0.01,
           "Odometry: fuse a frame into the model only after this much camera motion [m] (or 1 degree)",
           read_only=True, range=(0.0, 0.5),
