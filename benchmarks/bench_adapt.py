@@ -3,7 +3,7 @@ making anything else worse. This is where the trainer's parameters are chosen (o
 `./clseg synth --adapt-sets`), before the closed loop (`./clseg eval`) confirms them over DDS.
 
 Per room (task) of the bags, once: the pre-trained network segments the room's training frames, the
-frames are fused into a SemanticMap (params/mapper.yaml's 5 cm Kimera map), refined with geometric
+frames are fused into a SemanticMap (params/mapper.yaml's map, `--map-variant` over it), refined with geometric
 segments and the gravity prior (clseg_core.mapping.segments) and every training frame is ray-cast into a
 hindsight pseudo label (top-3) and refined in 2D (`--refine-2d`, by default the pseudo-label node's
 `refine_2d`: the dense CRF), as the pseudo-label node publishes them. Then per
@@ -72,11 +72,12 @@ def room_data(bags: list[Path]) -> dict[str, dict]:
     return rooms
 
 
-def pseudo_labels(seg, frames: list, refine_config: RefineConfig,
-                  refine_2d_spec: str = "") -> tuple[list[Sample], dict[str, Any]]:
+def pseudo_labels(seg, frames: list, refine_config: RefineConfig, refine_2d_spec: str = "",
+                  map_options: dict[str, Any] | None = None) -> tuple[list[Sample], dict[str, Any]]:
     """Hindsight pseudo-label samples of a room's training frames and their accuracy against the
-    ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong)."""
-    smap = SemanticMap(voxel_size=0.05, measurement_model="kimera", block_count=4000)
+    ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong). `map_options`:
+    SemanticMap's keyword arguments (default: its own defaults)."""
+    smap = SemanticMap(**(map_options or {}))
     net_cm = ConfusionMatrix(NUM_CLASSES)
     for f in frames:
         labels, ids, probs = seg.predict(f.color)
@@ -124,6 +125,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--accept-max-drop", type=float, default=None, help="default: the params file's (0.02)")
     ap.add_argument("--refine-2d", default=None, metavar="SPEC",
                     help="2D refinement of the hindsight labels ('' = none); default: the pseudo-label node's refine_2d")
+    ap.add_argument("--map-params", type=Path, default=ROOT / "params" / "mapper.yaml",
+                    help="the map's parameters (the mapper's file)")
+    ap.add_argument("--map-variant", default="", metavar="key=value,...",
+                    help="map parameters over --map-params, e.g. measurement_model=confidence")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json", type=Path, help="also write every figure to this file")
     args = ap.parse_args(argv)
@@ -135,9 +140,13 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.learning.segmenter import Segmenter
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
+    from clseg_nodes.params.semantic_map import map_kwargs
     from clseg_tools.eval.continual import configs_from_settings, load_model, trainer_settings
 
     spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
+    map_settings = trainer_settings(args.map_params)     # any node's file: its '/**: ros__parameters:'
+    map_settings.update({k: yaml.safe_load(v) for k, v in parse_variant("map:" + args.map_variant)[1].items()})
+    map_options = map_kwargs(PSEUDO_LABEL_PARAMS.resolve(map_settings))
     base = trainer_settings(args.params)
     variants = [parse_variant(v) for v in args.variant] or [("params", {})]
     seeds = [int(s) for s in args.seeds.split(",")]
@@ -148,12 +157,13 @@ def main(argv: list[str] | None = None) -> int:
     pre_model = load_model(args.checkpoint)
     pre = {name: 100 * evaluate_frames(pre_model, r["test"])["acc"] for name, r in rooms.items()}
     pre0 = 100 * evaluate_frames(pre_model, t0s)["acc"]
-    print(f"checkpoint {args.checkpoint.name}; task 0 test {pre0:.1f}; rooms: "
+    print(f"checkpoint {args.checkpoint.name}; map {map_options['voxel_size'] * 100:g} cm "
+          f"{map_options['measurement_model']}; task 0 test {pre0:.1f}; rooms: "
           + ", ".join(f"{n} {v:.1f}" for n, v in pre.items()), flush=True)
     labels: dict[str, list[Sample]] = {}
     for name, r in rooms.items():
         t = time.perf_counter()
-        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec)
+        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options)
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
               f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
