@@ -94,6 +94,22 @@ def test_prior_recovers_walls_the_network_calls_sofa(room_frames):
     assert _objects_acc(smap, objects, r.table) >= acc_obj_plain - 0.05
 
 
+def test_prior_reaches_only_the_points_of_a_segment_that_fit_its_structure():
+    """A floor segment that grew up a chair leg (region growing round a smoothly rounded corner) is
+    a floor, but its points 0.15-0.4 m up are not: the prior is for the floor's points."""
+    from clseg_core.mapping.priors import structural_prior
+    rng = np.random.default_rng(0)
+    floor = np.c_[rng.uniform(0, 3, (2000, 2)), np.zeros(2000)]
+    leg = np.c_[np.full(200, 1.0), rng.uniform(0, 0.05, 200), np.linspace(0.15, 0.4, 200)]
+    pts = np.vstack([floor, leg]).astype(np.float32)
+    nrm = np.vstack([np.tile([0, 0, 1.0], (2000, 1)), np.tile([1.0, 0, 0], (200, 1))]).astype(np.float32)
+    seg = np.zeros(len(pts), np.int64)                    # one segment: the floor and the leg
+    found: dict[str, int] = {}
+    prior, fits = structural_prior(pts, nrm, seg, np.array([len(pts)]), 0.05, RefineConfig(), found)
+    assert found["floor"] == 1 and prior[0, L_FLOOR] == 1.0
+    assert fits[:2000].all() and not fits[2000:].any()
+
+
 def _objects_acc(smap, frames, table):
     correct = total = 0
     for f in frames:

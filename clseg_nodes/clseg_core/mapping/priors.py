@@ -32,9 +32,17 @@ L_WALL, L_FLOOR, L_CEILING = class_id("wall"), class_id("floor"), class_id("ceil
 
 
 def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: np.ndarray, voxel: float,
-                     config: RefineConfig, found: dict[str, int]) -> np.ndarray:
-    """n_seg x C: the structural class each segment supports, weighted by prior_floor / prior_ceiling /
-    prior_wall (1 = the full prior_strength; see module doc)."""
+                     config: RefineConfig, found: dict[str, int]) -> tuple[np.ndarray, np.ndarray]:
+    """(n_seg x C: the structural class each segment supports, weighted by prior_floor / prior_ceiling /
+    prior_wall (1 = the full prior_strength; see module doc); per point: whether the point itself fits
+    its segment's structure).
+
+    A segment can grow beyond its plane where the TSDF rounds a corner smoothly (at 3 cm the floor's
+    segment of a tune room reached 0.39 m up chair legs and wall bottoms at its 95th height percentile),
+    so the prior is meant only for the points that fit: a floor's or ceiling's points within
+    ``level_band_m`` of its height, a wall's points facing sideways within ``horizontal_tol_deg`` on
+    their own. (A floor's own points may tilt where the TSDF rounds its corner with a wall: they
+    are floor, and keep the prior.)"""
     n_seg = len(counts)
     up = np.asarray(config.up, np.float64)
     up /= np.linalg.norm(up)
@@ -55,6 +63,8 @@ def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: 
     cos_h = math.cos(math.radians(config.horizontal_tol_deg))
     sin_v = math.sin(math.radians(config.horizontal_tol_deg))
     prior = np.zeros((n_seg, NUM_CLASSES))
+    fits = np.zeros(len(pts), bool)
+    pz = nrm.astype(np.float64) @ up                       # each point's own normal
     up_face = (nz >= cos_h) & (area >= config.floor_min_area)
     down_face = (nz <= -cos_h) & (area >= config.floor_min_area)
     if up_face.any():
@@ -62,12 +72,15 @@ def structural_prior(pts: np.ndarray, nrm: np.ndarray, seg: np.ndarray, counts: 
         floor = (nz >= cos_h) & (np.abs(med - h_floor) <= config.level_band_m)
         prior[floor, L_FLOOR] = config.prior_floor
         found["floor"] = int(floor.sum())
+        fits |= floor[seg] & (np.abs(h - h_floor) <= config.level_band_m)
     if down_face.any():
         h_ceil = med[down_face].max()
         ceil = (nz <= -cos_h) & (np.abs(med - h_ceil) <= config.level_band_m)
         prior[ceil, L_CEILING] = config.prior_ceiling
         found["ceiling"] = int(ceil.sum())
+        fits |= ceil[seg] & (np.abs(h - h_ceil) <= config.level_band_m)
     wall = (np.abs(nz) <= sin_v) & (area >= config.wall_min_area) & ((hi - lo) >= config.wall_min_height)
     prior[wall, L_WALL] = config.prior_wall
     found["wall"] = int(wall.sum())
-    return prior
+    fits |= wall[seg] & (np.abs(pz) <= sin_v)
+    return prior, fits

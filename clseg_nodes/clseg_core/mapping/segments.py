@@ -227,18 +227,22 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         log_S[:, 0] = -np.inf
         # -- structural prior
         prior_term = np.zeros_like(log_S)
+        fits = np.zeros(n, bool)
         if config.prior_strength > 0:
-            prior = structural_prior(pts, nrm, seg, counts, smap.voxel_size, config, structural)
+            prior, fits = structural_prior(pts, nrm, seg, counts, smap.voxel_size, config, structural)
             prior_term = config.prior_strength * prior
         big = counts >= config.min_segment_points
         # the rows a ray cast reads on this surface: the nearest labelled voxel of each surface point
         # and of the points one voxel off along its normal (the label band on both sides)
+        fit_of_row = np.zeros(n_rows, bool)   # the prior applies to a row whose point fits the structure
         for k in (-1.0, 1.0):
             q = v + np.float32(k) * nrm
             rk = lookup_rows(smap.grid, q[:, 0], q[:, 1], q[:, 2]).astype(np.int64)
             hit = rk >= 0
             seg_of_row[rk[hit]] = seg[hit]
+            fit_of_row[rk[hit]] = fits[hit]
         seg_of_row[rows] = seg          # a row reached by several points takes the last one's segment
+        fit_of_row[rows] = fits
         on = seg_of_row >= 0
         on &= big[np.maximum(seg_of_row, 0)]
         seg_of_row[~on] = -1
@@ -250,7 +254,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
         s_on = seg_of_row[r_on]
         w = config.segment_weight
         with np.errstate(invalid="ignore"):       # 0 * -inf in the class-0 column, overwritten below
-            fused[r_on] = (1.0 - w) * log_own[r_on] + w * log_S[s_on] + prior_term[s_on]
+            fused[r_on] = (1.0 - w) * log_own[r_on] + w * log_S[s_on] + prior_term[s_on] * fit_of_row[r_on, None]
     # -- top-3 of the fused table (class 0 never wins)
     fused[:, 0] = -np.inf
     m = fused.max(1, keepdims=True)
