@@ -62,15 +62,16 @@ def sequences(n: int) -> dict[str, list[SensorFrame]]:
 
 
 # Variants compared in one run: the first tracker (full size, no features), the default with every frame
-# fused, the default without its constant-velocity guess for large motion, and the default (fused after
-# 1 cm / 1 degree of motion). The previous default (features first
-# on every frame, 8 ORB levels) is the previous commit: run this script there for it.
-VARIANTS: dict[str, dict[str, object]] = {"full size, no features, every frame fused (first)": {"track_scale": 1.0, "features": False,
-                                                                  "fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0,
-                                                                  "predict_motion": False},
-            "default but every frame fused": {"fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
-            "default without the constant-velocity guess (previous default)": {"predict_motion": False},
-            "default": {}}
+# fused, the default without its constant-velocity guess for large motion (the previous default), and the
+# default (fused after 1 cm / 1 degree of motion). The default before that (features first on every frame,
+# 8 ORB levels) is an older commit (before d2bed2e): run this script there for it.
+FIRST: dict[str, object] = {"track_scale": 1.0, "features": False, "fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0,
+                          "predict_motion": False}
+VARIANTS: dict[str, dict[str, object]] = {
+    "full size, no features, every frame fused (first)": FIRST,
+    "default but every frame fused": {"fuse_min_step_m": 0.0, "fuse_min_step_deg": 0.0},
+    "default without the constant-velocity guess (previous default)": {"predict_motion": False},
+    "default": {}}
 
 
 def evaluate(frames: list[SensorFrame], voxel: float, **options) -> dict:

@@ -7,8 +7,10 @@ REP 103: ``map`` z is up), horizontal segments facing up (TSDF normals point int
 space) at the lowest such height with at least ``floor_min_area`` m^2 support ``floor``, facing down
 at the highest such height ``ceiling``, vertical segments of at least ``wall_min_area`` m^2 and a
 vertical extent of at least ``wall_min_height`` m support ``wall``. It is added to the segment's
-log-distribution of its split rows (`segments`, step 5), never a hard overwrite: a row flips to the
-structural class only if its evidence for that class times e^(prior_strength x share) beats its best class.
+log-distribution of its split rows (`segments`, step 5) whose points fit the structure (a floor's or
+ceiling's within ``level_band_m`` of its height, a wall's facing sideways: a segment can grow round a
+smoothly rounded corner), never a hard overwrite: a row flips to the structural class only if its
+evidence for that class times e^(prior_strength x share) beats its best class.
 Assumptions (say when they do not hold): the up axis is known to within ``horizontal_tol_deg``; the
 lowest large upward surface is the floor (the map has seen some floor); walls are planar and
 vertical; a large wardrobe front or door with some wall votes can be taken for wall.
