@@ -140,14 +140,15 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_core.learning.segmenter import Segmenter
     from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
+    from clseg_nodes.params.mapper import PARAMS as MAPPER_PARAMS
     from clseg_nodes.params.semantic_map import map_kwargs
-    from clseg_tools.eval.continual import configs_from_settings, load_model, trainer_settings
+    from clseg_tools.eval.continual import configs_from_settings, load_model, node_settings
 
     spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
-    map_settings = trainer_settings(args.map_params)     # any node's file: its '/**: ros__parameters:'
+    map_settings = node_settings(args.map_params, "mapper")
     map_settings.update({k: yaml.safe_load(v) for k, v in parse_variant("map:" + args.map_variant)[1].items()})
-    map_options = map_kwargs(PSEUDO_LABEL_PARAMS.resolve(map_settings))
-    base = trainer_settings(args.params)
+    map_options = map_kwargs(MAPPER_PARAMS.resolve(map_settings))
+    base = node_settings(args.params, "trainer")
     variants = [parse_variant(v) for v in args.variant] or [("params", {})]
     seeds = [int(s) for s in args.seeds.split(",")]
     seg = Segmenter(load_model(args.checkpoint), INPUT, threads=args.threads)

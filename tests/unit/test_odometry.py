@@ -40,7 +40,7 @@ def test_real_close_up_with_large_motion_is_tracked_with_colour_features():
 
 def test_large_motion_starts_from_the_last_step_and_needs_fewer_features():
     frames = resized(list(generate_scene("source_a", 0, 60, 640, 480))[::4], 320, 240)
-    without, errors_without = _run(frames, predict_motion=False)
+    without, _ = _run(frames, predict_motion=False)
     odo, errors = _run(frames)
     assert odo.lost == 0 and odo.predicted >= len(frames) // 2
     assert odo.feature_inits < without.feature_inits, (odo.feature_inits, without.feature_inits)

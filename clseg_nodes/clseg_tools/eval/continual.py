@@ -69,10 +69,10 @@ def load_tasks(bags: list[Path], input_size: tuple[int, int], keep_trajectory: b
     return dict(sorted(tasks.items()))
 
 
-def trainer_settings(path: Path) -> dict[str, Any]:
-    """The ros__parameters of a trainer parameter file (params/trainer.yaml)."""
+def node_settings(path: Path, node: str) -> dict[str, Any]:
+    """The ros__parameters of a node's parameter file (params/<node>.yaml: under '/**', `node` or '/node')."""
     data = yaml.safe_load(Path(path).read_text()) or {}
-    for key in ("/**", "trainer", "/trainer"):
+    for key in ("/**", node, f"/{node}"):
         if key in data:
             return dict(data[key].get("ros__parameters", {}))
     raise ValueError(f"{path} has no '/**: ros__parameters:' section")

@@ -27,7 +27,7 @@ from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.eval.continual import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
                                         load_tasks, matrix_from_checkpoints, matrix_result, run_joint, run_supervised,
-                                        trainer_settings, trajectory_accuracy)
+                                        node_settings, trajectory_accuracy)
 from clseg_tools.eval.evaluate import EVENTS_FILE, graph_run, link_md
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -96,7 +96,7 @@ def run(args: argparse.Namespace, tracks: list[str]) -> int:
         run_once(args, tracks)
         print((args.out / "report.md").read_text())
         return 0
-    s0 = int(trainer_settings(args.trainer_params).get("seed", 0))
+    s0 = int(node_settings(args.trainer_params, "trainer").get("seed", 0))
     reports = []
     for s in range(s0, s0 + n):
         sub = argparse.Namespace(**vars(args))
@@ -117,7 +117,7 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
     report.json, report.md and the figures into args.out and returns the report."""
     log = print
     t_start = time.monotonic()
-    settings = trainer_settings(args.trainer_params)
+    settings = node_settings(args.trainer_params, "trainer")
     if getattr(args, "seed", None) is not None:
         settings["seed"] = int(args.seed)
     trainer_config, _, budget = configs_from_settings(settings)
