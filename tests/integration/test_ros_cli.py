@@ -298,6 +298,12 @@ sys.exit(run_verb(verb, sys.argv[1]))
 
 @pytest.mark.parametrize("outcome", ["fail", "succeed"])
 def test_a_hung_dds_teardown_ends_the_process(outcome):
+    # A process ended in its teardown leaves its Fast DDS shared-memory port behind, and the next
+    # participant to try that port prints "open_and_lock_file failed" on stdout (seen once in a suite
+    # run: the "fail" case's port, then this "succeed" case's stdout). Clear dead ports first, as the
+    # launcher does before every graph.
+    from clseg_tools.launcher import clean_dead_shared_memory
+    clean_dead_shared_memory(lambda line: None)
     r = subprocess.run([sys.executable, "-c", HUNG_TEARDOWN, outcome], capture_output=True, text=True, cwd=ROOT,
                        timeout=60, env={**os.environ, "CLSEG_TEARDOWN_TIMEOUT_S": "2"})
     assert r.returncode == 1, f"exit {r.returncode}\n{r.stdout}\n{r.stderr}"
