@@ -73,10 +73,12 @@ def room_data(bags: list[Path]) -> dict[str, dict]:
 
 
 def pseudo_labels(seg, frames: list, refine_config: RefineConfig, refine_2d_spec: str = "",
-                  map_options: dict[str, Any] | None = None) -> tuple[list[Sample], dict[str, Any]]:
+                  map_options: dict[str, Any] | None = None, at_measured_depth: bool = True
+                  ) -> tuple[list[Sample], dict[str, Any]]:
     """Hindsight pseudo-label samples of a room's training frames and their accuracy against the
     ground truth (sparse: labelled pixels; dense: unlabelled pixels count as wrong). `map_options`:
-    SemanticMap's keyword arguments (default: its own defaults)."""
+    SemanticMap's keyword arguments (default: its own defaults); at_measured_depth: the pseudo-label
+    node's label_at_measured_depth."""
     smap = SemanticMap(**(map_options or {}))
     net_cm = ConfusionMatrix(NUM_CLASSES)
     for f in frames:
@@ -90,7 +92,8 @@ def pseudo_labels(seg, frames: list, refine_config: RefineConfig, refine_2d_spec
     for i, f in enumerate(frames):
         _res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
                                       table=None if refined is None else refined.table, color=f.color,
-                                      refine_2d_spec=refine_2d_spec, memory=previous)
+                                      refine_2d_spec=refine_2d_spec, memory=previous,
+                                      depth=f.depth_m() if at_measured_depth else None)
         ids, probs = ids[:3], probs[:3].astype(np.float32)
         keep = ids[0] > 0
         ids = np.where(keep[None], ids, 0)
@@ -125,6 +128,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--accept-max-drop", type=float, default=None, help="default: the params file's (0.02)")
     ap.add_argument("--refine-2d", default=None, metavar="SPEC",
                     help="2D refinement of the hindsight labels ('' = none); default: the pseudo-label node's refine_2d")
+    ap.add_argument("--label-at-measured-depth", type=int, choices=(0, 1), default=None,
+                    help="read the hindsight labels at the frames' measured points (1) or the ray's hit (0); "
+                         "default: the pseudo-label node's label_at_measured_depth")
     ap.add_argument("--map-params", type=Path, default=ROOT / "params" / "mapper.yaml",
                     help="the map's parameters (the mapper's file)")
     ap.add_argument("--map-variant", default="", metavar="key=value,...",
@@ -145,6 +151,8 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_tools.eval.continual import configs_from_settings, load_model, node_settings
 
     spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
+    at_depth = (PSEUDO_LABEL_PARAMS.resolve({})["label_at_measured_depth"] if args.label_at_measured_depth is None
+                else bool(args.label_at_measured_depth))
     map_settings = node_settings(args.map_params, "mapper")
     map_settings.update({k: yaml.safe_load(v) for k, v in parse_variant("map:" + args.map_variant)[1].items()})
     map_options = map_kwargs(MAPPER_PARAMS.resolve(map_settings))
@@ -159,12 +167,13 @@ def main(argv: list[str] | None = None) -> int:
     pre = {name: 100 * evaluate_frames(pre_model, r["test"])["acc"] for name, r in rooms.items()}
     pre0 = 100 * evaluate_frames(pre_model, t0s)["acc"]
     print(f"checkpoint {args.checkpoint.name}; map {map_options['voxel_size'] * 100:g} cm "
-          f"{map_options['measurement_model']}; task 0 test {pre0:.1f}; rooms: "
+          f"{map_options['measurement_model']}, labels read at the {'measured points' if at_depth else 'ray hits'}; "
+          f"task 0 test {pre0:.1f}; rooms: "
           + ", ".join(f"{n} {v:.1f}" for n, v in pre.items()), flush=True)
     labels: dict[str, list[Sample]] = {}
     for name, r in rooms.items():
         t = time.perf_counter()
-        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options)
+        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options, at_depth)
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
               f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"

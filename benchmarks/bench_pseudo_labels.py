@@ -9,10 +9,11 @@ GT pipeline check (ground-truth labels through map + ray cast) with and without 
 and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis' 2D refinements
 (clseg_core/mapping/refine_2d.py) on top of the ray cast of the default refinement (+prior: segments and
 gravity prior, the pseudo-label node's default), in trajectory order (flow pairs each frame with the one
-before).
+before). Each map is read back once per `--lookup`: at the ray's hit, and at the frame's measured
+points (clseg_core/mapping/raycast.py), one row each.
 
     ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
-        [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check]
+        [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check] [--lookup raycast,measured]
 """
 from __future__ import annotations
 
@@ -71,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated 2D refinements (slic, flow, crf; clseg_core/mapping/refine_2d.py) applied to the "
                          "ray cast of the +prior map (the pseudo-label node's default refinement), one column each; "
                          "'a+b' applies a, then b to its result")
+    ap.add_argument("--lookup", default="raycast,measured",
+                    help="where each pixel's label is read, one row each: 'raycast' (the ray's hit) and/or "
+                         "'measured' (the frame's measured point where it has a labelled voxel, the pseudo-label "
+                         "node's default `label_at_measured_depth`)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -96,10 +101,13 @@ def main(argv: list[str] | None = None) -> int:
     on = "+prior" if "+prior" in variants else list(variants)[-1]     # the table the 2D refinements start from
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
     columns = list(variants) + [f"{on}+{m}" for m in methods]
-    header = "| room | voxel | model | network Acc / mIoU | " + " | ".join(
+    lookups = [x for x in args.lookup.split(",") if x]
+    if not lookups or set(lookups) - {"raycast", "measured"}:
+        ap.error(f"--lookup takes raycast and/or measured, not {args.lookup!r}")
+    header = "| room | voxel | model | lookup | network Acc / mIoU | " + " | ".join(
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
     print(header)
-    print("|" + "---|" * (4 + 3 * len(columns)))
+    print("|" + "---|" * (5 + 3 * len(columns)))
     totals: dict[tuple, Scores] = defaultdict(Scores)
     net_total = ConfusionMatrix(NUM_CLASSES)
     cost: dict[str, list[float]] = defaultdict(list)
@@ -126,42 +134,45 @@ def main(argv: list[str] | None = None) -> int:
                 else:
                     smap.integrate(f, labels=labels if model == "kimera" else None, top_k_ids=ids, top_k_probs=probs)
                 cost[f"integrate {voxel}"].append((time.perf_counter() - t) * 1e3)
-            cells = []
             tables = {}
             for name, cfg in variants.items():
-                table = None
-                if cfg is not None:
-                    r = refine(smap, cfg)
-                    table = None if r is None else r.table
-                    tables[name] = table
-                    if r is not None:
-                        cost[f"refine {name} {voxel} (per map)"].append(r.ms)
-                sc = Scores()
-                for f in frames:
-                    t = time.perf_counter()
-                    res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table)
-                    cost[f"raycast {voxel}"].append((time.perf_counter() - t) * 1e3)
-                    pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
-                    sc.add(f.labels, None, pseudo)
-                    totals[(voxel, "GT" if gt else model, name)].add(f.labels, None, pseudo)
-                cells.append(_row(sc))
-            for m in methods:                  # the GT check too: what the default pipeline does to it
-                sc = Scores()
-                prev: dict[str, tuple] = {}
-                for f in frames:
-                    t = time.perf_counter()
-                    res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height, table=tables.get(on),
-                                                 color=f.color, refine_2d_spec=m, memory=prev)
-                    cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
-                    pseudo = {1: (ids[0], probs[0])}
-                    sc.add(f.labels, None, pseudo)
-                    totals[(voxel, "GT" if gt else model, f"{on}+{m}")].add(f.labels, None, pseudo)
-                cells.append(_row(sc))
-            print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {'–' if gt else net} | "
-                  + " | ".join(cells) + " |", flush=True)
-    print(f"| **all** | | | {100 * net_total.pixel_accuracy():.1f} / {100 * net_total.mean_iou():.1f} | |")
-    for (voxel, model, name), sc in sorted(totals.items()):
-        print(f"  all rooms, {voxel} m, {model}, {name}: dense Acc / mIoU | sparse Acc | labelled = {_row(sc)}")
+                r = None if cfg is None else refine(smap, cfg)
+                tables[name] = None if r is None else r.table
+                if r is not None:
+                    cost[f"refine {name} {voxel} (per map)"].append(r.ms)
+            for lookup in lookups:
+                cells = []
+                key = (voxel, "GT" if gt else model, lookup)
+                for name, table in tables.items():
+                    sc = Scores()
+                    for f in frames:
+                        t = time.perf_counter()
+                        res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table,
+                                           measured_depth=f.depth_m() if lookup == "measured" else None)
+                        cost[f"raycast {voxel} {lookup}"].append((time.perf_counter() - t) * 1e3)
+                        pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
+                        sc.add(f.labels, None, pseudo)
+                        totals[key + (name,)].add(f.labels, None, pseudo)
+                    cells.append(_row(sc))
+                for m in methods:                  # the GT check too: what the default pipeline does to it
+                    sc = Scores()
+                    prev: dict[str, tuple] = {}
+                    for f in frames:
+                        t = time.perf_counter()
+                        res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
+                                                     table=tables.get(on), color=f.color, refine_2d_spec=m, memory=prev,
+                                                     depth=f.depth_m() if lookup == "measured" else None)
+                        cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
+                        pseudo = {1: (ids[0], probs[0])}
+                        sc.add(f.labels, None, pseudo)
+                        totals[key + (f"{on}+{m}",)].add(f.labels, None, pseudo)
+                    cells.append(_row(sc))
+                print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {lookup} | "
+                      f"{'–' if gt else net} | " + " | ".join(cells) + " |", flush=True)
+    print(f"| **all** | | | | {100 * net_total.pixel_accuracy():.1f} / {100 * net_total.mean_iou():.1f} | |")
+    for (voxel, model, lookup, name), sc in sorted(totals.items()):
+        print(f"  all rooms, {voxel} m, {model}, {lookup}, {name}: dense Acc / mIoU | sparse Acc | labelled = "
+              f"{_row(sc)}")
     print("cost (ms, median / p95):")
     for k, v in cost.items():
         print(f"  {k}: {np.median(v):.1f} / {np.percentile(v, 95):.1f} (n = {len(v)})")

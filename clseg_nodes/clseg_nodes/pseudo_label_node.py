@@ -67,8 +67,11 @@ class View:
     width: int
     height: int
     keyframe: bool
-    depth: np.ndarray | None = None  # measured depth [m] until the online label is out (then dropped)
+    depth_mm: np.ndarray | None = None  # measured depth, uint16 mm (0 = none), while a label still needs it
     color: np.ndarray | None = None  # the colour image, kept only for a 2D refinement (refine_2d)
+
+    def depth_m(self) -> np.ndarray | None:
+        return None if self.depth_mm is None else self.depth_mm.astype(np.float32) / 1000.0
 
 
 class PseudoLabelNode(Node):
@@ -78,6 +81,7 @@ class PseudoLabelNode(Node):
         p = declare_table(self, PARAMS)
         self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
         self.refine_2d_online = p["refine_2d_online"]
+        self.at_measured_depth = p["label_at_measured_depth"]
         self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],
                                           prior_floor=p["prior_floor"], prior_ceiling=p["prior_ceiling"],
                                           prior_wall=p["prior_wall"], up=tuple(p["up_axis"]))
@@ -114,7 +118,7 @@ class PseudoLabelNode(Node):
         view = View(header=msg.color.header, frame_index=msg.frame_index, task_id=msg.task_id,
                     K=camera_info_K(msg.camera_info), T=pose_to_T(msg.camera_to_map), width=msg.color.width,
                     height=msg.color.height, keyframe=msg.is_keyframe,
-                    depth=self._measured_depth(msg) if self.mode in ("online", "both") else None,
+                    depth_mm=self._measured_depth(msg) if self._keeps_depth(msg) else None,
                     color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self._keeps_color(msg) else None)
         if s in self.dropped:
             self.dropped.pop(s, None)
@@ -125,6 +129,12 @@ class PseudoLabelNode(Node):
         else:
             self.pending[s] = view
             self._bound_waiting()
+
+    def _keeps_depth(self, msg: RGBDFrame) -> bool:
+        """The depth is kept for the online label's depth check and, with label_at_measured_depth, for
+        the labels' lookup (a keyframe's until its hindsight label)."""
+        return self.mode in ("online", "both") or (
+            self.at_measured_depth and msg.is_keyframe and self.mode in ("hindsight", "both"))
 
     def _keeps_color(self, msg: RGBDFrame) -> bool:
         """The colour image is kept only where a 2D refinement will need it."""
@@ -149,13 +159,16 @@ class PseudoLabelNode(Node):
                 stamps.pop(next(iter(stamps)))
     @staticmethod
     def _measured_depth(msg: RGBDFrame) -> np.ndarray | None:
-        """The frame's depth in metres for the label-free depth check; None when it cannot be read
+        """The frame's depth in millimetres (uint16, 0 = none: exact for 16UC1, the usual encoding)
+        for the label-free depth check and the measured-depth lookup; None when it cannot be read
         (the mapper rejects such a frame and says why)."""
         try:
             d = depth_to_metres(image_to_array(msg.depth), msg.depth.encoding)
         except Exception:  # noqa: BLE001 - the mapper reports the bad frame
             return None
-        return d if d.shape == (msg.color.height, msg.color.width) else None
+        if d.shape != (msg.color.height, msg.color.width):
+            return None
+        return np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
 
     def _on_ack(self, msg: FrameAck) -> None:
         if not msg.dropped or msg.node_name == self.get_fully_qualified_name():
@@ -198,9 +211,12 @@ class PseudoLabelNode(Node):
         """The frame is in the replica: label it online and/or keep it for hindsight, then ack."""
         if self.mode in ("online", "both"):
             self._publish(view, PseudoLabel.MODE_ONLINE)
-        view.depth = None
         if self.mode in ("hindsight", "both") and view.keyframe:
+            if not self.at_measured_depth:
+                view.depth_mm = None
             self.keyframes.setdefault(view.task_id, []).append(view)
+        else:
+            view.depth_mm = None
         self.pub_ack.publish(FrameAck(header=view.header, frame_index=view.frame_index,
                                       node_name=self.get_fully_qualified_name()))
 
@@ -226,10 +242,12 @@ class PseudoLabelNode(Node):
 
     def _publish(self, view: View, mode: int, refined=None, task_label_count: int = 0) -> None:
         refine_here = bool(self.refine_2d) and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
+        depth = view.depth_m()
         res, ids, probs = view_label(self.map, view.K, view.T, view.width, view.height,
                                      table=None if refined is None else refined.table, color=view.color,
                                      refine_2d_spec=self.refine_2d if refine_here else "",
-                                     memory=self._previous.setdefault(mode, {}))
+                                     memory=self._previous.setdefault(mode, {}),
+                                     depth=depth if self.at_measured_depth else None)
         keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
         keep &= ids[0] > 0
         labels = np.where(keep, ids[0], 0).astype(np.uint8)
@@ -241,7 +259,8 @@ class PseudoLabelNode(Node):
                           labelled_ratio=float(keep.mean()),
                           th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
         msg.depth_error_median, msg.depth_inlier_ratio = (
-            depth_agreement(res.depth, view.depth) if view.depth is not None else (float("nan"), float("nan")))
+            depth_agreement(res.depth, depth) if depth is not None and mode == PseudoLabel.MODE_ONLINE
+            else (float("nan"), float("nan")))
         msg.label = array_to_image(labels, "mono8", view.header)
         msg.confidence = array_to_image(conf, "32FC1", view.header)
         msg.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, view.header)
@@ -255,7 +274,7 @@ class PseudoLabelNode(Node):
             self.pub_hindsight.publish(msg)
         self.count += 1
         if mode == PseudoLabel.MODE_HINDSIGHT:
-            view.color = None  # a keyframe is labelled once in hindsight
+            view.color = view.depth_mm = None  # a keyframe is labelled once in hindsight
 
 
 def main(args: list[str] | None = None) -> int:

@@ -94,16 +94,17 @@ def test_replica_matches_the_mappers_own_map(run):
     saved = SemanticMap.load(npz)
     hindsight = pseudo_labels(out)[1]
     # the node refines its replica before the hindsight pass (refine: true by default) and each label in
-    # 2D with its colour image (refine_2d, the dense CRF by default); the same refinements of the
-    # mapper's own map must give the same labels
+    # 2D with its colour image (refine_2d, the dense CRF by default), reading each label at the frame's
+    # measured depth (label_at_measured_depth); the same refinements of the mapper's own map must give
+    # the same labels
     refined = refine(saved, RefineConfig())
     method = PARAMS["refine_2d"].default
-    assert method == "crf"
+    assert method == "crf" and PARAMS["label_at_measured_depth"].default
     same, memory = [], {}
     for bf in read_frames(bag):
         f = bf.frame
         _res, ids, _probs = view_label(saved, f.K, f.T_map_camera, f.width, f.height, table=refined.table,
-                                       color=f.color, refine_2d_spec=method, memory=memory)
+                                       color=f.color, refine_2d_spec=method, memory=memory, depth=f.depth_m())
         same.append((ids[0] == hindsight[f.stamp_ns]).mean())
     assert min(same) >= 0.999, f"replica and mapper disagree on {1 - min(same):.4%} of a frame's pixels"
 

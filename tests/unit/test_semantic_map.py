@@ -133,6 +133,45 @@ def test_gt_labels_survive_map_and_raycast(frames, voxel):
     assert hit >= 0.85
 
 
+def _measured_points(f: SensorFrame) -> np.ndarray:
+    d = f.depth_m()
+    v, u = np.mgrid[0:f.height, 0:f.width]
+    cam = np.stack([(u - f.K[0, 2]) / f.K[0, 0] * d, (v - f.K[1, 2]) / f.K[1, 1] * d, d, np.ones_like(d)], -1)
+    return (cam.reshape(-1, 4) @ f.T_map_camera.T)[:, :3]
+
+
+def test_labels_are_read_at_the_measured_points_where_they_have_a_label(frames):
+    m = SemanticMap(voxel_size=0.05)
+    for f in frames:
+        m.integrate(f, labels=f.labels)
+    correct = {"raycast": 0, "measured": 0}
+    changed = total = 0
+    for f in frames[::5]:
+        cast = m.raycast(f.K, f.T_map_camera, f.width, f.height)
+        depth = f.depth_m()
+        depth[:, :40] = np.nan                                # no measurement here: the ray cast stays
+        at = m.raycast(f.K, f.T_map_camera, f.width, f.height, measured_depth=depth)
+        lab, _ = m.class_probabilities_at(_measured_points(f))
+        lab = lab.reshape(f.height, f.width)
+        measured = (depth > 0) & (lab > 0)
+        np.testing.assert_array_equal(at.labels[measured], lab[measured])
+        np.testing.assert_array_equal(at.labels[:, :40], cast.labels[:, :40])
+        np.testing.assert_array_equal(at.depth, cast.depth)  # the depth stays the ray cast's
+        gt = f.labels > 0
+        correct["raycast"] += int((cast.labels == f.labels)[gt].sum())
+        correct["measured"] += int((at.labels == f.labels)[gt].sum())
+        changed += int((at.labels != cast.labels).sum())
+        total += int(gt.sum())
+    print(f"GT through the map, 5 cm: {correct['raycast'] / total:.4f} read at the ray hits, "
+          f"{correct['measured'] / total:.4f} at the measured points ({changed} pixels differ)")
+    assert changed > 0
+    assert correct["measured"] >= correct["raycast"]
+    with pytest.raises(ValueError, match="measured depth is 10x10"):
+        m.raycast(frames[0].K, frames[0].T_map_camera, W, H, measured_depth=np.ones((10, 10), np.float32))
+    small = m.raycast(frames[0].K, frames[0].T_map_camera, W, H, stride=2, measured_depth=frames[0].depth_m())
+    assert small.labels.shape == (H, W)
+
+
 # --- (b) save / load, (c) replica -------------------------------------------------------------
 
 def test_an_empty_map_saves_and_loads(tmp_path):

@@ -8,6 +8,13 @@ distributions: that would mix the classes of two objects at every boundary (and 
 there artificially); the nearest voxel is what Kimera reads back, and it lets the lookup use the
 cached top-3. Ray-cast pixels without a hit or without a labelled voxel get label 0 and
 probability 0 (the thesis used 1/40 uniform there).
+
+With the view's own measured depth (`measured_depth`, a hindsight or online label of a frame that
+was recorded), a pixel is looked up at its measured point instead of the ray's hit, where that
+point has a labelled voxel: the TSDF's zero crossing rounds corners and thin parts off and spreads
+a surface by up to half a voxel at occluding edges, while the measured point lies on the surface
+the pixel saw (tune rooms, 5 cm, + prior: 81.1 -> 81.8 % dense; docs/pseudo_labels.md). The ray
+cast stays where there is no valid measured depth or no labelled voxel at its point.
 """
 from __future__ import annotations
 
@@ -71,14 +78,40 @@ def lookup_rows(grid: BlockGrid, x: np.ndarray, y: np.ndarray, z: np.ndarray,
     return rows
 
 
+def _points(grid: BlockGrid, rays: RayCache, K: np.ndarray, T: np.ndarray, dz: np.ndarray) -> list[np.ndarray]:
+    """Map points of the pixels at z-depth dz (H x W float32), in voxel units, one flat float32 array
+    per axis: p_i = A_i0 * xc + A_i1 * yc + A_i2 * dz + o_i in this order (in place, one scratch)."""
+    height, width = dz.shape
+    xn, yn = rays.pixel_coords(K, width, height)
+    xc = xn * dz
+    yc = yn * dz
+    A = (T[:3, :3] / grid.voxel_size).astype(np.float32)
+    o = (T[:3, 3] / grid.voxel_size).astype(np.float32)
+    tmp = np.empty_like(dz)
+    p = []
+    for i in range(3):                        # the 3 axes
+        v = xc * A[i, 0]
+        v += np.multiply(yc, A[i, 1], out=tmp)
+        v += np.multiply(dz, A[i, 2], out=tmp)
+        v += o[i]
+        p.append(v.reshape(-1))
+    return p
+
+
 def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray, T: np.ndarray, width: int,
-            height: int, stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None) -> RaycastResult:
+            height: int, stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
+            measured_depth: np.ndarray | None = None) -> RaycastResult:
     """Labels, top-3 class distribution and depth of the map seen from T_map_camera T (see
-    SemanticMap.raycast; K and T float64)."""
+    SemanticMap.raycast; K and T float64). measured_depth: the view's own depth (H x W metres, 0 or
+    NaN = none) to look labels up at (module doc); the returned depth stays the ray cast's."""
+    if measured_depth is not None and measured_depth.shape != (height, width):
+        raise ValueError(f"measured depth is {measured_depth.shape[1]}x{measured_depth.shape[0]}, the view "
+                         f"{width}x{height}: register and resize the depth to the colour image first")
     if stride > 1:
         Ks = K.copy()
         Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
-        small = raycast(grid, classes, rays, Ks, T, -(-width // stride), -(-height // stride), table=table)
+        small = raycast(grid, classes, rays, Ks, T, -(-width // stride), -(-height // stride), table=table,
+                        measured_depth=None if measured_depth is None else measured_depth[::stride, ::stride])
         t_up = time.perf_counter()
 
         def up(a: np.ndarray) -> np.ndarray:
@@ -99,25 +132,21 @@ def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray,
     depth = grid.ray_cast_depth(K, T, width, height)
     t1 = time.perf_counter()
     hit = depth > 0
-    # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), in voxel units:
-    # p_i = A_i0 * xc + A_i1 * yc + A_i2 * dz + o_i in float32, in this order (in place, one scratch).
-    # Over all pixels: most hit in a mapped view, and that is cheaper than gathering the hits and
-    # scattering their rows back; a pixel without a hit (depth 0) lands on the camera centre.
-    xn, yn = rays.pixel_coords(K, width, height)
-    dz = depth
-    xc = xn * dz
-    yc = yn * dz
-    A = (T[:3, :3] / grid.voxel_size).astype(np.float32)
-    o = (T[:3, 3] / grid.voxel_size).astype(np.float32)
-    tmp = np.empty_like(dz)
-    p = []
-    for i in range(3):                        # the 3 axes
-        v = xc * A[i, 0]
-        v += np.multiply(yc, A[i, 1], out=tmp)
-        v += np.multiply(dz, A[i, 2], out=tmp)
-        v += o[i]
-        p.append(v.reshape(-1))
-    rows = lookup_rows(grid, p[0], p[1], p[2], valid=hit.reshape(-1))
+    # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), over all pixels:
+    # most hit in a mapped view, and that is cheaper than gathering the hits and scattering their
+    # rows back; a pixel without a hit (depth 0) lands on the camera centre.
+    if measured_depth is None:
+        p = _points(grid, rays, K, T, depth)
+        rows = lookup_rows(grid, p[0], p[1], p[2], valid=hit.reshape(-1))
+    else:
+        md = np.nan_to_num(np.asarray(measured_depth, np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+        measured = md > 0
+        p = _points(grid, rays, K, T, np.where(measured, md, depth))
+        rows = lookup_rows(grid, p[0], p[1], p[2], valid=(hit | measured).reshape(-1))
+        back = np.flatnonzero((rows < 0) & (hit & measured).reshape(-1))   # no label at the measured point
+        if back.size:
+            q = _points(grid, rays, K, T, depth)
+            rows[back] = lookup_rows(grid, q[0].take(back), q[1].take(back), q[2].take(back))
     t_ids, t_probs = (classes.top_ids, classes.top_probs) if table is None else table
     if t_ids.shape != classes.top_ids.shape or t_probs.shape != classes.top_probs.shape:
         raise ValueError(f"raycast table has shape {t_ids.shape} / {t_probs.shape}, the map's top-k cache "

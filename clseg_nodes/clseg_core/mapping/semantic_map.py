@@ -260,7 +260,8 @@ class SemanticMap:
                                         width, height, blocks)
 
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
-                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None) -> RaycastResult:
+                stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
+                measured_depth: np.ndarray | None = None) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
@@ -271,9 +272,11 @@ class SemanticMap:
         table: (top_ids, top_probs) laid out like the map's own top-3 cache (TOP_K x rows + 1, zero
         sentinel column last) to read instead of it, e.g. a hindsight refinement (segments.refine)
         computed for this map as it is now.
+        measured_depth: the view's own depth (H x W metres, 0 / NaN = none): labels are looked up at
+        the measured points where those have a labelled voxel (clseg_core.mapping.raycast).
         """
         return raycast(self.grid, self.classes, self._rays, np.asarray(K, dtype=np.float64),
-                       np.asarray(T_map_camera, dtype=np.float64), width, height, stride, table)
+                       np.asarray(T_map_camera, dtype=np.float64), width, height, stride, table, measured_depth)
 
     def class_probabilities_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(labels uint8, distributions N x NUM_CLASSES float32) at map points, with the ray-cast

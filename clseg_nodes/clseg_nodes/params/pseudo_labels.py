@@ -31,6 +31,12 @@ PARAMS = ParamTable("pseudo_labels", [
               "default: the best on the tune rooms (+1.6 points over the map's labels; `slic+crf` ties it at 30 % more "
               "cost), about 0.4 s a label on one core. The CRF picks the classes; their confidence stays the map's "
               "evidence for them (the CRF's own marginals are near 1 everywhere)."),
+    Param("label_at_measured_depth", True, "Read each pixel's label at its measured depth point", read_only=True,
+          doc="Where the frame's own depth has a labelled voxel, the label is read there instead of at the ray "
+              "cast's hit: the TSDF surface rounds corners and thin parts off and spreads by up to half a voxel at "
+              "occluding edges (`clseg_core/mapping/raycast.py`; tune rooms +0.4 points with the CRF). The ray cast "
+              "stays where the depth is invalid. For hindsight labels the node keeps each keyframe's depth until "
+              "then, in millimetres (2 bytes a pixel: 154 kB a 320x240 keyframe)."),
     Param("refine_2d_online", False, "Also 2D-refine the online labels", read_only=True,
           doc="By default only the hindsight labels (the trainer's) are refined: the methods cost 0.2-0.4 s a "
               "frame on one core, far more than the keyframe rate leaves for an online label."),
