@@ -1,5 +1,6 @@
 """pseudo_labels: ray-casts the semantic map from each frame's camera pose and publishes the
-result as `/pseudo_labels` (thesis 4.4: label, re-projected confidence, top-3).
+result as `/pseudo_labels` (thesis 4.4: label, re-projected confidence, top-3), each pixel read at
+the frame's measured point where it has a label (`label_at_measured_depth`).
 
 The node keeps a replica of the map fed only by the mapper's block updates, so it can run in
 another process or on another machine. Pixels whose confidence is below th_repro, or whose ray hits
