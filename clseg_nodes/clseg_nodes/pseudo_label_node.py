@@ -83,6 +83,10 @@ class PseudoLabelNode(Node):
         self.mode, self.th_repro, self.refine, self.refine_2d = p["mode"], p["th_repro"], p["refine"], p["refine_2d"]
         self.refine_2d_online = p["refine_2d_online"]
         self.at_measured_depth = p["label_at_measured_depth"]
+        self.online_raycast = p["online_raycast"]
+        if not self.online_raycast and not self.at_measured_depth:
+            raise ValueError("online_raycast false reads the online labels at the measured points only: it needs "
+                             "label_at_measured_depth true")
         self.refine_config = RefineConfig(segment_weight=p["segment_weight"], prior_strength=p["prior_strength"],
                                           prior_floor=p["prior_floor"], prior_ceiling=p["prior_ceiling"],
                                           prior_wall=p["prior_wall"], up=tuple(p["up_axis"]))
@@ -244,11 +248,12 @@ class PseudoLabelNode(Node):
     def _publish(self, view: View, mode: int, refined=None, task_label_count: int = 0) -> None:
         refine_here = bool(self.refine_2d) and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
         depth = view.depth_m()
+        cast = self.online_raycast or mode == PseudoLabel.MODE_HINDSIGHT or depth is None
         res, ids, probs = view_label(self.map, view.K, view.T, view.width, view.height,
                                      table=None if refined is None else refined.table, color=view.color,
                                      refine_2d_spec=self.refine_2d if refine_here else "",
                                      memory=self._previous.setdefault(mode, {}),
-                                     depth=depth if self.at_measured_depth else None)
+                                     depth=depth if self.at_measured_depth else None, cast=cast)
         keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
         keep &= ids[0] > 0
         labels = np.where(keep, ids[0], 0).astype(np.uint8)
@@ -260,7 +265,7 @@ class PseudoLabelNode(Node):
                           labelled_ratio=float(keep.mean()),
                           th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
         msg.depth_error_median, msg.depth_inlier_ratio = (
-            depth_agreement(res.depth, depth) if depth is not None and mode == PseudoLabel.MODE_ONLINE
+            depth_agreement(res.depth, depth) if depth is not None and mode == PseudoLabel.MODE_ONLINE and cast
             else (float("nan"), float("nan")))
         msg.label = array_to_image(labels, "mono8", view.header)
         msg.confidence = array_to_image(conf, "32FC1", view.header)

@@ -1,7 +1,8 @@
 """Mapper and pseudo-label nodes over DDS (player -> pose_intake -> mapper -> pseudo_labels ->
 recorder, lockstep). Ground-truth labels fused into the map and ray-cast back reach high accuracy
 (the thesis' pipeline check); the pseudo-label node's replica, fed only by block updates, gives the
-same labels as the mapper's own map saved through ~/save_map (with zstd-compressed updates)."""
+same labels as the mapper's own map saved through ~/save_map (with zstd-compressed updates); online
+labels read at the measured points without the ray cast (online_raycast false) are as good."""
 from __future__ import annotations
 
 import pytest
@@ -33,7 +34,10 @@ def run(tmp_path_factory):
         # also shows that the compressed path over DDS gives the mapper's own map
         {"name": "mapper", "executable": "mapper", "params": [mp],
          "parameters": {"use_ground_truth": True, "update_compression": "zstd"}},
-        {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp], "parameters": {"mode": "both"}},
+        # online labels read at the measured points only (online_raycast false, the live graphs' setting),
+        # hindsight labels ray-cast as always
+        {"name": "pseudo_labels", "executable": "pseudo_labels", "params": [mp],
+         "parameters": {"mode": "both", "online_raycast": False}},
         {"name": "player", "executable": "player", "required": False,
          "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["pseudo_labels"],
                         "wait_for_nodes": ["recorder", "pose_intake", "mapper", "pseudo_labels"], "start_delay": 2.0}},
@@ -87,6 +91,19 @@ def test_ground_truth_pipeline_check(run):
     assert acc > 0.85 and ratio > 0.8
 
 
+def test_online_labels_read_at_the_measured_points_without_the_ray_cast(run):
+    bag, out, _res, _log = run
+    online = pseudo_labels(out)[0]
+    correct = labelled = 0
+    for bf in read_frames(bag):
+        lab, gt = online[bf.frame.stamp_ns], bf.frame.labels
+        m = (lab > 0) & (gt > 0)
+        correct += int((lab[m] == gt[m]).sum())
+        labelled += int(m.sum())
+    print(f"online GT check, measured points only: sparse accuracy {correct / labelled:.3f}")
+    assert correct / labelled > 0.85
+
+
 def test_replica_matches_the_mappers_own_map(run):
     bag, out, res, _log = run
     npz = next(f for f in res.files if f.endswith(".npz"))
@@ -117,6 +134,8 @@ def test_hindsight_labels_carry_the_segment_confidence_and_their_count(run):
     try:
         for c, _t, raw in r.messages():
             m = ts.deserialize_cdr(raw, c.msgtype)
+            if int(m.mode) == 0:                        # no ray cast, so no depth check (online_raycast false)
+                assert m.depth_error_median != m.depth_error_median and m.labelled_ratio > 0.8, m.labelled_ratio
             sc = image_array(m.segment_confidence) if m.segment_confidence.width else None
             if int(m.mode) == 1:
                 assert sc is not None and sc.shape == image_array(m.label).shape

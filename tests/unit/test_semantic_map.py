@@ -157,6 +157,9 @@ def test_labels_are_read_at_the_measured_points_where_they_have_a_label(frames):
         np.testing.assert_array_equal(at.labels[measured], lab[measured])
         np.testing.assert_array_equal(at.labels[:, :40], cast.labels[:, :40])
         np.testing.assert_array_equal(at.depth, cast.depth)  # the depth stays the ray cast's
+        only = m.raycast(f.K, f.T_map_camera, f.width, f.height, measured_depth=depth, cast=False)
+        np.testing.assert_array_equal(only.labels[measured], lab[measured])   # without the ray cast
+        assert not only.labels[~measured].any() and not only.depth.any() and not only.hit_mask.any()
         gt = f.labels > 0
         correct["raycast"] += int((cast.labels == f.labels)[gt].sum())
         correct["measured"] += int((at.labels == f.labels)[gt].sum())
@@ -166,6 +169,8 @@ def test_labels_are_read_at_the_measured_points_where_they_have_a_label(frames):
           f"{correct['measured'] / total:.4f} at the measured points ({changed} pixels differ)")
     assert changed > 0
     assert correct["measured"] >= correct["raycast"]
+    with pytest.raises(ValueError, match="needs the view's measured depth"):
+        m.raycast(frames[0].K, frames[0].T_map_camera, W, H, cast=False)
     with pytest.raises(ValueError, match="measured depth is 10x10"):
         m.raycast(frames[0].K, frames[0].T_map_camera, W, H, measured_depth=np.ones((10, 10), np.float32))
     small = m.raycast(frames[0].K, frames[0].T_map_camera, W, H, stride=2, measured_depth=frames[0].depth_m())

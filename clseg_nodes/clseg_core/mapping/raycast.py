@@ -100,10 +100,14 @@ def _points(grid: BlockGrid, rays: RayCache, K: np.ndarray, T: np.ndarray, dz: n
 
 def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray, T: np.ndarray, width: int,
             height: int, stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
-            measured_depth: np.ndarray | None = None) -> RaycastResult:
+            measured_depth: np.ndarray | None = None, cast: bool = True) -> RaycastResult:
     """Labels, top-3 class distribution and depth of the map seen from T_map_camera T (see
     SemanticMap.raycast; K and T float64). measured_depth: the view's own depth (H x W metres, 0 or
-    NaN = none) to look labels up at (module doc); the returned depth stays the ray cast's."""
+    NaN = none) to look labels up at (module doc); the returned depth stays the ray cast's. cast
+    False: no ray cast at all, only the measured points are read (pixels without a valid measured
+    depth get no label; depth and hit_mask are all 0): about a sixth of the cost."""
+    if not cast and measured_depth is None:
+        raise ValueError("a read without the ray cast (cast=False) needs the view's measured depth")
     if measured_depth is not None and measured_depth.shape != (height, width):
         raise ValueError(f"measured depth is {measured_depth.shape[1]}x{measured_depth.shape[0]}, the view "
                          f"{width}x{height}: register and resize the depth to the colour image first")
@@ -111,7 +115,8 @@ def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray,
         Ks = K.copy()
         Ks[:2] /= stride                  # pixel u_s of the small image is pixel stride * u_s here
         small = raycast(grid, classes, rays, Ks, T, -(-width // stride), -(-height // stride), table=table,
-                        measured_depth=None if measured_depth is None else measured_depth[::stride, ::stride])
+                        measured_depth=None if measured_depth is None else measured_depth[::stride, ::stride],
+                        cast=cast)
         t_up = time.perf_counter()
 
         def up(a: np.ndarray) -> np.ndarray:
@@ -129,7 +134,7 @@ def raycast(grid: BlockGrid, classes: ClassTable, rays: RayCache, K: np.ndarray,
                              top_k_ids=np.zeros((TOP_K,) + hw, np.uint8),
                              top_k_probs=np.zeros((TOP_K,) + hw, np.float32),
                              depth=np.zeros(hw, np.float32), hit_mask=np.zeros(hw, bool))
-    depth = grid.ray_cast_depth(K, T, width, height)
+    depth = grid.ray_cast_depth(K, T, width, height) if cast else np.zeros(hw, np.float32)
     t1 = time.perf_counter()
     hit = depth > 0
     # Hit points o + depth * ray (Open3D's rays have z = 1, so t is the z-depth), over all pixels:

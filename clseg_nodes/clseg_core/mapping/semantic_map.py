@@ -261,7 +261,7 @@ class SemanticMap:
 
     def raycast(self, K: np.ndarray, T_map_camera: np.ndarray, width: int, height: int,
                 stride: int = 1, table: tuple[np.ndarray, np.ndarray] | None = None,
-                measured_depth: np.ndarray | None = None) -> RaycastResult:
+                measured_depth: np.ndarray | None = None, cast: bool = True) -> RaycastResult:
         """Render labels, top-3 class distribution and depth of the map from a camera pose.
 
         Open3D's ray_cast gives the depth of the first zero crossing (rendering only depth: its
@@ -273,10 +273,12 @@ class SemanticMap:
         sentinel column last) to read instead of it, e.g. a hindsight refinement (segments.refine)
         computed for this map as it is now.
         measured_depth: the view's own depth (H x W metres, 0 / NaN = none): labels are looked up at
-        the measured points where those have a labelled voxel (clseg_core.mapping.raycast).
+        the measured points where those have a labelled voxel (clseg_core.mapping.raycast). cast False
+        (with measured_depth): read the measured points only, without Open3D's ray cast.
         """
         return raycast(self.grid, self.classes, self._rays, np.asarray(K, dtype=np.float64),
-                       np.asarray(T_map_camera, dtype=np.float64), width, height, stride, table, measured_depth)
+                       np.asarray(T_map_camera, dtype=np.float64), width, height, stride, table, measured_depth,
+                       cast)
 
     def class_probabilities_at(self, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(labels uint8, distributions N x NUM_CLASSES float32) at map points, with the ray-cast

@@ -37,6 +37,11 @@ PARAMS = ParamTable("pseudo_labels", [
               "occluding edges (`clseg_core/mapping/raycast.py`; tune rooms +0.4 points with the CRF). The ray cast "
               "stays where the depth is invalid. For hindsight labels the node keeps each keyframe's depth until "
               "then, in millimetres (2 bytes a pixel: 154 kB a 320x240 keyframe)."),
+    Param("online_raycast", True, "Ray-cast the map for online labels", read_only=True,
+          doc="`false`: an online label is read at the frame's measured points only, without Open3D's ray cast "
+              "(2.8 against 17.7 ms a 320x240 label at 5 cm; the same label at 98.3 % of the pixels, none where the "
+              "depth is invalid), and carries no depth check (`depth_error_median` NaN). For live graphs on small "
+              "computers; hindsight labels are always ray-cast. Needs `label_at_measured_depth`."),
     Param("refine_2d_online", False, "Also 2D-refine the online labels", read_only=True,
           doc="By default only the hindsight labels (the trainer's) are refined: the methods cost 0.2-0.4 s a "
               "frame on one core, far more than the keyframe rate leaves for an online label."),
