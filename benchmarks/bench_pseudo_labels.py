@@ -73,9 +73,10 @@ def main(argv: list[str] | None = None) -> int:
                          "ray cast of the +prior map (the pseudo-label node's default refinement), one column each; "
                          "'a+b' applies a, then b to its result")
     ap.add_argument("--lookup", default="raycast,measured",
-                    help="where each pixel's label is read, one row each: 'raycast' (the ray's hit) and/or "
+                    help="where each pixel's label is read, one row each: 'raycast' (the ray's hit), "
                          "'measured' (the frame's measured point where it has a labelled voxel, the pseudo-label "
-                         "node's default `label_at_measured_depth`)")
+                         "node's default `label_at_measured_depth`), 'measured-only' (those points only, without "
+                         "the ray cast: the node's `online_raycast: false`)")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -102,8 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
     columns = list(variants) + [f"{on}+{m}" for m in methods]
     lookups = [x for x in args.lookup.split(",") if x]
-    if not lookups or set(lookups) - {"raycast", "measured"}:
-        ap.error(f"--lookup takes raycast and/or measured, not {args.lookup!r}")
+    if not lookups or set(lookups) - {"raycast", "measured", "measured-only"}:
+        ap.error(f"--lookup takes raycast, measured and/or measured-only, not {args.lookup!r}")
     header = "| room | voxel | model | lookup | network Acc / mIoU | " + " | ".join(
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
     print(header)
@@ -148,7 +149,8 @@ def main(argv: list[str] | None = None) -> int:
                     for f in frames:
                         t = time.perf_counter()
                         res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table,
-                                           measured_depth=f.depth_m() if lookup == "measured" else None)
+                                           measured_depth=None if lookup == "raycast" else f.depth_m(),
+                                           cast=lookup != "measured-only")
                         cost[f"raycast {voxel} {lookup}"].append((time.perf_counter() - t) * 1e3)
                         pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
                         sc.add(f.labels, None, pseudo)
@@ -161,7 +163,8 @@ def main(argv: list[str] | None = None) -> int:
                         t = time.perf_counter()
                         res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
                                                      table=tables.get(on), color=f.color, refine_2d_spec=m, memory=prev,
-                                                     depth=f.depth_m() if lookup == "measured" else None)
+                                                     depth=None if lookup == "raycast" else f.depth_m(),
+                                                     cast=lookup != "measured-only")
                         cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
                         pseudo = {1: (ids[0], probs[0])}
                         sc.add(f.labels, None, pseudo)
