@@ -83,7 +83,8 @@ def live_graph(bag: Path, rate: float, out: Path, overrides: list[str]) -> Path:
         node, _, param = key.partition(".")
         if node not in nodes or not param or not _:
             raise SystemExit(f"[live] error: --set {item!r}: expected node.param=value with node one of {sorted(nodes)}")
-        nodes[node].setdefault("parameters", {})[param] = yaml.safe_load(value)
+        # YAML, so 'true' and '0.5' get their types; an empty value is the empty string, not YAML's null
+        nodes[node].setdefault("parameters", {})[param] = yaml.safe_load(value) if value else ""
     path.write_text(yaml.safe_dump(doc, sort_keys=False))
     return path
 
