@@ -150,8 +150,9 @@ def main(argv: list[str] | None = None) -> int:
     from clseg_nodes.params.semantic_map import map_kwargs
     from clseg_tools.eval.continual import configs_from_settings, load_model, node_settings
 
-    spec = PSEUDO_LABEL_PARAMS.resolve({})["refine_2d"] if args.refine_2d is None else args.refine_2d
-    at_depth = (PSEUDO_LABEL_PARAMS.resolve({})["label_at_measured_depth"] if args.label_at_measured_depth is None
+    node_defaults = PSEUDO_LABEL_PARAMS.resolve({})
+    spec = node_defaults["refine_2d"] if args.refine_2d is None else args.refine_2d
+    at_depth = (node_defaults["label_at_measured_depth"] if args.label_at_measured_depth is None
                 else bool(args.label_at_measured_depth))
     map_settings = node_settings(args.map_params, "mapper")
     map_settings.update({k: yaml.safe_load(v) for k, v in parse_variant("map:" + args.map_variant)[1].items()})

@@ -38,6 +38,8 @@ from clseg_core.mapping.view_label import view_label
 from clseg_tools.eval.evaluate import Scores
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
+# --lookup: (read at the measured points, ray-cast) per way of reading the map back
+LOOKUPS = {"raycast": (False, True), "measured": (True, True), "measured-only": (True, False)}
 
 def _row(sc: Scores) -> str:
     r = sc.summary()["pseudo_hindsight"]
@@ -103,8 +105,8 @@ def main(argv: list[str] | None = None) -> int:
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
     columns = list(variants) + [f"{on}+{m}" for m in methods]
     lookups = [x for x in args.lookup.split(",") if x]
-    if not lookups or set(lookups) - {"raycast", "measured", "measured-only"}:
-        ap.error(f"--lookup takes raycast, measured and/or measured-only, not {args.lookup!r}")
+    if not lookups or set(lookups) - set(LOOKUPS):
+        ap.error(f"--lookup takes {', '.join(LOOKUPS)}, not {args.lookup!r}")
     header = "| room | voxel | model | lookup | network Acc / mIoU | " + " | ".join(
         f"{v} dense Acc / mIoU | sparse Acc | labelled" for v in columns) + " |"
     print(header)
@@ -141,16 +143,17 @@ def main(argv: list[str] | None = None) -> int:
                 tables[name] = None if r is None else r.table
                 if r is not None:
                     cost[f"refine {name} {voxel} (per map)"].append(r.ms)
+            depths = [f.depth_m() for f in frames]    # converted once, outside the timed reads
             for lookup in lookups:
+                at_depth, cast = LOOKUPS[lookup]
                 cells = []
                 key = (voxel, "GT" if gt else model, lookup)
                 for name, table in tables.items():
                     sc = Scores()
-                    for f in frames:
+                    for f, depth in zip(frames, depths):
                         t = time.perf_counter()
                         res = smap.raycast(f.K, f.T_map_camera, f.width, f.height, table=table,
-                                           measured_depth=None if lookup == "raycast" else f.depth_m(),
-                                           cast=lookup != "measured-only")
+                                           measured_depth=depth if at_depth else None, cast=cast)
                         cost[f"raycast {voxel} {lookup}"].append((time.perf_counter() - t) * 1e3)
                         pseudo = {1: (res.labels, res.confidence)}        # scored as hindsight labels
                         sc.add(f.labels, None, pseudo)
@@ -159,12 +162,11 @@ def main(argv: list[str] | None = None) -> int:
                 for m in methods:                  # the GT check too: what the default pipeline does to it
                     sc = Scores()
                     prev: dict[str, tuple] = {}
-                    for f in frames:
+                    for f, depth in zip(frames, depths):
                         t = time.perf_counter()
                         res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
                                                      table=tables.get(on), color=f.color, refine_2d_spec=m, memory=prev,
-                                                     depth=None if lookup == "raycast" else f.depth_m(),
-                                                     cast=lookup != "measured-only")
+                                                     depth=depth if at_depth else None, cast=cast)
                         cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
                         pseudo = {1: (ids[0], probs[0])}
                         sc.add(f.labels, None, pseudo)

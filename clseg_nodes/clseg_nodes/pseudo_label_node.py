@@ -135,18 +135,20 @@ class PseudoLabelNode(Node):
             self.pending[s] = view
             self._bound_waiting()
 
+    def _for_hindsight(self, keyframe: bool) -> bool:
+        """The frame waits for the task's hindsight pass (keyframes only)."""
+        return keyframe and self.mode in ("hindsight", "both")
+
     def _keeps_depth(self, msg: RGBDFrame) -> bool:
         """The depth is kept for the online label's depth check and, with label_at_measured_depth, for
         the labels' lookup (a keyframe's until its hindsight label)."""
-        return self.mode in ("online", "both") or (
-            self.at_measured_depth and msg.is_keyframe and self.mode in ("hindsight", "both"))
+        return self.mode in ("online", "both") or (self.at_measured_depth and self._for_hindsight(msg.is_keyframe))
 
     def _keeps_color(self, msg: RGBDFrame) -> bool:
         """The colour image is kept only where a 2D refinement will need it."""
         if not self.refine_2d:
             return False
-        return (self.refine_2d_online and self.mode in ("online", "both")) or (
-            msg.is_keyframe and self.mode in ("hindsight", "both"))
+        return (self.refine_2d_online and self.mode in ("online", "both")) or self._for_hindsight(msg.is_keyframe)
 
     def _bound_waiting(self) -> None:
         """Frames whose map update never comes (the mapper did not keep up and its queue dropped
@@ -216,12 +218,11 @@ class PseudoLabelNode(Node):
         """The frame is in the replica: label it online and/or keep it for hindsight, then ack."""
         if self.mode in ("online", "both"):
             self._publish(view, PseudoLabel.MODE_ONLINE)
-        if self.mode in ("hindsight", "both") and view.keyframe:
-            if not self.at_measured_depth:
-                view.depth_mm = None
-            self.keyframes.setdefault(view.task_id, []).append(view)
-        else:
+        hindsight = self._for_hindsight(view.keyframe)
+        if not (hindsight and self.at_measured_depth):
             view.depth_mm = None
+        if hindsight:
+            self.keyframes.setdefault(view.task_id, []).append(view)
         self.pub_ack.publish(FrameAck(header=view.header, frame_index=view.frame_index,
                                       node_name=self.get_fully_qualified_name()))
 
