@@ -9,6 +9,8 @@ nothing, are unlabeled (0). Modes:
   hindsight  at the end of a task, every keyframe of the task against the final map (the thesis'
              choice: the map is better in hindsight);
   both       both of the above (PseudoLabel.mode tells them apart).
+The hindsight pass runs in a worker process on a copy of the final map (`hindsight_worker`;
+clseg_core/mapping/hindsight.py says why), so the online labels go on meanwhile.
 
 Subscribed topics
   frames (clseg_msgs/RGBDFrame)                  the frames (poses, intrinsics) to label.
@@ -29,7 +31,8 @@ docs/nodes/pseudo_labels.md)."""
 from __future__ import annotations
 
 import time
-
+from collections import deque
+from concurrent.futures import BrokenExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,8 +42,10 @@ from std_msgs.msg import Header
 
 from clseg_core.common.run_events import RunEvents
 from clseg_core.mapping import refine_2d
+from clseg_core.mapping.hindsight import (HindsightJob, HindsightLabel, HindsightPass, HindsightView, HindsightWorker,
+                                          RunningPass)
 from clseg_core.mapping.label_quality import depth_agreement
-from clseg_core.mapping.segments import RefineConfig, refine
+from clseg_core.mapping.segments import RefineConfig
 from clseg_core.common.nyu40 import NUM_CLASSES
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.mapping.view_label import view_label
@@ -75,6 +80,18 @@ class View:
         return None if self.depth_mm is None else self.depth_mm.astype(np.float32) / 1000.0
 
 
+@dataclass
+class _Pass:
+    """A hindsight pass in the worker and how far its labels are published."""
+
+    run: RunningPass
+    views: list[View]
+    worker: HindsightWorker
+    t0: float
+    published: int = 0
+    label_seconds: float = 0.0
+
+
 class PseudoLabelNode(Node):
     def __init__(self) -> None:
         super().__init__("pseudo_labels")
@@ -95,7 +112,13 @@ class PseudoLabelNode(Node):
         if self.refine_2d and self.mode == "online" and not self.refine_2d_online:
             self.get_logger().warning(f"refine_2d '{self.refine_2d}' does nothing here: it refines hindsight labels and "
                                       "mode is 'online'; set refine_2d_online to refine the online labels")
-        self._previous: dict[int, dict] = {}  # mode -> refine_2d.apply's memory of the last label (flow's partner)
+        self._previous: dict = {}  # refine_2d.apply's memory of the last online label (flow's partner)
+        # Hindsight passes run in a worker process (clseg_core/mapping/hindsight.py says why); their
+        # results are published here, in the executor's thread, in the order the tasks ended.
+        self.hindsight_nice = p["hindsight_nice"]
+        self.worker = HindsightWorker(self.hindsight_nice) if p["hindsight_worker"] and self.mode != "online" else None
+        self.running: deque[_Pass] = deque()
+        self._results_ready = self.create_guard_condition(self._publish_finished)
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -217,7 +240,7 @@ class PseudoLabelNode(Node):
     def _frame_ready(self, view: View) -> None:
         """The frame is in the replica: label it online and/or keep it for hindsight, then ack."""
         if self.mode in ("online", "both"):
-            self._publish(view, PseudoLabel.MODE_ONLINE)
+            self._label_online(view)
         hindsight = self._for_hindsight(view.keyframe)
         if not (hindsight and self.at_measured_depth):
             view.depth_mm = None
@@ -231,57 +254,118 @@ class PseudoLabelNode(Node):
         if self.mode == "online" or task_id in self.done_hindsight or not views:
             return
         self.done_hindsight.add(task_id)
-        refined = refine(self.map, self.refine_config) if self.refine else None
-        self._previous.pop(PseudoLabel.MODE_HINDSIGHT, None)
-        t0 = time.perf_counter()
-        for view in views:
-            self._publish(view, PseudoLabel.MODE_HINDSIGHT, refined, task_label_count=len(views))
-        detail = "" if refined is None else (
-            f"; refined: {refined.segments} segments over {refined.points} surface points, structural prior on "
-            + ", ".join(f"{n} {k}" for k, n in refined.structural.items()) + f" segments, {refined.ms:.0f} ms")
+        job = HindsightJob.of(task_id, self.map, [HindsightView(v.K, v.T, v.width, v.height, v.depth_mm, v.color)
+                                                  for v in views],
+                              refine=self.refine, refine_config=self.refine_config, refine_2d_spec=self.refine_2d)
+        for v in views:
+            v.color = v.depth_mm = None   # the job has them now
+        if self.worker is None:
+            t0, label_seconds = time.perf_counter(), 0.0
+            hp = HindsightPass(job)
+            for view, hview in zip(views, job.views):
+                label = hp.label(hview)
+                self._publish_hindsight(view, label, hp.map.version, len(views))
+                label_seconds += label.seconds
+            self._hindsight_done(task_id, views, hp.map.version, hp.detail, time.perf_counter() - t0,
+                                 "in the node's thread", label_seconds)
+            return
+        running = self.worker.submit(job)
+        for future in [running.started, *running.labels]:
+            future.add_done_callback(lambda _: self._results_ready.trigger())
+        self.running.append(_Pass(running, views, self.worker, time.perf_counter()))
+        self.get_logger().info(f"task {task_id}: hindsight pass of {len(views)} keyframes handed to the worker "
+                               f"(map version {self.map.version})")
+
+    def _publish_finished(self) -> None:
+        """Publish what the worker has finished, in order: a task's labels as they come, a later task's
+        after an earlier one's."""
+        while self.running:
+            p = self.running[0]
+            try:
+                version, detail = p.run.started.result() if p.run.started.done() else (None, "")
+                if version is None:
+                    return
+                while p.published < len(p.views) and p.run.labels[p.published].done():
+                    label = p.run.labels[p.published].result()
+                    self._publish_hindsight(p.views[p.published], label, version, len(p.views))
+                    p.published += 1
+                    p.label_seconds += label.seconds
+                if p.published < len(p.views):
+                    return
+            except Exception as exc:  # noqa: BLE001 - one task's labels are lost, the node goes on
+                self.get_logger().error(f"task {p.run.task_id}: hindsight pass failed after {p.published} of "
+                                        f"{len(p.views)} labels ({type(exc).__name__}: {exc}); the rest of its "
+                                        "labels will not come")
+                for f in p.run.labels:
+                    f.cancel()
+                self.running.popleft()
+                if isinstance(exc, BrokenExecutor) and p.worker is self.worker:   # it died: a new one for the next
+                    p.worker.close()
+                    self.worker = HindsightWorker(self.hindsight_nice)
+                continue
+            self.running.popleft()
+            self._hindsight_done(p.run.task_id, p.views, version, detail, time.perf_counter() - p.t0,
+                                 "in the worker", p.label_seconds)
+
+    def _hindsight_done(self, task_id: int, views: list[View], version: int, detail: str, seconds: float,
+                        where: str, label_seconds: float) -> None:
+        parts = [detail] if detail else []
         if self.refine_2d:
-            detail += (f"; 2D refinement '{self.refine_2d}', ray cast included: "
-                       f"{(time.perf_counter() - t0) * 1e3 / len(views):.0f} ms a label")
+            parts.append(f"2D refinement '{self.refine_2d}', ray cast included: "
+                         f"{label_seconds * 1e3 / len(views):.0f} ms a label")
         self.get_logger().info(f"task {task_id}: {len(views)} hindsight pseudo labels from the final map "
-                               f"(version {self.map.version}){detail}")
+                               f"(version {version}), {seconds:.1f} s {where}" + "".join(f"; {x}" for x in parts))
         self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
 
-    def _publish(self, view: View, mode: int, refined=None, task_label_count: int = 0) -> None:
-        refine_here = bool(self.refine_2d) and (mode == PseudoLabel.MODE_HINDSIGHT or self.refine_2d_online)
+    def _publish_hindsight(self, view: View, label: HindsightLabel, map_version: int, count: int) -> None:
+        self._publish(view, PseudoLabel.MODE_HINDSIGHT, label.ids, label.probs, label.raycast_ms,
+                      map_version=map_version, segment_conf=label.segment_conf, task_label_count=count)
+
+    def _label_online(self, view: View) -> None:
         depth = view.depth_m()
-        cast = self.online_raycast or mode == PseudoLabel.MODE_HINDSIGHT or depth is None
-        res, ids, probs = view_label(self.map, view.K, view.T, view.width, view.height,
-                                     table=None if refined is None else refined.table, color=view.color,
-                                     refine_2d_spec=self.refine_2d if refine_here else "",
-                                     memory=self._previous.setdefault(mode, {}),
-                                     depth=depth if self.at_measured_depth else None, cast=cast)
-        keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones_like(res.hit_mask)
+        cast = self.online_raycast or depth is None
+        res, ids, probs = view_label(self.map, view.K, view.T, view.width, view.height, color=view.color,
+                                     refine_2d_spec=self.refine_2d if self.refine_2d_online else "",
+                                     memory=self._previous, depth=depth if self.at_measured_depth else None,
+                                     cast=cast)
+        check = depth_agreement(res.depth, depth) if depth is not None and cast else (float("nan"), float("nan"))
+        self._publish(view, PseudoLabel.MODE_ONLINE, ids, probs, res.raycast_ms + res.lookup_ms,
+                      map_version=self.map.version, depth_check=check)
+
+    def _publish(self, view: View, mode: int, ids: np.ndarray, probs: np.ndarray, raycast_ms: float, *,
+                 map_version: int, segment_conf: np.ndarray | None = None, task_label_count: int = 0,
+                 depth_check: tuple[float, float] = (float("nan"), float("nan"))) -> None:
+        """One PseudoLabel (and its compact copy on pseudo_labels/hindsight) from a label's top-k."""
+        keep = probs[0] >= self.th_repro if self.th_repro > 0 else np.ones(ids.shape[1:], bool)
         keep &= ids[0] > 0
         labels = np.where(keep, ids[0], 0).astype(np.uint8)
         conf = np.where(keep, probs[0], 0).astype(np.float32)
         ids = np.where(keep[None], ids, 0).astype(np.uint8)
         probs = np.where(keep[None], probs, 0).astype(np.float32)
         msg = PseudoLabel(header=view.header, frame_index=view.frame_index, task_id=view.task_id,
-                          map_version=self.map.version, mode=mode, task_label_count=task_label_count,
+                          map_version=map_version, mode=mode, task_label_count=task_label_count,
                           labelled_ratio=float(keep.mean()),
-                          th_repro=float(self.th_repro), raycast_ms=float(res.raycast_ms + res.lookup_ms))
-        msg.depth_error_median, msg.depth_inlier_ratio = (
-            depth_agreement(res.depth, depth) if depth is not None and mode == PseudoLabel.MODE_ONLINE and cast
-            else (float("nan"), float("nan")))
+                          th_repro=float(self.th_repro), raycast_ms=float(raycast_ms))
+        msg.depth_error_median, msg.depth_inlier_ratio = depth_check
         msg.label = array_to_image(labels, "mono8", view.header)
         msg.confidence = array_to_image(conf, "32FC1", view.header)
         msg.top_k = probabilities_to_msg(ids, probs, NUM_CLASSES, view.header)
-        if refined is not None:
-            seg_conf = refined.segment_conf[res.columns]
-            msg.segment_confidence = array_to_image(np.where(keep, seg_conf, 0).astype(np.float32), "32FC1",
+        if segment_conf is not None:
+            msg.segment_confidence = array_to_image(np.where(keep, segment_conf, 0).astype(np.float32), "32FC1",
                                                     view.header)
         self.pub.publish(msg)
         if mode == PseudoLabel.MODE_HINDSIGHT and self.count_subscribers(self.pub_hindsight.topic_name):
             msg.label, msg.confidence, msg.segment_confidence = Image(), Image(), Image()  # the top-3 carries them
             self.pub_hindsight.publish(msg)
         self.count += 1
-        if mode == PseudoLabel.MODE_HINDSIGHT:
-            view.color = view.depth_mm = None  # a keyframe is labelled once in hindsight
+
+    def destroy_node(self) -> None:
+        if self.worker is not None:
+            if self.running:
+                self.get_logger().warning(f"shutting down with {len(self.running)} hindsight passes unfinished: "
+                                          "their labels are not published")
+            self.worker.close()
+        super().destroy_node()
 
 
 def main(args: list[str] | None = None) -> int:

@@ -298,9 +298,12 @@ class SemanticMap:
         """Keys (N x 3 int32) of the blocks integrated or applied after map version `version`."""
         return self.grid.blocks_touched_since(version)
 
-    def export_blocks(self, keys: np.ndarray | None = None) -> BlockExport:
+    def export_blocks(self, keys: np.ndarray | None = None, as_stored: bool = False) -> BlockExport:
         """The state of the given blocks (all when None; keys not in the map are left out), for
-        apply_blocks / save / a MapBlockUpdate (see BlockExport)."""
+        apply_blocks / save / a MapBlockUpdate (see BlockExport). as_stored: the class table's log
+        values as they are, not normalised again: a copy of this map in another process then ray-casts
+        bit for bit like it (on a replica they are normalised already, up to rounding; on a map that
+        integrates, up to a per-row constant, which the lookups ignore)."""
         keys, buf = self.grid.blocks(keys)
         R = self.block_resolution
         slots = self.grid.attr("slot")[buf].reshape(len(buf), R ** 3)  # not -1: numpy cannot infer it for 0 blocks
@@ -310,9 +313,12 @@ class SemanticMap:
                            weight=self.grid.attr("weight")[buf][..., 0].copy(),
                            color=self.grid.attr("color")[buf].copy() if self.integrate_color else None,
                            label_voxels=lv.astype(np.int64),
-                           label_logp=self.classes.normalised_logp(slots.reshape(-1)[lv].astype(np.int64) - 1),
+                           label_logp=self._label_logp(slots.reshape(-1)[lv].astype(np.int64) - 1, as_stored),
                            version=self._version, voxel_size=self.voxel_size, block_resolution=R,
                            num_classes=NUM_CLASSES)
+
+    def _label_logp(self, rows: np.ndarray, as_stored: bool) -> np.ndarray:
+        return self.classes.logp[rows].copy() if as_stored else self.classes.normalised_logp(rows)
 
     def apply_blocks(self, update: BlockExport | Mapping[str, np.ndarray]) -> None:
         """Overwrite / create the blocks of an export_blocks() result (e.g. from another process;

@@ -42,6 +42,16 @@ PARAMS = ParamTable("pseudo_labels", [
               "(2.8 against 17.7 ms a 320x240 label at 5 cm; the same label at 98.3 % of the pixels, none where the "
               "depth is invalid), and carries no depth check (`depth_error_median` NaN). For live graphs on small "
               "computers; hindsight labels are always ray-cast. Needs `label_at_measured_depth`."),
+    Param("hindsight_worker", True, "Run the hindsight pass in a worker process", read_only=True,
+          doc="A task's hindsight labels are made in a second process at lower CPU priority (`hindsight_nice`) from a copy "
+              "of the final map, and published here one by one as they come: the dense CRF holds Python's lock "
+              "for 0.4-1 s a label, so in the node's own thread it stopped the online labels for the whole pass "
+              "(`clseg_core/mapping/hindsight.py`). The same labels either way; `false` makes them in the node's "
+              "thread (no second process: 0.6 GB resident less when idle, 0.34 GB of it its own; up to 1.1 GB during a pass)."),
+    Param("hindsight_nice", 10, "CPU niceness of the hindsight worker", read_only=True, range=(0, 19),
+          doc="Higher: the worker yields more to the nodes that must keep up with the camera, and the task's "
+              "hindsight labels (and so its training) come later on a busy computer; 0: it competes as an "
+              "equal."),
     Param("refine_2d_online", False, "Also 2D-refine the online labels", read_only=True,
           doc="By default only the hindsight labels (the trainer's) are refined: the methods cost 0.2-0.4 s a "
               "frame on one core, far more than the keyframe rate leaves for an online label."),

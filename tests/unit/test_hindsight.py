@@ -1,0 +1,86 @@
+"""The hindsight pass (clseg_core.mapping.hindsight): from a copy of the final map it gives, bit for
+bit, the labels the map itself gives, the same in the worker process as in the caller's thread, and a
+failed pass costs only its own labels."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from clseg_core.mapping.hindsight import HindsightJob, HindsightPass, HindsightView, HindsightWorker, label_task
+from clseg_core.mapping.segments import RefineConfig, refine
+from clseg_core.mapping.semantic_map import SemanticMap
+from clseg_core.mapping.view_label import view_label
+from clseg_core.common.nyu40 import class_id
+from clseg_core.sim.synth import generate_scene
+
+
+@pytest.fixture(scope="module")
+def noisy_room():
+    """A map fused from ground truth with a sofa patch in every frame (so segments and CRF have work)."""
+    frames = list(generate_scene("source_a", 5, 24, 160, 120))
+    smap = SemanticMap(voxel_size=0.05)
+    rng = np.random.default_rng(0)
+    for f in frames:
+        labels = f.labels.copy()
+        y, x = rng.integers(0, 80), rng.integers(0, 120)
+        labels[y:y + 40, x:x + 40] = class_id("sofa")
+        smap.integrate(f, labels=labels)
+    views = [HindsightView(f.K, f.T_map_camera, f.width, f.height,
+                           np.clip(np.rint(f.depth_m() * 1000), 0, 65535).astype(np.uint16), f.color)
+             for f in frames[::3]]
+    return smap, views
+
+
+def _job(smap, views, task_id=7):
+    return HindsightJob.of(task_id, smap, views, refine=True, refine_config=RefineConfig(), refine_2d_spec="crf")
+
+
+def test_the_copy_gives_the_maps_own_labels(noisy_room):
+    smap, views = noisy_room
+    hp = HindsightPass(_job(smap, views))
+    assert hp.task_id == 7 and hp.map.version == smap.version and "segments over" in hp.detail
+    refined = refine(smap, RefineConfig())
+    memory: dict = {}
+    for v in views:
+        got = hp.label(v)
+        res, ids, probs = view_label(smap, v.K, v.T, v.width, v.height, table=refined.table, color=v.color,
+                                     refine_2d_spec="crf", memory=memory, depth=v.depth_mm / 1000.0)
+        # bit for bit: the copy carries the class table's values as stored (export_blocks(as_stored=True))
+        assert np.array_equal(got.ids, ids) and np.array_equal(got.probs, probs)
+        assert np.array_equal(got.segment_conf, refined.segment_conf[res.columns])
+        assert (got.ids[0] > 0).mean() > 0.5 and got.seconds > 0
+
+
+def test_the_worker_gives_the_same_labels_and_survives_a_failed_pass(noisy_room):
+    smap, views = noisy_room
+    here = label_task(_job(smap, views))
+    here_detail = HindsightPass(_job(smap, views)).detail
+    bad_view = HindsightView(views[0].K, views[0].T, views[0].width, views[0].height,
+                             np.zeros((7, 7), np.uint16), None)
+    worker = HindsightWorker(nice=0)
+    try:
+        assert worker.ready.result(timeout=120) > 0
+        first = worker.submit(_job(smap, views, 1))
+        failed = worker.submit(_job(smap, [views[0], bad_view], 2))
+        again = worker.submit(_job(smap, views[:2], 3))
+        version, detail = first.started.result(timeout=300)
+        assert version == smap.version and detail.rsplit(",", 1)[0] == here_detail.rsplit(",", 1)[0]  # but the ms
+        there = [f.result(timeout=300) for f in first.labels]
+        failed.labels[0].result(timeout=300)
+        with pytest.raises(ValueError, match="depth"):
+            failed.labels[1].result(timeout=300)
+        again_labels = [f.result(timeout=300) for f in again.labels]    # the worker goes on after it
+    finally:
+        worker.close()
+    for a, b in zip(here, there):
+        assert np.array_equal(a.ids, b.ids) and np.array_equal(a.probs, b.probs)
+        assert np.array_equal(a.segment_conf, b.segment_conf)
+    assert np.array_equal(again_labels[1].ids, here[1].ids)
+
+
+def test_an_empty_map_labels_nothing():
+    smap = SemanticMap(voxel_size=0.05)
+    f = next(iter(generate_scene("source_a", 5, 1, 80, 60)))
+    hp = HindsightPass(HindsightJob.of(0, smap, []))
+    label = hp.label(HindsightView(f.K, f.T_map_camera, f.width, f.height))
+    assert hp.detail == "" and (label.ids == 0).all() and label.segment_conf is None
