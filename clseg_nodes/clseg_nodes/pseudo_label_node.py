@@ -293,15 +293,17 @@ class PseudoLabelNode(Node):
                 if p.published < len(p.views):
                     return
             except Exception as exc:  # noqa: BLE001 - one task's labels are lost, the node goes on
+                died = isinstance(exc, BrokenExecutor)
+                why = "the worker process died" if died else f"{type(exc).__name__}: {exc}"
                 self.get_logger().error(f"task {p.run.task_id}: hindsight pass failed after {p.published} of "
-                                        f"{len(p.views)} labels ({type(exc).__name__}: {exc}); the rest of its "
-                                        "labels will not come")
+                                        f"{len(p.views)} labels ({why}); the rest of its labels will not come")
                 for f in p.run.labels:
                     f.cancel()
                 self.running.popleft()
-                if isinstance(exc, BrokenExecutor) and p.worker is self.worker:   # it died: a new one for the next
+                if died and p.worker is self.worker:
                     p.worker.close()
                     self.worker = HindsightWorker(self.hindsight_nice)
+                    self.get_logger().warning("started a new hindsight worker for the next tasks")
                 continue
             self.running.popleft()
             self._hindsight_done(p.run.task_id, p.views, version, detail, time.perf_counter() - p.t0,

@@ -1,0 +1,61 @@
+"""The pseudo-label node's hindsight worker from the node's side: a pass that fails loses only the rest
+of its own task's labels, and a worker that dies is replaced for the next task."""
+from __future__ import annotations
+
+import os
+import signal
+import time
+
+import numpy as np
+
+from clseg_core.sim.synth import generate_scene
+
+
+def _spin_until(rclpy, node, predicate, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while not predicate():
+        assert time.monotonic() < deadline, "the hindsight worker's results did not come"
+        rclpy.spin_once(node, timeout_sec=0.1)
+
+
+def test_a_failed_pass_and_a_dead_worker_cost_only_their_own_labels():
+    import rclpy
+    from std_msgs.msg import Header
+    from clseg_nodes.pseudo_label_node import PseudoLabelNode, View
+    f = next(iter(generate_scene("source_a", 5, 1, 80, 60)))
+    depth_mm = np.clip(np.rint(f.depth_m() * 1000), 0, 65535).astype(np.uint16)
+
+    def view(task: int, depth: np.ndarray) -> View:
+        return View(header=Header(), frame_index=0, task_id=task, K=f.K, T=f.T_map_camera, width=f.width,
+                    height=f.height, keyframe=True, depth_mm=depth, color=f.color.copy())
+
+    rclpy.init(args=["--ros-args", "-p", "mode:=hindsight"])   # the node is built on the default context
+    try:
+        node = PseudoLabelNode()
+        try:
+            assert node.worker is not None
+            # task 1: the second keyframe's depth has the wrong size, so its label fails in the worker
+            node.keyframes[1] = [view(1, depth_mm), view(1, np.zeros((7, 7), np.uint16)), view(1, depth_mm)]
+            node._hindsight(1)
+            _spin_until(rclpy, node, lambda: not node.running, 120)
+            assert node.count == 1                      # the first label; the rest of task 1 is lost
+            # task 2: the worker goes on
+            node.keyframes[2] = [view(2, depth_mm)]
+            node._hindsight(2)
+            _spin_until(rclpy, node, lambda: not node.running, 120)
+            assert node.count == 2
+            # task 3: the worker dies before it is done; the node replaces it, and task 4 is labelled
+            first = node.worker
+            os.kill(first.ready.result(timeout=60), signal.SIGKILL)
+            node.keyframes[3] = [view(3, depth_mm)]
+            node._hindsight(3)
+            _spin_until(rclpy, node, lambda: not node.running, 120)
+            assert node.count == 2 and node.worker is not first
+            node.keyframes[4] = [view(4, depth_mm), view(4, depth_mm)]
+            node._hindsight(4)
+            _spin_until(rclpy, node, lambda: not node.running, 120)
+            assert node.count == 4
+        finally:
+            node.destroy_node()
+    finally:
+        rclpy.shutdown()
