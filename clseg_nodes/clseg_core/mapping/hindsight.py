@@ -175,6 +175,7 @@ class HindsightWorker:
         labels = [self._pool.submit(_label, v) for v in job.views]
         self._pool.submit(_end)
         return RunningPass(job.task_id, started, labels)
+
     def close(self) -> None:
         """Stop the worker; a job still running is abandoned (its labels are lost, nothing else)."""
         self._pool.shutdown(wait=False, cancel_futures=True)
