@@ -43,7 +43,7 @@ from std_msgs.msg import Header
 from clseg_core.common.run_events import RunEvents
 from clseg_core.mapping import refine_2d
 from clseg_core.mapping.hindsight import (HindsightJob, HindsightLabel, HindsightPass, HindsightView, HindsightWorker,
-                                          RunningPass)
+                                          RunningPass, depth_from_mm, depth_to_mm)
 from clseg_core.mapping.label_quality import depth_agreement
 from clseg_core.mapping.segments import RefineConfig
 from clseg_core.common.nyu40 import NUM_CLASSES
@@ -77,7 +77,7 @@ class View:
     color: np.ndarray | None = None  # the colour image, kept only for a 2D refinement (refine_2d)
 
     def depth_m(self) -> np.ndarray | None:
-        return None if self.depth_mm is None else self.depth_mm.astype(np.float32) / 1000.0
+        return depth_from_mm(self.depth_mm)
 
 
 @dataclass
@@ -198,7 +198,7 @@ class PseudoLabelNode(Node):
             return None
         if d.shape != (msg.color.height, msg.color.width):
             return None
-        return np.clip(np.rint(d * 1000.0), 0, 65535).astype(np.uint16)
+        return depth_to_mm(d)
 
     def _on_ack(self, msg: FrameAck) -> None:
         if not msg.dropped or msg.node_name == self.get_fully_qualified_name():
@@ -281,10 +281,10 @@ class PseudoLabelNode(Node):
         after an earlier one's."""
         while self.running:
             p = self.running[0]
+            if not p.run.started.done():
+                return
             try:
-                version, detail = p.run.started.result() if p.run.started.done() else (None, "")
-                if version is None:
-                    return
+                version, detail = p.run.started.result()
                 while p.published < len(p.views) and p.run.labels[p.published].done():
                     label = p.run.labels[p.published].result()
                     self._publish_hindsight(p.views[p.published], label, version, len(p.views))

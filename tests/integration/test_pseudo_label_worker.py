@@ -8,6 +8,7 @@ import time
 
 import numpy as np
 
+from clseg_core.mapping.hindsight import depth_to_mm
 from clseg_core.sim.synth import generate_scene
 
 
@@ -23,7 +24,7 @@ def test_a_failed_pass_and_a_dead_worker_cost_only_their_own_labels():
     from std_msgs.msg import Header
     from clseg_nodes.pseudo_label_node import PseudoLabelNode, View
     f = next(iter(generate_scene("source_a", 5, 1, 80, 60)))
-    depth_mm = np.clip(np.rint(f.depth_m() * 1000), 0, 65535).astype(np.uint16)
+    depth_mm = depth_to_mm(f.depth_m())
 
     def view(task: int, depth: np.ndarray) -> View:
         return View(header=Header(), frame_index=0, task_id=task, K=f.K, T=f.T_map_camera, width=f.width,

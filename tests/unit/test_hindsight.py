@@ -6,7 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from clseg_core.mapping.hindsight import HindsightJob, HindsightPass, HindsightView, HindsightWorker, label_task
+from clseg_core.mapping.hindsight import (HindsightJob, HindsightPass, HindsightView, HindsightWorker, depth_from_mm,
+                                          depth_to_mm)
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.mapping.view_label import view_label
@@ -26,7 +27,7 @@ def noisy_room():
         labels[y:y + 40, x:x + 40] = class_id("sofa")
         smap.integrate(f, labels=labels)
     views = [HindsightView(f.K, f.T_map_camera, f.width, f.height,
-                           np.clip(np.rint(f.depth_m() * 1000), 0, 65535).astype(np.uint16), f.color)
+                           depth_to_mm(f.depth_m()), f.color)
              for f in frames[::3]]
     return smap, views
 
@@ -44,7 +45,7 @@ def test_the_copy_gives_the_maps_own_labels(noisy_room):
     for v in views:
         got = hp.label(v)
         res, ids, probs = view_label(smap, v.K, v.T, v.width, v.height, table=refined.table, color=v.color,
-                                     refine_2d_spec="crf", memory=memory, depth=v.depth_mm / 1000.0)
+                                     refine_2d_spec="crf", memory=memory, depth=depth_from_mm(v.depth_mm))
         # bit for bit: the copy carries the class table's values as stored (export_blocks(as_stored=True))
         assert np.array_equal(got.ids, ids) and np.array_equal(got.probs, probs)
         assert np.array_equal(got.segment_conf, refined.segment_conf[res.columns])
@@ -53,8 +54,8 @@ def test_the_copy_gives_the_maps_own_labels(noisy_room):
 
 def test_the_worker_gives_the_same_labels_and_survives_a_failed_pass(noisy_room):
     smap, views = noisy_room
-    here = label_task(_job(smap, views))
-    here_detail = HindsightPass(_job(smap, views)).detail
+    here_pass = HindsightPass(_job(smap, views))
+    here, here_detail = [here_pass.label(v) for v in views], here_pass.detail
     bad_view = HindsightView(views[0].K, views[0].T, views[0].width, views[0].height,
                              np.zeros((7, 7), np.uint16), None)
     worker = HindsightWorker(nice=0)

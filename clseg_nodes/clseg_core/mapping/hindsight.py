@@ -28,6 +28,17 @@ from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_core.mapping.view_label import view_label
 
 
+def depth_to_mm(depth_m: np.ndarray) -> np.ndarray:
+    """A keyframe's depth (metres, 0 = none) as kept until its hindsight label: uint16 millimetres, 2
+    bytes a pixel (exact for 16UC1 input, 32FC1 rounded to 1 mm)."""
+    return np.clip(np.rint(depth_m * 1000.0), 0, 65535).astype(np.uint16)
+
+
+def depth_from_mm(depth_mm: np.ndarray | None) -> np.ndarray | None:
+    """depth_to_mm's result back in metres (float32); None stays None."""
+    return None if depth_mm is None else depth_mm.astype(np.float32) / 1000.0
+
+
 @dataclass
 class HindsightView:
     """One keyframe to label: intrinsics, camera-to-map pose, size, and what the lookups need."""
@@ -36,7 +47,7 @@ class HindsightView:
     T: np.ndarray
     width: int
     height: int
-    depth_mm: np.ndarray | None = None   # uint16 mm (0 = none), for label_at_measured_depth
+    depth_mm: np.ndarray | None = None   # depth_to_mm's uint16 mm (0 = none), for label_at_measured_depth
     color: np.ndarray | None = None      # H x W x 3 uint8, for a 2D refinement
 
 
@@ -95,19 +106,13 @@ class HindsightPass:
 
     def label(self, v: HindsightView) -> HindsightLabel:
         t0 = time.perf_counter()
-        depth = None if v.depth_mm is None else v.depth_mm.astype(np.float32) / 1000.0
         res, ids, probs = view_label(self.map, v.K, v.T, v.width, v.height,
                                      table=None if self.refined is None else self.refined.table, color=v.color,
-                                     refine_2d_spec=self.refine_2d_spec, memory=self.memory, depth=depth)
+                                     refine_2d_spec=self.refine_2d_spec, memory=self.memory,
+                                     depth=depth_from_mm(v.depth_mm))
         seg_conf = None if self.refined is None else self.refined.segment_conf[res.columns].astype(np.float32)
         return HindsightLabel(ids, probs, seg_conf, float(res.raycast_ms + res.lookup_ms),
                               time.perf_counter() - t0)
-
-
-def label_task(job: HindsightJob) -> list[HindsightLabel]:
-    """Every view of `job` labelled in the caller's thread."""
-    hp = HindsightPass(job)
-    return [hp.label(v) for v in job.views]
 
 
 # The worker process's state: the pass of the task it is labelling (one worker, jobs in order).
