@@ -15,8 +15,15 @@ Prints per variant and room: test-frame accuracy pre-trained -> adapted, the oth
 (does adapting to one room hurt the next?) and task 0's test frames; then per variant the mean gain,
 the worst room, the spread over seeds and how often the acceptance check refused.
 
+`--sequence`: the rooms one after the other, as the closed loop meets them (tasks 1, 2, ... of one
+trainer, each judged by the acceptance check against task 0's and the earlier rooms' guard frames and
+rolled back when refused, as the trainer node does), every room's test frames measured after every
+task. That shows what one room's adaptation does to rooms still to come, which the one-room runs
+cannot. The pseudo labels are still the pre-trained network's (in the loop a room's labels come from
+the network adapted so far), so this ranks recipes; `./clseg eval` gives the loop's own figures.
+
     ./clseg bench adapt --bag bags/adapt/tune [--bag ...] [--variant NAME:key=value,key=value ...]
-        [--seeds 0,1,2] [--replay-bag bags/sample/source] [--checkpoint C]
+        [--seeds 0,1,2] [--replay-bag bags/sample/source] [--checkpoint C] [--sequence]
 """
 from __future__ import annotations
 
@@ -136,6 +143,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--map-variant", default="", metavar="key=value,...",
                     help="map parameters over --map-params, e.g. measurement_model=confidence")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--sequence", action="store_true",
+                    help="the rooms one after the other as tasks 1, 2, ... of one trainer (see above)")
     ap.add_argument("--json", type=Path, help="also write every figure to this file")
     args = ap.parse_args(argv)
     retain_freed_memory()
@@ -180,6 +189,11 @@ def main(argv: list[str] | None = None) -> int:
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
                                            for th in CONF_BINS) + f" ({time.perf_counter() - t:.0f} s)", flush=True)
 
+    if args.sequence:
+        sequence = run_sequence(args, variants, seeds, base, rooms, labels, task0_train, t0s, pre, pre0)
+        if args.json:
+            args.json.write_text(json.dumps(sequence, indent=1))
+        return 0
     results: dict[str, list[dict]] = defaultdict(list)
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
@@ -243,6 +257,88 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         args.json.write_text(json.dumps(results, indent=1))
     return 0
+
+
+def run_sequence(args: argparse.Namespace, variants: list[tuple[str, dict[str, str]]], seeds: list[int],
+                 base: dict[str, Any], rooms: dict[str, dict], labels: dict[str, list[Sample]],
+                 task0_train: list[Sample], t0s: FrameSet, pre: dict[str, float], pre0: float) -> dict[str, list[dict]]:
+    """--sequence: per variant and seed one trainer through task 0 and every room in order; prints per
+    room pre-trained / before its task / adapted / final, and per variant the worst of each."""
+    import dataclasses
+
+    from clseg_core.learning.continual import AcceptanceCheck, ContinualTrainer, split_guard
+    from clseg_core.learning.replay_buffer import ReplayBuffer
+    from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
+    from clseg_tools.eval.continual import configs_from_settings, load_model
+
+    names = list(rooms)
+    results: dict[str, list[dict]] = defaultdict(list)
+    print("| variant | seed | task | room | verdict | " + " | ".join(names) + " | task 0 | s |")
+    print("|---|---|---|---|---|" + "---|" * (len(names) + 2))
+    print("| | | pre-trained | | | " + " | ".join(f"{pre[n]:.1f}" for n in names) + f" | {pre0:.1f} | |")
+    for vname, kv in variants:
+        p = TRAINER_PARAMS.resolve(dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()}))
+        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p["accept_max_drop"])
+        guard_size, min_gain = int(p["guard_size"]), float(p["accept_min_gain"])
+        for seed in seeds:
+            p["seed"] = seed
+            tcfg, bcfg, budget = configs_from_settings(p)
+            model = load_model(args.checkpoint)
+            trainer = ContinualTrainer(model, ReplayBuffer(bcfg, seed), tcfg)
+            trainer.begin_task(0)
+            for s in task0_train:
+                trainer.add(s)
+            stored = {id(s) for s in trainer.end_task()}
+            guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
+            matrix: list[dict[str, float]] = []        # after task k: every room's test accuracy, and task 0's
+            verdicts: list[bool] = []
+            for task, name in enumerate(names, start=1):
+                t = time.perf_counter()
+                trainer.begin_task(task)
+                own = [dataclasses.replace(s, task_id=task) for s in labels[name]]
+                train_part, held = split_guard(own, guard_size, p["guard_split"])
+                for s in train_part:
+                    trainer.add(s)
+                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
+                                        min_gain=min_gain if min_gain >= 0 else None)
+                trainer.train(budget)
+                verdict = check.judge()
+                accepted = verdict is None or verdict.accepted
+                if not accepted:
+                    check.rollback()
+                trainer.end_task()
+                guard = guard + held
+                verdicts.append(accepted)
+                acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
+                acc["task 0"] = 100 * evaluate_frames(model, t0s)["acc"]
+                matrix.append(acc)
+                print(f"| {vname} | {seed} | {task} | {name} | {'accepted' if accepted else 'REFUSED'} | "
+                      + " | ".join(f"{acc[n]:.1f}" for n in names) + f" | {acc['task 0']:.1f} | "
+                      f"{time.perf_counter() - t:.0f} |", flush=True)
+            for k, name in enumerate(names):
+                results[vname].append({
+                    "seed": seed, "room": name, "pre": pre[name],
+                    "before": matrix[k - 1][name] if k else pre[name], "adapted": matrix[k][name],
+                    "final": matrix[-1][name], "task0_final": matrix[-1]["task 0"] - pre0,
+                    "accepted": verdicts[k]})
+    print("\nPer room, test frames: pre-trained / before its own task (what the rooms before did to it) / "
+          "adapted / final; then per variant the mean gain (adapted - pre-trained), the worst 'before' and the "
+          "worst final against the pre-trained network (the goal: no room more than 1 point below), task 0:")
+    print("| variant | " + " | ".join(names) + " | mean gain | worst before | worst final | task 0 | refused |")
+    print("|---|" + "---|" * (len(names) + 5))
+    for vname, rows in results.items():
+        cells = []
+        for n in names:
+            rs = [r for r in rows if r["room"] == n]
+            cells.append(f"{rs[0]['pre']:.1f} / {np.mean([r['before'] for r in rs]):.1f} / "
+                         f"{np.mean([r['adapted'] for r in rs]):.1f} / {np.mean([r['final'] for r in rs]):.1f}")
+        print(f"| {vname} | " + " | ".join(cells)
+              + f" | {np.mean([r['adapted'] - r['pre'] for r in rows]):+.1f}"
+              f" | {min(r['before'] - r['pre'] for r in rows):+.1f}"
+              f" | {min(r['final'] - r['pre'] for r in rows):+.1f}"
+              f" | {np.mean([r['task0_final'] for r in rows]):+.1f}"
+              f" | {sum(not r['accepted'] for r in rows)} / {len(rows)} |")
+    return results
 
 
 if __name__ == "__main__":

@@ -18,6 +18,7 @@
     freeze_bn: true            # keep the pre-training BatchNorm statistics
     distill_lambda: 1.0        # KL to the network the task began with, on every pixel
     merge: 0.7                 # keep 70 % of a task's weight change: halves what adapting costs other rooms (bench adapt)
+    anchor: initial            # distil and merge towards the pre-trained network, not the last room's (bench adapt --sequence)
     input_height: 240
     input_width: 320
     crop_height: 160           # random 160x224 crops: twice the images/s of full 240x320 frames

@@ -114,6 +114,10 @@ class TrainerNode(Node):
                 else ReplayBuffer(buffer_config, seed)
             self.trainer = ContinualTrainer(model, buffer, config, device=device)
             self.trainer.load(latest)
+            if config.anchor == "initial":   # the anchor is the first weights, not the resumed ones
+                initial = build_model(NUM_CLASSES)
+                load_weights(initial, Path(ckpt), ARCHITECTURE, NUM_CLASSES)
+                self.trainer.set_initial(initial.state_dict())
             self.get_logger().info(f"resumed from {latest}: step {self.trainer.step}, version {self.trainer.version}, "
                                    f"tasks done {self.trainer.tasks_done}, buffer {summary(buffer)}")
         else:

@@ -11,7 +11,7 @@ import rclpy
 import yaml
 from rclpy.node import Node
 
-from clseg_core.learning.continual import GUARD_SPLITS, TrainerConfig
+from clseg_core.learning.continual import ANCHORS, GUARD_SPLITS, TrainerConfig
 from clseg_core.learning.replay_buffer import BufferConfig
 from clseg_nodes.runtime.node import declare_table
 from clseg_nodes.params import NODES, Param, ParamTable, table
@@ -159,12 +159,14 @@ def test_table_defaults_agree_with_the_core_classes():
               (pl["refine_2d"].choices, ("",) + tuple(refine_2d.CHOICES)),
               (tr["buffer_fill"].choices, FILL_STRATEGIES), (tr["buffer_sampling"].choices, SAMPLING_STRATEGIES),
               (tr["replay_label_type"].choices, LABEL_TYPES), (tr["guard_split"].choices, GUARD_SPLITS),
+              (tr["anchor"].choices, ANCHORS),
               (table("segmentation")["checkpoint"].default, str(SHIPPED_CHECKPOINT)),
               (tr["checkpoint"].default, str(SHIPPED_CHECKPOINT))]
     for name, field in (("min_confidence", "min_confidence"), ("batch_size", "batch_size"), ("lr_max", "lr_max"),
                         ("lr_start", "lr_start"), ("pct_start", "pct_start"), ("momentum", "momentum"),
                         ("weight_decay", "weight_decay"), ("freeze_bn", "freeze_bn"),
-                        ("distill_lambda", "distill_lambda"), ("merge", "merge"), ("seed", "seed")):
+                        ("distill_lambda", "distill_lambda"), ("merge", "merge"), ("anchor", "anchor"),
+                        ("seed", "seed")):
         pairs.append((tr[name].default, field_default(TrainerConfig, field)))
     pairs.append(((tr["input_height"].default, tr["input_width"].default), field_default(TrainerConfig, "input_size")))
     for name, field in (("buffer_task_dependent", "task_dependent"), ("buffer_size", "size"), ("buffer_fill", "fill"),

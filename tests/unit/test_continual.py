@@ -1,6 +1,9 @@
 """Continual trainer core: learning, replay mixing, teachers, checkpoints with optimizer state, budgets."""
 from __future__ import annotations
 
+import copy
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -214,6 +217,49 @@ def test_merge_keeps_that_share_of_the_trained_change(one_torch_thread):
         torch.testing.assert_close(none[k], start[k], rtol=0, atol=0)
     with pytest.raises(ValueError, match="merge"):
         TrainerConfig(merge=1.5)
+
+
+def test_anchor_initial_merges_towards_the_first_weights_over_tasks(one_torch_thread, tmp_path):
+    """anchor 'initial': after two tasks at merge 0.5 the weights are initial + 0.5 * (trained - initial),
+    the trained weights being what the second task trained to from the first task's result (task_start
+    would merge towards that result instead); the distillation teacher is the initial network in every
+    task, also after save / load into a new trainer that is given its initial weights back."""
+    model = load_model(SHIPPED)        # trained weights: a random network's training diverges, and rounding with it
+    initial = {k: v.clone() for k, v in model.state_dict().items()}
+    config = TrainerConfig(batch_size=2, input_size=(24, 32), lr_max=0.003, merge=0.5, anchor="initial",
+                           distill_lambda=1.0)
+    trainer = ContinualTrainer(model, ReplayBuffer(BufferConfig(size="F-0")), config)
+    for task in (1, 2):
+        trainer.begin_task(task)
+        assert trainer.teacher is not None
+        for k, v in trainer.teacher.state_dict().items():
+            torch.testing.assert_close(v, initial[k], rtol=0, atol=0)
+        for s in _tiny_samples(task, 4):
+            trainer.add(s)
+        if task == 2:   # what training alone reaches: merge 1 from the same state (weights, momentum, draws)
+            probe = copy.deepcopy(trainer)
+            probe.config = dataclasses.replace(config, merge=1.0)
+            torch.manual_seed(1)
+            probe.train(Budget(steps=3))
+            torch.manual_seed(1)
+        trainer.train(Budget(steps=3))
+        trainer.end_task()
+    moved = [k for k, v in model.state_dict().items() if v.is_floating_point() and not torch.equal(v, initial[k])]
+    assert moved
+    trained = probe.model.state_dict()
+    for k in moved:
+        torch.testing.assert_close(model.state_dict()[k], initial[k] + 0.5 * (trained[k] - initial[k]),
+                                   rtol=1e-5, atol=1e-6)
+    trainer.save(tmp_path / "t.safetensors")
+    resumed = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-0")), config)
+    resumed.load(tmp_path / "t.safetensors")
+    resumed.set_initial(initial)
+    resumed.begin_task(3)
+    assert resumed.teacher is not None
+    for k, v in resumed.teacher.state_dict().items():
+        torch.testing.assert_close(v, initial[k], rtol=0, atol=0)
+    with pytest.raises(ValueError, match="anchor"):
+        TrainerConfig(anchor="pretrained")
 
 
 def test_acceptance_check_refuses_forgetting_and_rolls_back(one_torch_thread):

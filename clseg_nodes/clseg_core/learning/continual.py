@@ -43,6 +43,10 @@ from clseg_core.learning.segmenter import normalize, resize_image, resize_labels
 
 log = logging.getLogger(__name__)
 IGNORE_INDEX = 0
+#: What distillation (the teacher) and merge pull a task's training towards: the weights the task began with
+#: (``task_start``: each room's change is bounded, the changes add up over rooms), or the trainer's initial
+#: weights (``initial``: the pre-trained network; the distance from it stays bounded however many rooms come).
+ANCHORS = ("task_start", "initial")
 
 
 def ground_truth_samples(bag: Path, input_size: tuple[int, int], task_id: int | None = None,
@@ -76,6 +80,7 @@ class TrainerConfig:
     freeze_bn: bool = False                           # keep BatchNorm running statistics (eval mode) while training
     distill_lambda: float = 0.0                       # weight of KL(previous network || network) on all pixels
     merge: float = 1.0                                # share of a train() call's weight change that is kept
+    anchor: str = "task_start"                        # what distillation and merge pull towards, see ANCHORS
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -85,6 +90,8 @@ class TrainerConfig:
             raise ValueError(f"crop_size {self.crop_size} is larger than input_size {self.input_size}")
         if not 0.0 <= self.merge <= 1.0:
             raise ValueError(f"merge must be within [0, 1], got {self.merge}")
+        if self.anchor not in ANCHORS:
+            raise ValueError(f"unknown anchor '{self.anchor}'; known: {', '.join(ANCHORS)}")
 
 
 @dataclass(frozen=True)
@@ -152,6 +159,21 @@ class ContinualTrainer:
         self.version = 0
         self.tasks_done: list[int] = []
         self._order: list[int] = []
+        # anchor 'initial': the weights distillation and merge pull towards (set_initial after a resume)
+        self.initial: dict[str, torch.Tensor] | None = None
+        if config.anchor == "initial":
+            self.set_initial(self.model.state_dict())
+
+    def set_initial(self, state: dict[str, torch.Tensor]) -> None:
+        """The weights anchor 'initial' pulls towards (a state_dict of this model); by default the
+        model's own at construction. A trainer resumed from its own checkpoint sets its first weights here."""
+        self.initial = {k: v.detach().clone().to(self.device) for k, v in state.items()}
+
+    def _anchor_state(self) -> dict[str, torch.Tensor]:
+        """The weights a task pulls towards: the initial ones or, by default, the model's now (the task's start)."""
+        if self.initial is not None:
+            return self.initial
+        return copy.deepcopy(self.model.state_dict())
 
     # --- tasks ---------------------------------------------------------------------------------
     def begin_task(self, task_id: int) -> None:
@@ -163,6 +185,8 @@ class ContinualTrainer:
         self.teacher = None
         if (self.buffer.config.label_type != "stored" and len(self.buffer)) or self.config.distill_lambda > 0:
             self.teacher = copy.deepcopy(self.model).eval()
+            if self.initial is not None:
+                self.teacher.load_state_dict(self.initial)
             for p in self.teacher.parameters():
                 p.requires_grad_(False)
 
@@ -281,7 +305,7 @@ class ContinualTrainer:
             raise RuntimeError("the current task has no samples to train on")
         c = self.config
         total = self.planned_steps(budget)
-        start = copy.deepcopy(self.model.state_dict()) if c.merge < 1.0 else None
+        start = self._anchor_state() if c.merge < 1.0 else None
         self.model.train()
         if c.freeze_bn:   # one room's statistics would replace those of the whole pre-training set
             for m in self.model.modules():

@@ -51,6 +51,12 @@ PARAMS = ParamTable("trainer", [
           doc="At the end of a task's training every weight becomes start + merge * (trained - start), the start "
               "being the weights the task began with (weight-space ensembling, WiSE-FT). 1 keeps the trained "
               "weights. Checkpoints written during training (`checkpoint_interval`) hold the unmerged weights."),
+    Param("anchor", "task_start", "What distillation and merge pull a task towards", choices=("task_start", "initial"),
+          read_only=True,
+          doc="`task_start`: the weights the task began with, so each room's change is bounded but the changes add "
+              "up over rooms; `initial`: the trainer's initial weights (`checkpoint`, also after a resume), so the "
+              "network never drifts far from the pre-trained one however many rooms come. The teacher of "
+              "`distill_lambda` and of the teacher replay labels is then the initial network too."),
     Param("buffer_task_dependent", True, "One memory per task", read_only=True),
     Param("buffer_size", "P-10", "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
           doc="`F-<n>` a fixed count, `F-0` no replay."),
@@ -100,7 +106,7 @@ PARAMS = ParamTable("trainer", [
     Param("ack_frames", False, "Acknowledge frames on frame_acks"),
 ], summary="All read-only but `ack_frames`. The defaults are the thesis's; `params/trainer.yaml` is what "
            "`./clseg eval` and `./clseg demo` use on 2 cores (150 steps of 160x224 crops, lr_max 0.003, "
-           "freeze_bn, distill_lambda 1, merge 0.7, min_confidence 0.7).")
+           "freeze_bn, distill_lambda 1, merge 0.7 towards the initial weights (anchor), min_confidence 0.7).")
 
 
 def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[TrainerConfig, BufferConfig, Budget]:
@@ -115,7 +121,7 @@ def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[Train
                             input_size=(int(v["input_height"]), int(v["input_width"])), crop_size=crop,
                             min_confidence=float(v["min_confidence"]), freeze_bn=bool(v["freeze_bn"]),
                             distill_lambda=float(v["distill_lambda"]), merge=float(v["merge"]),
-                            seed=int(v["seed"]))
+                            anchor=str(v["anchor"]), seed=int(v["seed"]))
     buffer = BufferConfig(task_dependent=bool(v["buffer_task_dependent"]),
                           size="F-0" if no_replay else str(v["buffer_size"]), fill=str(v["buffer_fill"]),
                           sampling=str(v["buffer_sampling"]), replay_ratio=float(v["replay_ratio"]),
