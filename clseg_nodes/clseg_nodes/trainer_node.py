@@ -391,7 +391,8 @@ class TrainerNode(Node):
             self.trainer.add(s)
         aside = f"; {len(held)} set aside to judge later tasks' weights" if held else ""
         if self.trainer.config.merge < 1.0:
-            aside += f"; keeps {self.trainer.config.merge:g} of the weight change (merge)"
+            towards = "the initial weights" if self.trainer.config.anchor == "initial" else "the task's start"
+            aside += f"; keeps {self.trainer.config.merge:g} of the weight change from {towards} (merge)"
         self.get_logger().info(f"task {task}: training on {len(samples)} samples + replay ({summary(self.trainer.buffer)}),"
                                f" budget {self.budget}{aside}")
 
