@@ -54,8 +54,8 @@ PARAMS = ParamTable("trainer", [
     Param("anchor", "task_start", "What distillation and merge pull a task towards", choices=("task_start", "initial"),
           read_only=True,
           doc="`task_start`: the weights the task began with, so each room's change is bounded but the changes add "
-              "up over rooms; `initial`: the trainer's initial weights (`checkpoint`, also after a resume), so the "
-              "network never drifts far from the pre-trained one however many rooms come. The teacher of "
+              "up over rooms; `initial`: the trainer's initial weights (`checkpoint`, also after a resume), so with "
+              "merge < 1 the distance from the pre-trained network stays bounded however many rooms come. The teacher of "
               "`distill_lambda` and of the teacher replay labels is then the initial network too."),
     Param("buffer_task_dependent", True, "One memory per task", read_only=True),
     Param("buffer_size", "P-10", "Replay buffer size: 'P-<percent>' or 'F-<count>'", read_only=True,
