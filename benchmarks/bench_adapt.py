@@ -150,10 +150,8 @@ def main(argv: list[str] | None = None) -> int:
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
-    from clseg_core.learning.continual import AcceptanceCheck, ContinualTrainer, ground_truth_samples, split_guard
-    from clseg_core.learning.replay_buffer import ReplayBuffer
+    from clseg_core.learning.continual import ground_truth_samples
     from clseg_core.learning.segmenter import Segmenter
-    from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
     from clseg_nodes.params.pseudo_labels import PARAMS as PSEUDO_LABEL_PARAMS
     from clseg_nodes.params.mapper import PARAMS as MAPPER_PARAMS
     from clseg_nodes.params.semantic_map import map_kwargs
@@ -198,33 +196,15 @@ def main(argv: list[str] | None = None) -> int:
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for vname, kv in variants:
-        # as the parameter file would type them; the node's defaults (its table) where absent
-        p = TRAINER_PARAMS.resolve(dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()}))
-        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p["accept_max_drop"])
+        p, max_drop = variant_params(base, kv, args.accept_max_drop)
         for seed in seeds:
             p["seed"] = seed
             tcfg, bcfg, budget = configs_from_settings(p)
             for name in rooms:
                 t = time.perf_counter()
-                model = load_model(args.checkpoint)
-                trainer = ContinualTrainer(model, ReplayBuffer(bcfg, seed), tcfg)
-                trainer.begin_task(0)
-                for s in task0_train:
-                    trainer.add(s)
-                stored = {id(s) for s in trainer.end_task()}
-                # as the trainer node does: task 0's guard is frames the buffer did not keep (never trained on),
-                # and the room's own guard frames are set aside from its training
-                guard_size = int(p["guard_size"])
-                guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
-                trainer.begin_task(1)
-                train_part, held = split_guard(labels[name], guard_size, p["guard_split"])
-                for s in train_part:
-                    trainer.add(s)
-                min_gain = float(p["accept_min_gain"])
-                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
-                                        min_gain=min_gain if min_gain >= 0 else None)
-                trainer.train(budget)
-                verdict = check.judge()
+                model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train,
+                                                      int(p["guard_size"]))
+                _check, verdict, _held = train_task(trainer, 1, labels[name], guard, p, max_drop, budget)
                 # the trained weights' figures, also when the check refuses them (they would be rolled back)
                 acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
                 acc0 = 100 * evaluate_frames(model, t0s)["acc"]
@@ -259,6 +239,48 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def variant_params(base: dict[str, Any], kv: dict[str, str], accept_max_drop: float | None
+                   ) -> tuple[dict[str, Any], float]:
+    """A variant's trainer parameters (typed as the parameter file would type them, the node's defaults
+    where absent) and its acceptance check's largest drop (`--accept-max-drop` over the parameter)."""
+    from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
+    p = TRAINER_PARAMS.resolve(dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()}))
+    return p, float(accept_max_drop if accept_max_drop is not None else p["accept_max_drop"])
+
+
+def task0_trainer(checkpoint: Path, tcfg: Any, bcfg: Any, seed: int, task0_train: list[Sample],
+                  guard_size: int) -> tuple[Any, Any, list[Sample]]:
+    """(model, trainer, guard): the pre-trained network with task 0's ground truth in its buffer, and, as
+    the trainer node does, task 0's guard frames: ones the buffer did not keep (never trained on)."""
+    from clseg_core.learning.continual import ContinualTrainer, split_guard
+    from clseg_core.learning.replay_buffer import ReplayBuffer
+    from clseg_tools.eval.continual import load_model
+    model = load_model(checkpoint)
+    trainer = ContinualTrainer(model, ReplayBuffer(bcfg, seed), tcfg)
+    trainer.begin_task(0)
+    for s in task0_train:
+        trainer.add(s)
+    stored = {id(s) for s in trainer.end_task()}
+    return model, trainer, split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
+
+
+def train_task(trainer: Any, task: int, samples: list[Sample], guard: list[Sample], p: dict[str, Any],
+               max_drop: float, budget: Any) -> tuple[Any, Any, list[Sample]]:
+    """Train `task` on `samples` as the trainer node does: its own guard frames set aside, the acceptance
+    check against `guard` and them; returns (check, verdict, the set-aside frames). Rolling back is the
+    caller's."""
+    from clseg_core.learning.continual import AcceptanceCheck, split_guard
+    guard_size, min_gain = int(p["guard_size"]), float(p["accept_min_gain"])
+    trainer.begin_task(task)
+    train_part, held = split_guard(samples, guard_size, p["guard_split"])
+    for s in train_part:
+        trainer.add(s)
+    check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
+                            min_gain=min_gain if min_gain >= 0 else None)
+    trainer.train(budget)
+    return check, check.judge(), held
+
+
 def run_sequence(args: argparse.Namespace, variants: list[tuple[str, dict[str, str]]], seeds: list[int],
                  base: dict[str, Any], rooms: dict[str, dict], labels: dict[str, list[Sample]],
                  task0_train: list[Sample], t0s: FrameSet, pre: dict[str, float], pre0: float) -> dict[str, list[dict]]:
@@ -266,10 +288,7 @@ def run_sequence(args: argparse.Namespace, variants: list[tuple[str, dict[str, s
     room pre-trained / before its task / adapted / final, and per variant the worst of each."""
     import dataclasses
 
-    from clseg_core.learning.continual import AcceptanceCheck, ContinualTrainer, split_guard
-    from clseg_core.learning.replay_buffer import ReplayBuffer
-    from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
-    from clseg_tools.eval.continual import configs_from_settings, load_model
+    from clseg_tools.eval.continual import configs_from_settings
 
     names = list(rooms)
     results: dict[str, list[dict]] = defaultdict(list)
@@ -277,32 +296,17 @@ def run_sequence(args: argparse.Namespace, variants: list[tuple[str, dict[str, s
     print("|---|---|---|---|---|" + "---|" * (len(names) + 2))
     print("| | | pre-trained | | | " + " | ".join(f"{pre[n]:.1f}" for n in names) + f" | {pre0:.1f} | |")
     for vname, kv in variants:
-        p = TRAINER_PARAMS.resolve(dict(base, **{k: yaml.safe_load(v) for k, v in kv.items()}))
-        max_drop = float(args.accept_max_drop if args.accept_max_drop is not None else p["accept_max_drop"])
-        guard_size, min_gain = int(p["guard_size"]), float(p["accept_min_gain"])
+        p, max_drop = variant_params(base, kv, args.accept_max_drop)
         for seed in seeds:
             p["seed"] = seed
             tcfg, bcfg, budget = configs_from_settings(p)
-            model = load_model(args.checkpoint)
-            trainer = ContinualTrainer(model, ReplayBuffer(bcfg, seed), tcfg)
-            trainer.begin_task(0)
-            for s in task0_train:
-                trainer.add(s)
-            stored = {id(s) for s in trainer.end_task()}
-            guard = split_guard([s for s in task0_train if id(s) not in stored], guard_size)[1]
+            model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train, int(p["guard_size"]))
             matrix: list[dict[str, float]] = []        # after task k: every room's test accuracy, and task 0's
             verdicts: list[bool] = []
             for task, name in enumerate(names, start=1):
                 t = time.perf_counter()
-                trainer.begin_task(task)
                 own = [dataclasses.replace(s, task_id=task) for s in labels[name]]
-                train_part, held = split_guard(own, guard_size, p["guard_split"])
-                for s in train_part:
-                    trainer.add(s)
-                check = AcceptanceCheck(trainer, max_drop, guard=guard if guard_size > 0 else None, current=held,
-                                        min_gain=min_gain if min_gain >= 0 else None)
-                trainer.train(budget)
-                verdict = check.judge()
+                check, verdict, held = train_task(trainer, task, own, guard, p, max_drop, budget)
                 accepted = verdict is None or verdict.accepted
                 if not accepted:
                     check.rollback()
