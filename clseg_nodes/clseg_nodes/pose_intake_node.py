@@ -99,6 +99,8 @@ class PoseIntakeNode(Node):
         self.frame_index = 0
         self.published = 0
         self.waiting_for_tf: deque[tuple[int, dict]] = deque()
+        self.waiting_high_water = 0
+        self.high_water_reported: tuple = ()
         self.dropped_reported: dict[str, int] = {}
         self.drop_details: dict[str, str] = {}   # reason -> the last dropped frame's detail, for the report
 
@@ -203,6 +205,7 @@ class PoseIntakeNode(Node):
             self._emit(stamp, parts, T)
             return
         self.waiting_for_tf.append((stamp, parts))
+        self.waiting_high_water = max(self.waiting_high_water, len(self.waiting_for_tf))
         self._retry_tf()
 
     def _retry_tf(self) -> None:
@@ -330,6 +333,12 @@ class PoseIntakeNode(Node):
             self.get_logger().info(f"{self.stale_messages - self.stale_reported} messages sent before a time jump "
                                    "and received after it dropped (the old timeline's)")
             self.stale_reported = self.stale_messages
+        high_water = (tuple(sorted(self.sync.high_water.items())), self.waiting_high_water)
+        if high_water != self.high_water_reported:
+            # logged when it rises: the memory the node holds at its worst (it keeps that peak mapped)
+            self.get_logger().info("buffers' high-water mark: " + ", ".join(f"{s} {n}" for s, n in high_water[0])
+                                   + f" of {self.sync.max_pending} messages; {self.waiting_high_water} frames waiting for tf")
+            self.high_water_reported = high_water
         if self.odometry is not None and self.odometry.frames:
             self.get_logger().info(f"odometry (ESTIMATED poses): {self.odometry.frames} frames of this task, "
                                    f"{self.odometry.lost} lost")

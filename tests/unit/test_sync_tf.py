@@ -164,3 +164,15 @@ def test_after_a_jump_late_messages_of_the_old_timeline_are_stale_not_a_second_j
     assert not d.stale("camera_info", 9_900 * MS)          # ... where a stream silent until now is not shut out
     fresh = TimeJumpDetector(tolerance_ns=100 * MS)
     assert not fresh.stale("color", 5_000 * MS)            # nothing is stale before any jump
+
+
+def test_high_water_mark_counts_the_most_messages_each_stream_held():
+    sync = FrameSync("color", ["depth"], tolerance_ns=5 * MS, max_pending=4)
+    for i in range(3):
+        sync.add("color", i * 33 * MS, i)          # depth is late: three colour images wait
+    sync.add("depth", 66 * MS, "d2")                # matches colour 2; colours 0 and 1 are dropped
+    assert len(sync.buffers["color"]) == 0
+    assert sync.high_water == {"color": 3, "depth": 1}
+    for i in range(3, 10):
+        sync.add("color", i * 33 * MS, i)
+    assert sync.high_water["color"] == 4            # bounded by max_pending

@@ -24,6 +24,9 @@ class FrameSync:
         self.max_pending = max_pending
         self.buffers: dict[str, deque[tuple[int, Any]]] = {s: deque(maxlen=max_pending) for s in [reference, *others]}
         self.dropped: Counter[str] = Counter()
+        # the most messages each stream has held at once: what the buffers cost at their worst (a
+        # process's resident memory stays at such a peak, see clseg_core/common/allocator.py)
+        self.high_water: Counter[str] = Counter()
         self.on_drop = on_drop  # called with (stamp, reference item, reason) for each dropped frame
 
     def add(self, stream: str, stamp_ns: int, item: Any) -> list[tuple[int, dict[str, Any]]]:
@@ -36,6 +39,8 @@ class FrameSync:
         if stream == self.reference and len(buf) == buf.maxlen:
             self._drop_oldest_reference()
         buf.append((stamp_ns, item))
+        if len(buf) > self.high_water[stream]:
+            self.high_water[stream] = len(buf)
         return self._match()
 
     def reset(self) -> None:
