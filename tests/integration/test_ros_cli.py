@@ -8,6 +8,7 @@ import re
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -67,7 +68,8 @@ class Graph:
 @pytest.fixture(scope="module")
 def graph(tmp_path_factory):
     """mapper (ground-truth labels) + relay /cli/in -> /cli/out; this process publishes TaskEvents on
-    /cli/in at 10 Hz and one latched TaskEvent on /cli/latched."""
+    /cli/in at 10 Hz, the same on /cli/pipeline with the pipeline topics' QoS (reliable, transient local,
+    a history of 30) and one latched TaskEvent on /cli/latched."""
     tmp = tmp_path_factory.mktemp("ros_cli")
     nodes = [
         {"name": "mapper", "executable": "mapper", "params": [str(ROOT / "params" / "mapper.yaml")],
@@ -80,11 +82,13 @@ def graph(tmp_path_factory):
     test = SpinningNode("ros_cli_test")
     n = test.node
     pub = n.create_publisher(TaskEvent, "/cli/in", QoSProfile(depth=10))
+    piped = n.create_publisher(TaskEvent, "/cli/pipeline", pipeline(30))
     count = [0]
 
     def tick() -> None:
         count[0] += 1
         pub.publish(TaskEvent(task_id=42, task_name=f"room_{count[0]}", event=TaskEvent.EVENT_END))
+        piped.publish(TaskEvent(task_id=43, task_name=f"room_{count[0]}", event=TaskEvent.EVENT_END))
 
     n.create_timer(1.0 / RATE_HZ, tick)
     latched = n.create_publisher(TaskEvent, "/cli/latched", LATCHED)
@@ -140,6 +144,17 @@ def test_topic_hz_of_a_10_hz_publisher(graph):
     assert rates, out
     assert 7.0 <= rates[-1] <= 13.0, out
     assert re.search(r"^\tmin: [0-9.]+s max: [0-9.]+s std dev: [0-9.]+s window: \d+$", out, re.M), out
+
+
+def test_topic_hz_of_a_transient_local_topic_counts_new_messages_not_its_history(graph):
+    """A pipeline topic's writer keeps 30 messages for late joiners; hz must not take them, handed over at
+    once, for a rate (ros2cli's hz subscribes volatile)."""
+    wait_for(lambda: graph.test.node.count_publishers("/cli/pipeline") > 0, 10, "the pipeline publisher")
+    time.sleep(3.5)                                           # the writer's history is full
+    out = ok("topic", "hz", "/cli/pipeline", "--window", "100", "--duration", "2.5")
+    rates = [float(m) for m in re.findall(r"^average rate: ([0-9.]+)$", out, re.M)]
+    assert rates, out
+    assert 7.0 <= max(rates) <= 13.0, out
 
 
 def test_topic_info_counts_publishers_and_subscribers(listings):

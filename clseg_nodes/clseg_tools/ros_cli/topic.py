@@ -169,6 +169,11 @@ def _measure(args: argparse.Namespace, lines: str) -> int:
     a second until Ctrl-C or --duration."""
     with CliNode(args.spin_time) as cli:
         topic, cls, qos = _subscribe_setup(cli, args)
+        if not (args.qos_durability or args.qos_profile):
+            # Volatile, as ros2cli's hz and bw are (sensor-data QoS): a transient-local reader is handed the
+            # writer's whole history at once when it matches (clseg's pipeline topics keep 10-100 messages),
+            # and that burst would be counted as a rate.
+            qos.durability = DurabilityPolicy.VOLATILE
         window = RateWindow(args.window)
         cli.node.create_subscription(cls, topic, lambda raw: window.add(time.monotonic(), len(raw)), qos,  # type: ignore[arg-type]  # rclpy's hint: the callback's MsgType is unbound
                                      raw=True)
