@@ -334,10 +334,11 @@ class PoseIntakeNode(Node):
                                    "and received after it dropped (the old timeline's)")
             self.stale_reported = self.stale_messages
         high_water = (tuple(sorted(self.sync.high_water.items())), self.waiting_high_water)
-        if high_water != self.high_water_reported:
+        if high_water != self.high_water_reported and high_water[0]:
             # logged when it rises: the memory the node holds at its worst (it keeps that peak mapped)
-            self.get_logger().info("buffers' high-water mark: " + ", ".join(f"{s} {n}" for s, n in high_water[0])
-                                   + f" of {self.sync.max_pending} messages; {self.waiting_high_water} frames waiting for tf")
+            self.get_logger().info("frame sync's high-water mark (messages held at once, at most "
+                                   f"{self.sync.max_pending} a stream): " + ", ".join(f"{s} {n}" for s, n in high_water[0])
+                                   + f"; frames waiting for tf: {self.waiting_high_water}")
             self.high_water_reported = high_water
         if self.odometry is not None and self.odometry.frames:
             self.get_logger().info(f"odometry (ESTIMATED poses): {self.odometry.frames} frames of this task, "

@@ -119,6 +119,7 @@ class PseudoLabelNode(Node):
         self.worker = HindsightWorker(self.hindsight_nice) if p["hindsight_worker"] and self.mode != "online" else None
         self.running: deque[_Pass] = deque()
         self._results_ready = self.create_guard_condition(self._publish_finished)
+        self.closing = False
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -271,10 +272,17 @@ class PseudoLabelNode(Node):
             return
         running = self.worker.submit(job)
         for future in [running.started, *running.labels]:
-            future.add_done_callback(lambda _: self._results_ready.trigger())
+            future.add_done_callback(lambda _: self._wake())
         self.running.append(_Pass(running, views, self.worker, time.perf_counter()))
         self.get_logger().info(f"task {task_id}: hindsight pass of {len(views)} keyframes handed to the worker "
                                f"(map version {self.map.version})")
+
+    def _wake(self) -> None:
+        """A worker Future is done (called in the pool's thread): run _publish_finished in the node's.
+        Not once the node is closing: stopping the worker fails the Futures still queued, after the
+        guard condition may be gone."""
+        if not self.closing:
+            self._results_ready.trigger()
 
     def _publish_finished(self) -> None:
         """Publish what the worker has finished, in order: a task's labels as they come, a later task's
@@ -362,6 +370,7 @@ class PseudoLabelNode(Node):
         self.count += 1
 
     def destroy_node(self) -> None:
+        self.closing = True
         if self.worker is not None:
             if self.running:
                 self.get_logger().warning(f"shutting down with {len(self.running)} hindsight passes unfinished: "

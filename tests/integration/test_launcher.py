@@ -106,6 +106,37 @@ def test_a_node_whose_constructor_raised_is_found_for_destruction():
     assert _half_built_node(ValueError("raised outside any node")) is None
 
 
+# A node whose stop signal lands while rclpy's C++ code is calling back into Python: pybind11 turns the
+# KeyboardInterrupt raised there into a RuntimeError (the replay graph's pseudo-label node, Ctrl-C'd, logged
+# it as FATAL and exited 1). Emulated: the timer callback is interrupted and raises what pybind11 raises.
+STOPPED_INSIDE_CPP = """
+import os, signal, sys, time
+from rclpy.node import Node
+from clseg_nodes.runtime.node import run
+
+class Stopped(Node):
+    def __init__(self):
+        super().__init__("stopped_inside_cpp")
+        self.create_timer(0.2, self.tick)
+
+    def tick(self):
+        try:
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(5.0)
+        except KeyboardInterrupt:
+            raise RuntimeError("Unable to convert call argument '0' to Python object")
+
+sys.exit(run(Stopped, []))
+"""
+
+
+def test_a_stop_signal_that_lands_in_rclpy_cpp_code_is_a_stop_not_a_failure():
+    r = subprocess.run([sys.executable, "-c", STOPPED_INSIDE_CPP], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert "stopping on a signal; it interrupted: RuntimeError: Unable to convert" in r.stderr, r.stderr
+    assert "FATAL" not in r.stderr, r.stderr
+
+
 def test_node_killed_while_running_is_named_and_the_rest_stopped(tmp_path):
     graph = write_graph(tmp_path, [relay("victim", "/k/in", "/k/out"), relay("bystander", "/k/in", "/k/o2")])
     with launched(graph) as g:

@@ -60,3 +60,34 @@ def test_a_failed_pass_and_a_dead_worker_cost_only_their_own_labels():
             node.destroy_node()
     finally:
         rclpy.shutdown()
+
+
+def test_stopping_the_node_during_a_pass_loses_its_labels_quietly(caplog):
+    """Stopping the worker fails the pass's queued Futures after the node's guard condition is gone; their
+    callbacks must not try to wake the node then (a Ctrl-C'd replay graph logged an InvalidHandle
+    traceback per Future)."""
+    import rclpy
+    from std_msgs.msg import Header
+    from clseg_nodes.pseudo_label_node import PseudoLabelNode, View
+    f = next(iter(generate_scene("source_a", 5, 1, 80, 60)))
+    depth_mm = depth_to_mm(f.depth_m())
+    rclpy.init(args=["--ros-args", "-p", "mode:=hindsight"])
+    try:
+        node = PseudoLabelNode()
+        try:
+            node.keyframes[1] = [View(header=Header(), frame_index=i, task_id=1, K=f.K, T=f.T_map_camera,
+                                      width=f.width, height=f.height, keyframe=True, depth_mm=depth_mm,
+                                      color=f.color.copy()) for i in range(40)]
+            node._hindsight(1)
+            _spin_until(rclpy, node, lambda: node.running[0].run.started.done(), 120)   # the pass is under way
+            labels = node.running[0].run.labels
+        finally:
+            node.destroy_node()
+        deadline = time.monotonic() + 30
+        while not all(fut.done() for fut in labels) and time.monotonic() < deadline:
+            time.sleep(0.1)
+        time.sleep(0.5)
+        assert all(fut.done() for fut in labels)
+        assert not [r for r in caplog.records if r.name == "concurrent.futures"], caplog.text
+    finally:
+        rclpy.shutdown()

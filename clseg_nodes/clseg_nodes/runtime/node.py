@@ -193,12 +193,18 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except Exception as exc:  # noqa: BLE001 - report any failure with the node's name, then exit 1
-        if node is not None:
-            node.get_logger().fatal(f"{type(exc).__name__}: {exc}")
+        if node is not None and interrupt.arrived():
+            # The stop signal's KeyboardInterrupt, raised while the executor was inside rclpy's C++ code,
+            # comes out of pybind11 as another exception ("Unable to convert call argument ..."): a stop,
+            # not a failure. Said, since a real failure at that moment would look the same.
+            node.get_logger().warning(f"stopping on a signal; it interrupted: {type(exc).__name__}: {exc}")
         else:
-            print(f"[FATAL] node failed to start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
-            half_built = _half_built_node(exc)
-        code = 1
+            if node is not None:
+                node.get_logger().fatal(f"{type(exc).__name__}: {exc}")
+            else:
+                print(f"[FATAL] node failed to start: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+                half_built = _half_built_node(exc)
+            code = 1
     finally:
         interrupt.cleaning_up()
         if node is not None:
