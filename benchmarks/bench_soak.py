@@ -28,6 +28,8 @@ from clseg_msgs.msg import Checkpoint, PseudoLabel
 from clseg_nodes.qos import LATCHED
 from benchmarks.graph_probe import graph_with_probe
 from clseg_core.common.paths import ROOT
+from clseg_core.common.run_events import ENV as EVENTS_ENV
+from clseg_core.common.run_events import read_events
 
 
 
@@ -53,6 +55,7 @@ def soak_graph(bag: Path, rate: float, out: Path) -> Path:
     doc = yaml.safe_load((ROOT / "params" / "replay_graph.yaml").read_text())
     for n in doc["graph"]["nodes"]:
         n["params"] = [str(ROOT / "params" / p) for p in n.get("params", [])]
+        n["env"] = {**n.get("env", {}), EVENTS_ENV: str(out / "events.jsonl")}
         if n["name"] == "player":
             n["parameters"] = {**n.get("parameters", {}), "bag": str(bag), "rate": rate, "loop": True,
                                "task_gate_topic": ""}
@@ -103,7 +106,7 @@ def main(argv: list[str] | None = None) -> int:
         samples: list[tuple[float, dict[str, float], dict[str, int], dict[str, float]]] = []
         with graph_with_probe(soak_graph(args.bag, args.rate, out), Counter) as g:
             counter = g.probe
-            t0 = time.monotonic()
+            t0, wall0 = time.monotonic(), time.time()
             end = t0 + args.warmup + args.minutes * 60
             try:
                 while time.monotonic() < end and g.thread.is_alive():  # Ctrl-C ends the soak early, with its table
@@ -146,6 +149,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"\nframes not segmented: {cam - net} of {cam}; frames without an online pseudo label: {cam - online}")
         if died:
             print("graph events: " + "; ".join(died))
+        # What pose intake held at its worst, and when: a step in its RSS that comes with a rise here is
+        # its frame sync's buffers filling while a partner stream lags, a high-water mark, not a leak.
+        for e in read_events(out / "events.jsonl", "sync_high_water"):
+            held = ", ".join(f"{s} {n}" for s, n in e["messages"].items())
+            print(f"pose intake at {(e['t'] - wall0) / 60:5.1f} min: frame sync's high-water mark {held} "
+                  f"messages; frames waiting for tf: {e['waiting_for_tf']}")
     return 0
 
 

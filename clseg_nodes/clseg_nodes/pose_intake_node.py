@@ -45,6 +45,7 @@ from std_msgs.msg import Header
 from tf2_msgs.msg import TFMessage
 
 from clseg_core.common.geometry import pose_to_matrix, rigid_error
+from clseg_core.common.run_events import RunEvents
 from clseg_core.sensing.keyframes import KeyframeSelector
 from clseg_core.sensing.sync import FrameSync, TimeJumpDetector
 from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
@@ -101,6 +102,7 @@ class PoseIntakeNode(Node):
         self.waiting_for_tf: deque[tuple[int, dict]] = deque()
         self.waiting_high_water = 0
         self.high_water_reported: tuple = ()
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         self.dropped_reported: dict[str, int] = {}
         self.drop_details: dict[str, str] = {}   # reason -> the last dropped frame's detail, for the report
 
@@ -339,6 +341,7 @@ class PoseIntakeNode(Node):
             self.get_logger().info("frame sync's high-water mark (messages held at once, at most "
                                    f"{self.sync.max_pending} a stream): " + ", ".join(f"{s} {n}" for s, n in high_water[0])
                                    + f"; frames waiting for tf: {self.waiting_high_water}")
+            self.events.emit("sync_high_water", messages=dict(high_water[0]), waiting_for_tf=self.waiting_high_water)
             self.high_water_reported = high_water
         if self.odometry is not None and self.odometry.frames:
             self.get_logger().info(f"odometry (ESTIMATED poses): {self.odometry.frames} frames of this task, "

@@ -10,6 +10,8 @@ from bag_fixtures import random_frames
 from clseg_core.io.bag_io import FrameBagWriter, image_msg, typestore
 from clseg_core.io.bag_tools import info
 from clseg_core.common.geometry import pose_to_matrix
+from clseg_core.common.run_events import ENV as EVENTS_ENV
+from clseg_core.common.run_events import read_events
 from ros_helpers import ROOT, launched
 
 
@@ -19,6 +21,7 @@ def graph(tmp_path, bag, out):
          "parameters": {"output": str(out), "topics": ["/frames"], "ack_topic": "/frames", "discovery_period": 0.2}},
         {"name": "pose_intake", "executable": "pose_intake", "params": [str(ROOT / "params" / "pose_intake.yaml")],
          "parameters": {"with_prediction": False, "report_period": 0.5},
+         "env": {EVENTS_ENV: str(tmp_path / "events.jsonl")},
          "remappings": {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
                         "color/camera_info": "/camera/color/camera_info"}},
         {"name": "player", "executable": "player",
@@ -67,6 +70,11 @@ def test_every_frame_is_bundled_with_its_pose(tmp_path):
         T = pose_to_matrix(np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]))
         np.testing.assert_allclose(T, f.T_map_camera, atol=1e-9)
         assert (m.color.width, m.color.height, m.depth.encoding) == (64, 48, "16UC1")
+    # the frame sync's high-water mark, as a run event each time it rose: lockstep holds few messages
+    marks = read_events(tmp_path / "events.jsonl", "sync_high_water")
+    assert marks, log
+    held = marks[-1]["messages"]
+    assert set(held) == {"color", "depth", "info"} and all(1 <= n <= 30 for n in held.values()), marks
 
 
 def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):

@@ -18,6 +18,8 @@ Events (and their fields) written today:
     trainer        task_trained          task, steps, images, images_per_s, version,
                                          after_last_label_s, after_first_label_s, refused
     segmentation   checkpoint_swapped    version, task
+    pose_intake    sync_high_water       messages ({stream: most held at once}), waiting_for_tf
+                                         (each time either rises)
 
 No ROS imports.
 """
