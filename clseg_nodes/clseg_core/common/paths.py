@@ -3,6 +3,7 @@ checkout this file is in. Every module that needs params/, models/, bags/ or run
 from __future__ import annotations
 
 import os
+import subprocess
 from pathlib import Path
 
 ROOT = Path(os.environ.get("CLSEG_ROOT", Path(__file__).resolve().parents[3]))
@@ -10,3 +11,18 @@ PARAMS = ROOT / "params"
 # The shipped pre-trained Fast-SCNN (clseg_core.learning.checkpoint re-exports it): here, so that what only needs
 # its path (the nodes' parameter tables) does not import torch.
 SHIPPED_CHECKPOINT = ROOT / "models" / "fast_scnn_synth_dr.safetensors"
+
+
+def source_revision(root: Path = ROOT) -> str | None:
+    """The commit of the checkout at `root` ("4fcf11d", "4fcf11d+changes" with uncommitted edits to
+    tracked files), for reports to say what code made their figures; None outside a git checkout or
+    without git."""
+    try:
+        def git(*args: str) -> str:
+            return subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10,
+                                  check=True).stdout.strip()
+        commit = git("rev-parse", "--short", "HEAD")
+        dirty = git("status", "--porcelain", "--untracked-files=no")
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return commit + ("+changes" if dirty else "")

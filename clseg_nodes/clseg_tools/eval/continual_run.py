@@ -23,6 +23,7 @@ import numpy as np
 from clseg_core.io.bag_io import read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.common.metrics import continual_metrics
+from clseg_core.common.paths import source_revision
 from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.eval.continual import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
@@ -161,7 +162,8 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
         curves_png(res.get("curves", []), list(tasks), res["name"], args.out / f"curves_{res['name']}.png")
     report = {"bag": str(args.bag), "pretrain_bag": str(args.pretrain_bag), "checkpoint": str(checkpoint),
               "budget": str(budget), "trainer_params": settings, "tasks": list(tasks), "runs": results,
-              "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start}
+              "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start,
+              "source": source_revision()}
     (args.out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     (args.out / "report.md").write_text(report_md(report))
     return report
@@ -208,13 +210,13 @@ def seeds_summary(reports: list[dict]) -> dict:
                      "sd": float(ok.std(ddof=1)) if len(ok) > 1 else math.nan})
     return {"seeds": [r["trainer_params"].get("seed") for r in reports], "bag": reports[0]["bag"],
             "checkpoint": reports[0]["checkpoint"], "budget": reports[0]["budget"], "rows": rows,
-            "wall_s": sum(r["wall_s"] for r in reports)}
+            "wall_s": sum(r["wall_s"] for r in reports), "source": reports[0].get("source")}
 
 
 def seeds_md(summary: dict) -> str:
     L = [f"# clseg continual evaluation of {Path(summary['bag']).name} over seeds {summary['seeds']}", "",
          f"Start weights {Path(summary['checkpoint']).name}; budget {summary['budget']} per task; "
-         f"{summary['wall_s'] / 60:.1f} min in all. Pixel accuracy %, mean +- sd over the seeds (sd with n - 1), "
+         f"{summary['wall_s'] / 60:.1f} min in all; clseg {summary.get('source') or 'of unknown revision'}. Pixel accuracy %, mean +- sd over the seeds (sd with n - 1), "
          "then every seed's value; each seed's own report is in seed_<s>/report.md.", "",
          "| run | figure | mean +- sd | per seed |", "|---|---|---|---|"]
     for r in summary["rows"]:
@@ -231,7 +233,7 @@ def report_md(rep: dict) -> str:
     tasks = rep["tasks"]
     L = [f"# clseg continual evaluation of {Path(rep['bag']).name}", "",
          f"Pre-training task 0: {rep['pretrain_bag']}; start weights {Path(rep['checkpoint']).name}; budget "
-         f"{rep['budget']} per task; {rep['wall_s'] / 60:.1f} min in all.", "",
+         f"{rep['budget']} per task; {rep['wall_s'] / 60:.1f} min in all; clseg {rep.get('source') or 'of unknown revision'}.", "",
          "Accuracy matrices R (pixel accuracy %, row = after training task i, row 0 = pre-trained; column = test "
          "frames of task j); metrics over the whole matrix, task 0 included (thesis eqs. 2.1-2.3, 3.1).", "",
          "## Continual-learning metrics", "", "| run | ACC | FWT | BWT | Omega_F |", "|---|---|---|---|---|"]

@@ -31,7 +31,7 @@ from clseg_core.common.run_events import read_events
 from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from clseg_tools.eval.two_hosts import TwoHosts
-from clseg_core.common.paths import ROOT
+from clseg_core.common.paths import ROOT, source_revision
 
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
@@ -243,7 +243,8 @@ def pct(v: float) -> str:
 
 def report_md(result: dict, bag: Path) -> str:
     lines = [f"# clseg evaluation of {bag.name}", "",
-             f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s", "",
+             f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s; "
+             f"clseg {result.get('source') or 'of unknown revision'}", "",
              "Pseudo labels: dense = unlabeled pixels count as wrong; sparse = only labelled pixels.", "",
              "| task | network Acc | network mIoU | online dense Acc / mIoU | online sparse Acc | online labelled | "
              "hindsight dense Acc / mIoU | hindsight sparse Acc | hindsight labelled |", "|---|---|---|---|---|---|---|---|---|"]
@@ -279,7 +280,7 @@ def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, m
     labelled = has_ground_truth(bag)
     result, examples = score(bag, rec.net, rec.pseudo) if labelled else label_free(bag, rec)
     result.update(bag=str(bag), checkpoint=str(checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(rec.net), **({"link": link} if link else {}))
+                  frames_predicted=len(rec.net), source=source_revision(), **({"link": link} if link else {}))
     (out / "report.json").write_text(json.dumps(result, indent=2))
     examples_png(examples, out / "examples.png")
     (out / "report.md").write_text(report_md(result, bag) if labelled else label_free_md(result, bag))

@@ -111,7 +111,8 @@ def _pct(v: float) -> str:
 
 def label_free_md(result: dict, bag: Path) -> str:
     lines = [f"# clseg evaluation of {bag.name} (no ground truth: label-free figures)", "",
-             f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s", "",
+             f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s; "
+             f"clseg {result.get('source') or 'of unknown revision'}", "",
              "coverage = share of pixels with a pseudo label; agreement = share of labelled pixels where the network "
              "says the same (high agreement + high coverage: the map adds little; low agreement: the map disagrees "
              "with the network, for better or worse); depth = the map's ray-cast depth against the frame's measured "

@@ -1,0 +1,33 @@
+"""Where the repository is, and which revision of it made a report's figures."""
+from __future__ import annotations
+
+import shutil
+import subprocess
+
+import pytest
+
+from clseg_core.common.paths import source_revision
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_source_revision_names_the_commit_and_says_when_tracked_files_changed(tmp_path):
+    repo = tmp_path / "checkout"
+    repo.mkdir()
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@example.com", *args],
+                              capture_output=True, text=True, check=True).stdout.strip()
+
+    git("init", "-q")
+    (repo / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-q", "-m", "one")
+    commit = git("rev-parse", "--short", "HEAD")
+    assert source_revision(repo) == commit
+    (repo / "notes.txt").write_text("untracked files do not count\n")
+    assert source_revision(repo) == commit
+    (repo / "a.py").write_text("x = 2\n")
+    assert source_revision(repo) == commit + "+changes"
+    plain = tmp_path / "not_a_checkout"
+    plain.mkdir()
+    assert source_revision(plain) is None
