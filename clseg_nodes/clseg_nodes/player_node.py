@@ -268,6 +268,8 @@ class PlayerNode(Node):
         pending_frame: int | None = None
         t_first = time.monotonic()
         self.published = dict.fromkeys(self.topic_pubs, 0)
+        span_ns = max(self.reader.end_time - start, 1)
+        reported = 0   # percent of the bag's time span played, as run events every 5 % (a tool's progress bar)
         for conn, t, raw in self.reader.messages(list(self.topic_pubs), start=start):
             if not rclpy.ok():
                 return
@@ -292,6 +294,10 @@ class PlayerNode(Node):
             self.stats["bytes"] += len(data)
             if conn.topic == self.lockstep_topic:
                 self.stats["frames"] += 1
+            percent = int(100 * (t - start) / span_ns) // 5 * 5
+            if percent > reported:
+                reported = percent
+                self.events.emit("progress", percent=percent, frames=self.stats["frames"])
             if is_frame:
                 pending_frame = header_stamp_ns(data)
             if self.gate_topic and conn.msgtype == "clseg_msgs/msg/TaskEvent":
@@ -302,6 +308,8 @@ class PlayerNode(Node):
                     wall0 += time.monotonic() - waited
         if pending_frame is not None:
             self._wait_for_acks(pending_frame)
+        if reported < 100:
+            self.events.emit("progress", percent=100, frames=self.stats["frames"])
         if self.task_pub is not None:
             self._task_event(TaskEvent.EVENT_END, self.reader.end_time)
             if self.gate_topic:

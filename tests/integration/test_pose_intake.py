@@ -24,7 +24,7 @@ def graph(tmp_path, bag, out):
          "env": {EVENTS_ENV: str(tmp_path / "events.jsonl")},
          "remappings": {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
                         "color/camera_info": "/camera/color/camera_info"}},
-        {"name": "player", "executable": "player",
+        {"name": "player", "executable": "player", "env": {EVENTS_ENV: str(tmp_path / "events.jsonl")},
          # wait_for_nodes, not a fixed delay: the first frame's camera messages are volatile, so a pose
          # intake still starting when they go out would never see them
          "parameters": {"bag": str(bag), "rate": 0.0, "lockstep": True, "lockstep_nodes": ["recorder"],
@@ -75,6 +75,9 @@ def test_every_frame_is_bundled_with_its_pose(tmp_path):
     assert marks, log
     held = marks[-1]["messages"]
     assert set(held) == {"color", "depth", "info"} and all(1 <= n <= 30 for n in held.values()), marks
+    # the player's progress (what ./clseg eval's bar shows): every 5 % of the bag's time span, up to 100
+    played = [e["percent"] for e in read_events(tmp_path / "events.jsonl", "progress")]
+    assert played == sorted(set(played)) and played[-1] == 100 and all(p % 5 == 0 for p in played), played
 
 
 def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):

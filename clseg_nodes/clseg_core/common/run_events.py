@@ -12,6 +12,7 @@ variable ``CLSEG_EVENTS`` (unset: no events are written, nodes log as always):
 one line to a file opened with ``O_APPEND``, so lines of different processes never interleave.
 Events (and their fields) written today:
 
+    player         progress              percent (of the bag's time span, every 5 %), frames
     player         done                  messages, frames, wall_s, ack_timeouts
     pseudo_labels  hindsight_done        task, labels
     trainer        checkpoint_published  version, task, step, after_last_label_s (null: no label yet)

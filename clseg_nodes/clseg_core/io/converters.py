@@ -21,6 +21,7 @@ import numpy as np
 
 from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, EVENT_END, EVENT_START, FrameBagWriter
 from clseg_core.common.frames import SensorFrame
+from clseg_core.common.progress import progress
 from clseg_core.common.geometry import pose_to_matrix, rigid_error
 
 
@@ -419,7 +420,7 @@ def write_scenes(out: Path, scenes: list[Scene], train_fraction: float = 0.8, st
                 raise ConversionError(f"scene {scene.name}: no usable frames")
             n_train = int(round(n * train_fraction))
             first = last = None
-            for i, frame in enumerate(scene.frames()):
+            for i, frame in enumerate(progress(scene.frames(), n, f"scene {scene.name}")):
                 if first is None:
                     first = frame.stamp_ns
                     shift = max(0, offset - first + 1)

@@ -32,6 +32,7 @@ from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, 
 from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from clseg_tools.eval.two_hosts import TwoHosts
 from clseg_core.common.paths import ROOT, source_revision
+from clseg_core.common.progress import Progress
 
 PARAMS = ROOT / "params"
 COLOR = "/camera/color/image_raw"
@@ -158,15 +159,20 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
         return proc is not None and proc.poll() not in (None, 0)
 
     last_len, last_change = 0, time.monotonic()
+    played = Progress(100, f"[eval] {out.name}: bag played", unit="%")
     try:
         with sigterm_as_interrupt():
             while thread.is_alive() and not finished() and not player_failed():
                 time.sleep(0.5)
+                marks = read_events(events, "progress")
+                if marks:
+                    played.update(int(marks[-1]["percent"]))
                 if len(log.lines) != last_len:
                     last_len, last_change = len(log.lines), time.monotonic()
                 elif time.monotonic() - last_change > idle_timeout:
                     break
     finally:  # also on Ctrl-C, SIGTERM or a caller's timeout: never leave the nodes running
+        played.close()
         runner.request_stop()
         thread.join(timeout=120)
         log.file.close()
