@@ -120,6 +120,7 @@ class PseudoLabelNode(Node):
         self.running: deque[_Pass] = deque()
         self._results_ready = self.create_guard_condition(self._publish_finished)
         self.closing = False
+        self.hindsight_published: dict[int, int] = {}   # hindsight labels published per task
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -330,6 +331,11 @@ class PseudoLabelNode(Node):
     def _publish_hindsight(self, view: View, label: HindsightLabel, map_version: int, count: int) -> None:
         self._publish(view, PseudoLabel.MODE_HINDSIGHT, label.ids, label.probs, label.raycast_ms,
                       map_version=map_version, segment_conf=label.segment_conf, task_label_count=count)
+        # progress of the task's pass as run events, every tenth of its labels (a tool's progress bar)
+        done = self.hindsight_published.get(view.task_id, 0) + 1
+        self.hindsight_published[view.task_id] = done
+        if 10 * done // max(count, 1) > 10 * (done - 1) // max(count, 1):
+            self.events.emit("hindsight_progress", task=int(view.task_id), labels=done, of=int(count))
 
     def _label_online(self, view: View) -> None:
         depth = view.depth_m()

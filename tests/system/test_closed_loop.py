@@ -60,7 +60,8 @@ def test_closed_loop_adapts_to_a_new_room(bags):
     assert training["images_per_s"]["1"] > 0 and training["latency_last_label_s"]["1"] >= 0, training
     assert training["swap_after_publish_s"] and min(training["swap_after_publish_s"].values()) >= 0, training
     events = [e["event"] for e in read_events(out / "self_supervised_replay" / "events.jsonl")]
-    assert {"done", "hindsight_done", "task_trained", "checkpoint_published", "checkpoint_swapped"} <= set(events)
+    assert {"done", "hindsight_done", "task_trained", "checkpoint_published", "checkpoint_swapped", "progress",
+            "hindsight_progress"} <= set(events)
     assert set(run["metrics"]) >= {"ACC", "BWT", "FWT"}
     assert (out / "R_self_supervised_replay.png").stat().st_size > 0
     assert len(run["curves"]) >= 3  # initial, the step-20 checkpoint, the task checkpoint

@@ -14,6 +14,7 @@ Events (and their fields) written today:
 
     player         progress              percent (of the bag's time span, every 5 %), frames
     player         done                  messages, frames, wall_s, ack_timeouts
+    pseudo_labels  hindsight_progress    task, labels (published so far), of (every tenth of them)
     pseudo_labels  hindsight_done        task, labels
     trainer        checkpoint_published  version, task, step, after_last_label_s (null: no label yet)
     trainer        task_trained          task, steps, images, images_per_s, version,

@@ -147,8 +147,8 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
     thread = threading.Thread(target=lambda: result.setdefault("code", runner.run()), daemon=True)
     thread.start()
 
-    def finished() -> bool:
-        seen = read_events(events)
+    def finished(seen: list[dict] | None = None) -> bool:
+        seen = read_events(events) if seen is None else seen
         if not any(e["event"] == "done" and e["node"] == "player" for e in seen):
             return False
         done = {int(e["task"]) for e in seen if e["event"] == "hindsight_done"}
@@ -160,19 +160,30 @@ def run_graph(graph: dict, out: Path, tasks: list[int], with_map: bool, idle_tim
 
     last_len, last_change = 0, time.monotonic()
     played = Progress(100, f"[eval] {out.name}: bag played", unit="%")
+    hindsight: dict[int, Progress] = {}   # per task: its hindsight labels published
     try:
         with sigterm_as_interrupt():
-            while thread.is_alive() and not finished() and not player_failed():
+            while thread.is_alive() and not player_failed():
                 time.sleep(0.5)
-                marks = read_events(events, "progress")
-                if marks:
-                    played.update(int(marks[-1]["percent"]))
+                seen = read_events(events)
+                if finished(seen):
+                    break
+                for e in seen:
+                    if e["event"] == "progress":
+                        played.update(int(e["percent"]))
+                    elif e["event"] == "hindsight_progress":
+                        task = int(e["task"])
+                        if task not in hindsight:
+                            hindsight[task] = Progress(int(e["of"]), f"[eval] {out.name}: task {task} hindsight labels",
+                                                       unit="labels")
+                        hindsight[task].update(int(e["labels"]))
                 if len(log.lines) != last_len:
                     last_len, last_change = len(log.lines), time.monotonic()
                 elif time.monotonic() - last_change > idle_timeout:
                     break
     finally:  # also on Ctrl-C, SIGTERM or a caller's timeout: never leave the nodes running
-        played.close()
+        for bar in [played, *hindsight.values()]:
+            bar.close()
         runner.request_stop()
         thread.join(timeout=120)
         log.file.close()
