@@ -120,7 +120,6 @@ class PseudoLabelNode(Node):
         self.running: deque[_Pass] = deque()
         self._results_ready = self.create_guard_condition(self._publish_finished)
         self.closing = False
-        self.hindsight_published: dict[int, int] = {}   # hindsight labels published per task
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
@@ -264,9 +263,9 @@ class PseudoLabelNode(Node):
         if self.worker is None:
             t0, label_seconds = time.perf_counter(), 0.0
             hp = HindsightPass(job)
-            for view, hview in zip(views, job.views):
+            for i, (view, hview) in enumerate(zip(views, job.views)):
                 label = hp.label(hview)
-                self._publish_hindsight(view, label, hp.map.version, len(views))
+                self._publish_hindsight(view, label, hp.map.version, i, len(views))
                 label_seconds += label.seconds
             self._hindsight_done(task_id, views, hp.map.version, hp.detail, time.perf_counter() - t0,
                                  "in the node's thread", label_seconds)
@@ -296,7 +295,7 @@ class PseudoLabelNode(Node):
                 version, detail = p.run.started.result()
                 while p.published < len(p.views) and p.run.labels[p.published].done():
                     label = p.run.labels[p.published].result()
-                    self._publish_hindsight(p.views[p.published], label, version, len(p.views))
+                    self._publish_hindsight(p.views[p.published], label, version, p.published, len(p.views))
                     p.published += 1
                     p.label_seconds += label.seconds
                 if p.published < len(p.views):
@@ -328,13 +327,14 @@ class PseudoLabelNode(Node):
                                f"(version {version}), {seconds:.1f} s {where}" + "".join(f"; {x}" for x in parts))
         self.events.emit("hindsight_done", task=int(task_id), labels=len(views))
 
-    def _publish_hindsight(self, view: View, label: HindsightLabel, map_version: int, count: int) -> None:
+    def _publish_hindsight(self, view: View, label: HindsightLabel, map_version: int, index: int,
+                           count: int) -> None:
+        """The task's `index`-th of `count` hindsight labels."""
         self._publish(view, PseudoLabel.MODE_HINDSIGHT, label.ids, label.probs, label.raycast_ms,
                       map_version=map_version, segment_conf=label.segment_conf, task_label_count=count)
         # progress of the task's pass as run events, every tenth of its labels (a tool's progress bar)
-        done = self.hindsight_published.get(view.task_id, 0) + 1
-        self.hindsight_published[view.task_id] = done
-        if 10 * done // max(count, 1) > 10 * (done - 1) // max(count, 1):
+        done = index + 1
+        if 10 * done // max(count, 1) > 10 * index // max(count, 1):
             self.events.emit("hindsight_progress", task=int(view.task_id), labels=done, of=int(count))
 
     def _label_online(self, view: View) -> None:

@@ -26,3 +26,8 @@ def source_revision(root: Path = ROOT) -> str | None:
     except (OSError, subprocess.SubprocessError):
         return None
     return commit + ("+changes" if dirty else "")
+
+
+def revision_label(source: str | None) -> str:
+    """How a report names the code that made it, from a `source_revision()` value."""
+    return f"clseg {source or 'of unknown revision'}"

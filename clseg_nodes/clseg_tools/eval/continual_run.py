@@ -23,7 +23,7 @@ import numpy as np
 from clseg_core.io.bag_io import read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.common.metrics import continual_metrics
-from clseg_core.common.paths import source_revision
+from clseg_core.common.paths import revision_label, source_revision
 from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.eval.continual import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
@@ -216,7 +216,7 @@ def seeds_summary(reports: list[dict]) -> dict:
 def seeds_md(summary: dict) -> str:
     L = [f"# clseg continual evaluation of {Path(summary['bag']).name} over seeds {summary['seeds']}", "",
          f"Start weights {Path(summary['checkpoint']).name}; budget {summary['budget']} per task; "
-         f"{summary['wall_s'] / 60:.1f} min in all; clseg {summary.get('source') or 'of unknown revision'}. Pixel accuracy %, mean +- sd over the seeds (sd with n - 1), "
+         f"{summary['wall_s'] / 60:.1f} min in all; {revision_label(summary.get('source'))}. Pixel accuracy %, mean +- sd over the seeds (sd with n - 1), "
          "then every seed's value; each seed's own report is in seed_<s>/report.md.", "",
          "| run | figure | mean +- sd | per seed |", "|---|---|---|---|"]
     for r in summary["rows"]:
@@ -233,7 +233,7 @@ def report_md(rep: dict) -> str:
     tasks = rep["tasks"]
     L = [f"# clseg continual evaluation of {Path(rep['bag']).name}", "",
          f"Pre-training task 0: {rep['pretrain_bag']}; start weights {Path(rep['checkpoint']).name}; budget "
-         f"{rep['budget']} per task; {rep['wall_s'] / 60:.1f} min in all; clseg {rep.get('source') or 'of unknown revision'}.", "",
+         f"{rep['budget']} per task; {rep['wall_s'] / 60:.1f} min in all; {revision_label(rep.get('source'))}.", "",
          "Accuracy matrices R (pixel accuracy %, row = after training task i, row 0 = pre-trained; column = test "
          "frames of task j); metrics over the whole matrix, task 0 included (thesis eqs. 2.1-2.3, 3.1).", "",
          "## Continual-learning metrics", "", "| run | ACC | FWT | BWT | Omega_F |", "|---|---|---|---|---|"]

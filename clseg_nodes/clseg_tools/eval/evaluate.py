@@ -31,7 +31,7 @@ from clseg_core.common.run_events import read_events
 from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from clseg_tools.eval.two_hosts import TwoHosts
-from clseg_core.common.paths import ROOT, source_revision
+from clseg_core.common.paths import ROOT, revision_label, source_revision
 from clseg_core.common.progress import Progress
 
 PARAMS = ROOT / "params"
@@ -261,7 +261,7 @@ def pct(v: float) -> str:
 def report_md(result: dict, bag: Path) -> str:
     lines = [f"# clseg evaluation of {bag.name}", "",
              f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s; "
-             f"clseg {result.get('source') or 'of unknown revision'}", "",
+             f"{revision_label(result.get('source'))}", "",
              "Pseudo labels: dense = unlabeled pixels count as wrong; sparse = only labelled pixels.", "",
              "| task | network Acc | network mIoU | online dense Acc / mIoU | online sparse Acc | online labelled | "
              "hindsight dense Acc / mIoU | hindsight sparse Acc | hindsight labelled |", "|---|---|---|---|---|---|---|---|---|"]

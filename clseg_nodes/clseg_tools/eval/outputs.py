@@ -19,6 +19,7 @@ import numpy as np
 from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
 from clseg_core.mapping.label_quality import DEPTH_INLIER_M, agreement
 from clseg_core.common.nyu40 import CLASS_NAMES, PALETTE, colorize
+from clseg_core.common.paths import revision_label
 
 LABELS = "/segmentation/labels"
 PSEUDO = "/pseudo_labels"
@@ -112,7 +113,7 @@ def _pct(v: float) -> str:
 def label_free_md(result: dict, bag: Path) -> str:
     lines = [f"# clseg evaluation of {bag.name} (no ground truth: label-free figures)", "",
              f"weights: {result['checkpoint']}; {result['frames_predicted']} frames in {result['wall_s']:.0f} s; "
-             f"clseg {result.get('source') or 'of unknown revision'}", "",
+             f"{revision_label(result.get('source'))}", "",
              "coverage = share of pixels with a pseudo label; agreement = share of labelled pixels where the network "
              "says the same (high agreement + high coverage: the map adds little; low agreement: the map disagrees "
              "with the network, for better or worse); depth = the map's ray-cast depth against the frame's measured "
