@@ -7,7 +7,10 @@ window alone: a leak grows there too, a one-time high-water mark does not), and 
     ./clseg bench soak [--minutes 30] [--bag bags/sample/target] [--rate 1.0] [--warmup 120]
 
 Growth is measured from the end of the warm-up (models loaded, first task trained or training),
-so that start-up allocations do not count as a leak. The trainer trains each task of the bag once
+so that start-up allocations do not count as a leak, and again from the first sample after the first
+checkpoint (the first training and the first hot swap are one-time steps). Pose intake's frame-sync
+high-water marks and the mapper's largest map update are printed with their times, to line up with
+steps in the RSS. The trainer trains each task of the bag once
 (a task it has done is not trained again when the loop replays it); the rest of the graph keeps
 working on every pass.
 """
@@ -132,13 +135,19 @@ def main(argv: list[str] | None = None) -> int:
         # A leak grows in both halves of the window; a high-water mark (a burst, a hot swap: the nodes keep
         # freed memory for reuse) is a step, after which the second half stays flat.
         mid = warm[len(warm) // 2][1]
-        print("| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | peak [MB] "
-              "| of it DDS shared memory, after warm-up → end [MB] |")
-        print("|---|---|---|---|---|---|---|")
+        # The first training and the first hot swap are one-time steps too (the trainer's optimiser and
+        # buffer, the segmentation node's second network, pose intake's sync buffers while predictions
+        # wait for the swap): growth is also given from the first sample after the first checkpoint.
+        swapped = next((s for s in warm if s[2]["checkpoints"] > 0 and s is not warm[-1]), None)
+        since = f"growth after the first checkpoint ({swapped[0] / 60:.1f} min)" if swapped else "growth after the first checkpoint"
+        print(f"| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | {since} "
+              "| peak [MB] | of it DDS shared memory, after warm-up → end [MB] |")
+        print("|---|---|---|---|---|---|---|---|")
         for name in first:
             peak = max(s[1][name] for s in warm)
+            after = f"{100 * (last[name] / swapped[1][name] - 1):+.1f} %" if swapped else "no checkpoint"
             print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
-                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {peak:.0f} | {shm0[name]:.0f} → {shm1[name]:.0f} |")
+                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {after} | {peak:.0f} | {shm0[name]:.0f} → {shm1[name]:.0f} |")
         print("\n| stream | in the measured window | per second |")
         print("|---|---|---|")
         for k in c1:
@@ -155,6 +164,12 @@ def main(argv: list[str] | None = None) -> int:
             held = ", ".join(f"{s} {n}" for s, n in e["messages"].items())
             print(f"pose intake at {(e['t'] - wall0) / 60:5.1f} min: frame sync's high-water mark {held} "
                   f"messages; frames waiting for tf: {e['waiting_for_tf']}")
+        # The mapper's largest map update so far: its DDS sample and array buffers are reused at their largest
+        # size, so a new largest update steps the mapper's RSS up once.
+        for e in read_events(out / "events.jsonl", "update_high_water"):
+            if e["t"] - wall0 >= args.warmup:
+                print(f"mapper at {(e['t'] - wall0) / 60:5.1f} min: largest map update so far {e['bytes'] / 1e6:.2f} MB "
+                      f"({e['blocks']} blocks)")
     return 0
 
 

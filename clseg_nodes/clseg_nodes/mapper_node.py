@@ -54,12 +54,13 @@ from std_msgs.msg import Header
 from visualization_msgs.msg import Marker
 
 from clseg_core.common.nyu40 import PALETTE
+from clseg_core.common.run_events import RunEvents
 from clseg_core.mapping.admission import FrameRejected
 from clseg_core.mapping.semantic_map import SemanticMap
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions.core import ConversionError, msg_to_probabilities
-from clseg_nodes.conversions.map import frame_from_msg, mesh_delete_marker, mesh_marker, update_msg
+from clseg_nodes.conversions.map import frame_from_msg, mesh_delete_marker, mesh_marker, update_msg, update_nbytes
 from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
 from clseg_nodes.params.mapper import PARAMS
 from clseg_nodes.params.semantic_map import map_kwargs
@@ -96,6 +97,11 @@ class MapperNode(Node):
         self._subscribers = 0
         self.times: deque[float] = deque(maxlen=500)  # integration times of the last frames
         self.rejected = 0
+        # The largest map update sent so far [bytes]. The buffers of the DDS samples and of the update's
+        # arrays are reused at their largest size, so a new largest update steps the RSS up once; each rise
+        # is logged and emitted (run event update_high_water) so that a soak can tell such a step from a leak.
+        self.largest_update = 0
+        self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
         self.pub_cloud = self.create_publisher(PointCloud2, "semantic_map/cloud", QoSProfile(depth=1))
         self.pub_mesh = self.create_publisher(Marker, "semantic_map/mesh", QoSProfile(depth=1))
@@ -246,8 +252,19 @@ class MapperNode(Node):
         else:
             export = self.map.export_blocks(self.map.blocks_touched_since(version))
         header = Header(frame_id="map", stamp=msg.header.stamp)
-        self.pub_updates.publish(update_msg(export, header, self.task_id, snapshot=False,
-                                             compression=self.compression))
+        update = update_msg(export, header, self.task_id, snapshot=False, compression=self.compression)
+        self.pub_updates.publish(update)
+        self._note_update_size(update, msg.frame_index, len(export.block_keys))
+
+    def _note_update_size(self, update: MapBlockUpdate, frame_index: int, blocks: int) -> None:
+        nbytes = update_nbytes(update)
+        if nbytes <= self.largest_update:
+            return
+        if nbytes > 1.1 * self.largest_update:   # a log line for a rise of 10 % or more; every rise is an event
+            self.get_logger().info(f"largest map update so far: {nbytes / 1e6:.2f} MB ({blocks} blocks, frame "
+                                   f"{frame_index})")
+        self.largest_update = nbytes
+        self.events.emit("update_high_water", bytes=nbytes, blocks=blocks, frame_index=frame_index)
 
     # --- services -----------------------------------------------------------------------
     def _save(self, req: SaveMap.Request, res: SaveMap.Response) -> SaveMap.Response:

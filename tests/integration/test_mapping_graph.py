@@ -8,6 +8,8 @@ from __future__ import annotations
 import pytest
 import yaml
 
+from clseg_core.common.run_events import ENV as EVENTS_ENV
+from clseg_core.common.run_events import read_events
 from clseg_core.io import converters as cv
 from clseg_core.io.bag_io import image_array, open_reader, read_frames, stamp_of, typestore
 from clseg_core.sim.sample import SceneSpec, synth_scenes
@@ -32,7 +34,7 @@ def run(tmp_path_factory):
          "parameters": {"with_prediction": False, "with_ground_truth": True, "with_frame_meta": True}},
         # zstd-compressed updates (a replica on another machine's setting): the replica test below then
         # also shows that the compressed path over DDS gives the mapper's own map
-        {"name": "mapper", "executable": "mapper", "params": [mp],
+        {"name": "mapper", "executable": "mapper", "params": [mp], "env": {EVENTS_ENV: str(tmp / "events.jsonl")},
          "parameters": {"use_ground_truth": True, "update_compression": "zstd"}},
         # online labels read at the measured points only (online_raycast false, the live graphs' setting),
         # hindsight labels ray-cast as always
@@ -58,7 +60,7 @@ def run(tmp_path_factory):
     finally:
         node.close()
     assert res.success, res.message
-    return bag, out, res, g.output
+    return bag, out, res, g.output, tmp / "events.jsonl"
 
 
 def pseudo_labels(out):
@@ -75,7 +77,7 @@ def pseudo_labels(out):
 
 
 def test_ground_truth_pipeline_check(run):
-    bag, out, _res, log = run
+    bag, out, _res, log, _events = run
     labels = pseudo_labels(out)
     frames = list(read_frames(bag))
     assert len(labels[0]) == 40 and len(labels[1]) == 40, log
@@ -92,7 +94,7 @@ def test_ground_truth_pipeline_check(run):
 
 
 def test_online_labels_read_at_the_measured_points_without_the_ray_cast(run):
-    bag, out, _res, _log = run
+    bag, out, _res, _log, _events = run
     online = pseudo_labels(out)[0]
     correct = labelled = 0
     for bf in read_frames(bag):
@@ -105,7 +107,7 @@ def test_online_labels_read_at_the_measured_points_without_the_ray_cast(run):
 
 
 def test_replica_matches_the_mappers_own_map(run):
-    bag, out, res, _log = run
+    bag, out, res, _log, _events = run
     npz = next(f for f in res.files if f.endswith(".npz"))
     assert any(f.endswith(".ply") for f in res.files)
     saved = SemanticMap.load(npz)
@@ -127,7 +129,7 @@ def test_replica_matches_the_mappers_own_map(run):
 
 
 def test_hindsight_labels_carry_the_segment_confidence_and_their_count(run):
-    _bag, out, _res, log = run
+    _bag, out, _res, log, _events = run
     ts = typestore()
     r = open_reader(out)
     seen = {0: 0, 1: 0}
@@ -148,3 +150,15 @@ def test_hindsight_labels_carry_the_segment_confidence_and_their_count(run):
         r.close()
     assert seen[0] == seen[1] == 40
     assert "refined:" in log and "segments" in log
+
+
+def test_mapper_reports_its_largest_map_update(run):
+    """Each rise of the largest map update is a run event (a soak lines RSS steps up with them); the
+    first frame's update is the first rise, and the log names the rises of 10 % or more."""
+    _bag, _out, _res, log, events = run
+    marks = read_events(events, "update_high_water")
+    assert marks, log
+    sizes = [e["bytes"] for e in marks]
+    assert sizes == sorted(set(sizes)) and sizes[0] > 0, marks
+    assert all(e["blocks"] > 0 for e in marks) and marks[0]["frame_index"] <= marks[-1]["frame_index"], marks
+    assert f"largest map update so far: {sizes[0] / 1e6:.2f} MB" in log

@@ -22,6 +22,8 @@ Events (and their fields) written today:
     segmentation   checkpoint_swapped    version, task
     pose_intake    sync_high_water       messages ({stream: most held at once}), waiting_for_tf
                                          (each time either rises)
+    mapper         update_high_water     bytes (of the largest map update so far), blocks, frame_index
+                                         (each time it rises)
 
 No ROS imports.
 """

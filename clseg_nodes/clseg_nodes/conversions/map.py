@@ -66,6 +66,11 @@ def update_msg(export: BlockExport, header: Header, task_id: int, snapshot: bool
     return msg
 
 
+def update_nbytes(msg: MapBlockUpdate) -> int:
+    """Bytes of an update's five arrays (or of their compressed form): what its DDS sample carries."""
+    return len(msg.compressed) + sum(len(getattr(msg, field)) * np.dtype(dtype).itemsize for field, _name, dtype in _FIELDS)
+
+
 def _decompressed(msg: MapBlockUpdate) -> dict[str, bytes]:
     """The five arrays' bytes of a compressed update, by message field (raises ConversionError naming
     what is wrong)."""
