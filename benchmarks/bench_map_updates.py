@@ -6,7 +6,10 @@ mapper's map parameters (its table), each keyframe's update made as the mapper m
 (conversions.map.update_msg on the blocks the frame touched) and serialised (what publish does); on
 the replica's side deserialised and decoded (export_from_msg). Per compression: serialised bytes per
 update, MB/s at the keyframe rate, encode and decode ms (median over the updates after the first
---skip, the fastest of --repeats passes: the machine is shared). Needs the colcon build (./clseg bench).
+--skip, the fastest of --repeats passes: the machine is shared). Before the table, what every
+compression shares: the mapper's export of the touched blocks (SemanticMap.export_blocks, timed as the
+frames are fused) and the replica's apply_blocks of each update (fastest of --repeats replicas).
+Needs the colcon build (./clseg bench).
 
     ./clseg bench map_updates [--every 3] [--repeats 3] [--bag bags/sample/target]
 """
@@ -45,17 +48,28 @@ def main(argv: list[str] | None = None) -> int:
     seg = Segmenter(load_model(SHIPPED_CHECKPOINT), (240, 320), threads=1)
     frames = [bf.frame for bf in read_frames(args.bag) if bf.task_id == 1][::args.every]
     smap = SemanticMap(**map_kwargs(PARAMS.resolve()))
-    exports = []
+    exports, export_ms = [], []
     for f in frames:
         version = smap.version
         labels, ids, probs = seg.predict(f.color)
         smap.integrate(f, labels=labels, top_k_ids=ids, top_k_probs=probs)
+        t0 = time.perf_counter()
         exports.append(smap.export_blocks(smap.blocks_touched_since(version)))
-    exports = exports[args.skip:]
+        export_ms.append((time.perf_counter() - t0) * 1e3)
+    apply_ms = [float("inf")] * len(exports)
+    for _ in range(args.repeats):   # the replica's side: every update applied in order to a fresh map
+        replica = SemanticMap(**map_kwargs(PARAMS.resolve()))
+        for i, e in enumerate(exports):
+            t0 = time.perf_counter()
+            replica.apply_blocks(e)
+            apply_ms[i] = min(apply_ms[i], (time.perf_counter() - t0) * 1e3)
+    exports, export_ms, apply_ms = exports[args.skip:], export_ms[args.skip:], apply_ms[args.skip:]
     rate = 30.0 / args.every
     print(f"{args.bag} task 1: {len(frames)} keyframes (every {args.every}: {rate:.0f}/s at 30 Hz), "
           f"{len(exports)} updates measured; median blocks per update "
-          f"{median(len(e['block_keys']) for e in exports):.0f}")
+          f"{median(len(e['block_keys']) for e in exports):.0f}, labelled voxels {median(len(e['label_voxels']) for e in exports):.0f}")
+    print(f"mapper's export of the touched blocks: {median(export_ms):.1f} ms median; replica's apply_blocks: "
+          f"{median(apply_ms):.1f} ms median")
     print("| compression | kB per update (median) | MB/s at the keyframe rate | encode ms | decode ms |")
     print("|---|---:|---:|---:|---:|")
     header = Header(frame_id="map")

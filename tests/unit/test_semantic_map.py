@@ -309,6 +309,17 @@ def test_replica_fed_by_block_updates(frames):
         keys = src.blocks_touched_since(seen)
         assert 0 < len(keys) <= src.block_count
         update = src.export_blocks(keys)
+        # the export's class rows are normalised log-probabilities (MapBlockUpdate.class_log_probs), in
+        # float32 as close as a float64 log-sum-exp gets
+        lp = update.label_logp
+        assert lp.dtype == np.float32 and len(lp) > 0
+        np.testing.assert_allclose(np.exp(lp.astype(np.float64)).sum(1), 1.0, rtol=0, atol=1e-5)
+        stored = src.export_blocks(keys, as_stored=True).label_logp.astype(np.float64)
+        m = stored.max(1, keepdims=True)
+        exact = stored - (m + np.log(np.exp(stored - m).sum(1, keepdims=True)))
+        finite = np.isfinite(exact)
+        assert np.array_equal(finite, np.isfinite(lp))
+        np.testing.assert_allclose(lp[finite], exact[finite], rtol=1e-6, atol=1e-5)   # a few float32 steps
         buf = io.BytesIO()                       # plain arrays: what would cross a process boundary
         np.savez(buf, **update)
         buf.seek(0)
