@@ -98,8 +98,8 @@ class MapperNode(Node):
         self.times: deque[float] = deque(maxlen=500)  # integration times of the last frames
         self.rejected = 0
         # The largest map update sent so far [bytes]. The buffers of the DDS samples and of the update's
-        # arrays are reused at their largest size, so a new largest update steps the RSS up once; each rise
-        # is logged and emitted (run event update_high_water) so that a soak can tell such a step from a leak.
+        # arrays are reused at their largest size, so a new largest update can step the RSS up; each rise
+        # is logged and emitted (run event update_high_water) so that a soak can tell such a step from others.
         self.largest_update = 0
         self.events = RunEvents.from_env(self.get_name())   # facts for tools (clseg_core.common.run_events)
         self.pub_updates = PipelinePublisher(self, MapBlockUpdate, "map_updates", UPDATES_QOS)
