@@ -10,7 +10,9 @@ Growth is measured from the end of the warm-up (models loaded, first task traine
 so that start-up allocations do not count as a leak, and again from the first sample after the first
 checkpoint (the first training and the first hot swap are one-time steps). Pose intake's frame-sync
 high-water marks and the mapper's largest map update are printed with their times, to line up with
-steps in the RSS. The trainer trains each task of the bag once
+steps in the RSS, and where each node's RSS lies (heap, anonymous mappings, DDS shared memory, files;
+from the processes' memory maps) after warm-up and at the end, with the samples at which each stepped
+up. The trainer trains each task of the bag once
 (a task it has done is not trained again when the loop replays it); the rest of the graph keeps
 working on every pass.
 """
@@ -78,18 +80,26 @@ def rss_mb(pid: int) -> float:
         return float("nan")
 
 
-def shmem_mb(pid: int) -> float:
-    """Shared-memory pages in the RSS of the same processes as rss_mb (RssShmem; psutil does not report it on its
-    own): Fast DDS's shared-memory transport segment, whose pages count once touched and are not heap memory
-    (no allocator setting gives them back)."""
-    def one(p: psutil.Process) -> float:
-        with open(f"/proc/{p.pid}/status") as f:
-            return next(int(line.split()[1]) for line in f if line.startswith("RssShmem:")) / 1e3
+KINDS = ("heap", "anonymous", "shared memory", "files")
+
+
+def memory_kinds(pid: int) -> dict[str, float]:
+    """Where the RSS of the same processes as rss_mb lies [MB], from their memory maps: glibc's main heap
+    ([heap]: the small and medium allocations of every thread, clseg's one arena), anonymous mappings
+    (allocations above the mmap threshold, allocator pools of Open3D / TBB / torch, thread stacks), DDS
+    shared memory (Fast DDS's segments in /dev/shm, counted once touched; no allocator setting gives them
+    back) and mapped files (libraries)."""
+    out = dict.fromkeys(KINDS, 0.0)
     try:
         proc = psutil.Process(pid)
-        return sum(one(p) for p in [proc, *proc.children(recursive=True)])
-    except (psutil.NoSuchProcess, OSError, StopIteration):
-        return float("nan")
+        for p in [proc, *proc.children(recursive=True)]:
+            for m in p.memory_maps(grouped=True):
+                kind = ("heap" if m.path == "[heap]" else "anonymous" if m.path in ("", "[anon]", "[stack]")
+                        else "shared memory" if m.path.startswith("/dev/shm") else "files")
+                out[kind] += m.rss / 1e6
+    except (psutil.NoSuchProcess, psutil.AccessDenied, OSError):
+        return dict.fromkeys(KINDS, float("nan"))
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         return 1
     with tempfile.TemporaryDirectory(prefix="clseg_soak_") as tmp:
         out = Path(tmp)
-        samples: list[tuple[float, dict[str, float], dict[str, int], dict[str, float]]] = []
+        samples: list[tuple[float, dict[str, float], dict[str, int], dict[str, dict[str, float]]]] = []
         with graph_with_probe(soak_graph(args.bag, args.rate, out), Counter) as g:
             counter = g.probe
             t0, wall0 = time.monotonic(), time.time()
@@ -116,8 +126,8 @@ def main(argv: list[str] | None = None) -> int:
                     time.sleep(args.sample_period)
                     t = time.monotonic() - t0
                     rss = {name: rss_mb(p.pid) for name, p in g.runner.procs.items()}
-                    shm = {name: shmem_mb(p.pid) for name, p in g.runner.procs.items()}
-                    samples.append((t, rss, dict(counter.counts), shm))
+                    kinds = {name: memory_kinds(p.pid) for name, p in g.runner.procs.items()}
+                    samples.append((t, rss, dict(counter.counts), kinds))
                     print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
                           + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
             except KeyboardInterrupt:
@@ -128,7 +138,7 @@ def main(argv: list[str] | None = None) -> int:
         if len(warm) < 2:
             print("[soak] too short to measure growth" + (f"; graph: {died}" if died else ""))
             return 1
-        (ta, first, c0, shm0), (tb, last, c1, shm1) = warm[0], warm[-1]
+        (ta, first, c0, kinds0), (tb, last, c1, kinds1) = warm[0], warm[-1]
         minutes = (tb - ta) / 60
         print(f"\nSoak: {args.bag} looping at rate {args.rate}, {minutes:.1f} min measured after {ta / 60:.1f} min "
               "of warm-up\n")
@@ -141,13 +151,25 @@ def main(argv: list[str] | None = None) -> int:
         swapped = next((s for s in warm if s[2]["checkpoints"] > 0 and s is not warm[-1]), None)
         since = f"growth after the first checkpoint ({swapped[0] / 60:.1f} min)" if swapped else "growth after the first checkpoint"
         print(f"| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | {since} "
-              "| peak [MB] | of it DDS shared memory, after warm-up → end [MB] |")
-        print("|---|---|---|---|---|---|---|---|")
+              "| peak [MB] |")
+        print("|---|---|---|---|---|---|---|")
         for name in first:
             peak = max(s[1][name] for s in warm)
             after = f"{100 * (last[name] / swapped[1][name] - 1):+.1f} %" if swapped else "no checkpoint"
             print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
-                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {after} | {peak:.0f} | {shm0[name]:.0f} → {shm1[name]:.0f} |")
+                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {after} | {peak:.0f} |")
+        # Which memory grew: a heap that grows while its allocations do not is fragmentation or a Python-side
+        # leak; anonymous mappings are large buffers and library pools; shared memory is DDS's, bounded.
+        print("\n| node | " + " | ".join(f"{k}, after warm-up → end [MB]" for k in KINDS) + " |")
+        print("|---|" + "---|" * len(KINDS))
+        for name in first:
+            print(f"| {name} | " + " | ".join(f"{kinds0[name][k]:.0f} → {kinds1[name][k]:.0f}" for k in KINDS) + " |")
+        # When each kind stepped up (2 MB or more from one sample to the next), to line up with the events below
+        for name in first:
+            steps = [f"{b[0] / 60:.1f} min {k} {b[3][name][k] - a[3][name][k]:+.0f}" for a, b in zip(warm, warm[1:])
+                     for k in KINDS if b[3][name][k] - a[3][name][k] >= 2.0]
+            if steps:
+                print(f"{name} stepped up at: " + ", ".join(steps))
         print("\n| stream | in the measured window | per second |")
         print("|---|---|---|")
         for k in c1:
