@@ -85,3 +85,30 @@ def test_an_empty_map_labels_nothing():
     hp = HindsightPass(HindsightJob.of(0, smap, []))
     label = hp.label(HindsightView(f.K, f.T_map_camera, f.width, f.height))
     assert hp.detail == "" and (label.ids == 0).all() and label.segment_conf is None
+
+
+def test_the_worker_gives_a_pass_memory_back():
+    """A pass's map copy, refinement and CRF scratch are freed and handed back to the kernel at its end:
+    the idle worker stays near its warmed-up size instead of its peak (measured with the sample's room:
+    948 MB after a pass without the release, 645 with it, 633 warmed up)."""
+    import psutil
+    frames = list(generate_scene("source_a", 5, 30, 320, 240))
+    smap = SemanticMap(voxel_size=0.05)
+    for f in frames:
+        smap.integrate(f, labels=f.labels)
+    views = [HindsightView(f.K, f.T_map_camera, f.width, f.height, depth_to_mm(f.depth_m()), f.color) for f in frames]
+    worker = HindsightWorker(nice=0)
+    try:
+        proc = psutil.Process(worker.ready.result(timeout=120))
+        before = proc.memory_info().rss
+        running = worker.submit(_job(smap, views))
+        peak = before
+        for fut in running.labels:
+            fut.result(timeout=120)
+            peak = max(peak, proc.memory_info().rss)
+        running.ended.result(timeout=60)
+        after = proc.memory_info().rss
+    finally:
+        worker.close()
+    assert peak - before > 50e6, (before, peak)   # the pass needs memory of its own
+    assert after - before < 0.3 * (peak - before), (before / 1e6, peak / 1e6, after / 1e6)

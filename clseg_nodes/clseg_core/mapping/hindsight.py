@@ -12,6 +12,7 @@ No ROS imports.
 """
 from __future__ import annotations
 
+import gc
 import multiprocessing
 import os
 import signal
@@ -22,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from clseg_core.common.allocator import release_freed_memory
 from clseg_core.mapping.export import BlockExport
 from clseg_core.mapping.segments import RefineConfig, refine
 from clseg_core.mapping.semantic_map import SemanticMap
@@ -133,8 +135,13 @@ def _label(view: HindsightView) -> HindsightLabel:
 
 
 def _end() -> None:
+    # The pass's map copy, refinement and CRF scratch go, and the freed heap back to the kernel: without
+    # the release the idle worker kept its peak (sample room, 320x240: 948 MB after a pass, 645 with it,
+    # 633 warmed up; tests/unit/test_hindsight.py).
     global _PASS
     _PASS = None
+    gc.collect()
+    release_freed_memory()
 
 
 def _init_worker(nice: int) -> None:
@@ -151,11 +158,13 @@ def _ready() -> int:
 @dataclass
 class RunningPass:
     """A pass handed to the worker: `started` gives (map version, refinement detail), then each of
-    `labels` its view's HindsightLabel, in order; each Future holds the exception if that step failed."""
+    `labels` its view's HindsightLabel, in order, and `ended` is done when the worker has dropped the
+    pass and given its memory back; each Future holds the exception if that step failed."""
 
     task_id: int
     started: Future
     labels: list[Future]
+    ended: Future
 
 
 class HindsightWorker:
@@ -178,8 +187,7 @@ class HindsightWorker:
         """Queue the job's pass (its views are sent one by one, as the worker gets to them)."""
         started = self._pool.submit(_start, replace(job, views=[]))
         labels = [self._pool.submit(_label, v) for v in job.views]
-        self._pool.submit(_end)
-        return RunningPass(job.task_id, started, labels)
+        return RunningPass(job.task_id, started, labels, self._pool.submit(_end))
 
     def close(self) -> None:
         """Stop the worker; a job still running is abandoned (its labels are lost, nothing else)."""
