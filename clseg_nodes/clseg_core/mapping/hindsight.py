@@ -16,6 +16,7 @@ import gc
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from dataclasses import dataclass, field, replace
@@ -190,10 +191,21 @@ class HindsightWorker:
         return RunningPass(job.task_id, started, labels, self._pool.submit(_end))
 
     def close(self) -> None:
-        """Stop the worker; a job still running is abandoned (its labels are lost, nothing else)."""
-        self._pool.shutdown(wait=False, cancel_futures=True)
-        if self.ready.done() and self.ready.exception() is None:
+        """Stop the worker; a job still running is abandoned (its labels are lost, nothing else). When this
+        returns, every Future of the worker's is done (failed with BrokenProcessPool, or cancelled)."""
+        pid = self.ready.result() if self.ready.done() and self.ready.exception() is None else None
+        # Only a live child of ours: a worker that died was reaped, and its pid may be another process's now.
+        if pid is not None and any(p.pid == pid for p in multiprocessing.active_children()):
             try:   # a job still running would hold up this process's exit until it ends
-                os.kill(self.ready.result(), signal.SIGTERM)
+                os.kill(pid, signal.SIGTERM)
             except ProcessLookupError:
                 pass
+            # The pool sees its worker die and fails every Future it still holds. Shutting down first without
+            # waiting left some of a pass's label Futures pending for over 30 s (once, in a full suite run beside
+            # a demo): now the shutdown waits for the pool, at most 5 s, in case the worker does not die.
+            stopper = threading.Thread(target=self._pool.shutdown, kwargs={"wait": True, "cancel_futures": True},
+                                       daemon=True)
+            stopper.start()
+            stopper.join(5.0)
+        else:
+            self._pool.shutdown(wait=False, cancel_futures=True)
