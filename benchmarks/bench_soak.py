@@ -187,7 +187,8 @@ def main(argv: list[str] | None = None) -> int:
             print(f"pose intake at {(e['t'] - wall0) / 60:5.1f} min: frame sync's high-water mark {held} "
                   f"messages; frames waiting for tf: {e['waiting_for_tf']}")
         # The mapper's largest map update so far: its DDS sample and array buffers are reused at their largest
-        # size, so a new largest update steps the mapper's RSS up once.
+        # size, so a new largest update can step the mapper's RSS up (the soaks of docs/benchmarks.md show
+        # mapper steps that came without one).
         for e in read_events(out / "events.jsonl", "update_high_water"):
             if e["t"] - wall0 >= args.warmup:
                 print(f"mapper at {(e['t'] - wall0) / 60:5.1f} min: largest map update so far {e['bytes'] / 1e6:.2f} MB "
