@@ -4,7 +4,7 @@ trainer) on a looping bag at real time for a long while. Samples every node's re
 prints per node the RSS after warm-up and at the end, the growth (also over the second half of the
 window alone: a leak grows there too, a one-time high-water mark does not), and the frame counts.
 
-    ./clseg bench soak [--minutes 30] [--bag bags/sample/target] [--rate 1.0] [--warmup 120]
+    ./clseg bench soak [--minutes 30] [--bag bags/sample/target] [--rate 1.0] [--warmup 120] [--trace-memory mapper]
 
 Growth is measured from the end of the warm-up (models loaded, first task trained or training),
 so that start-up allocations do not count as a leak, and again from the first sample after the first
@@ -12,7 +12,7 @@ checkpoint (the first training and the first hot swap are one-time steps). Pose 
 high-water marks and the mapper's largest map update are printed with their times, to line up with
 steps in the RSS, and where each node's RSS lies (heap, anonymous mappings, DDS shared memory, files;
 from the processes' memory maps) after warm-up and at the end, with the samples at which each stepped
-up. The trainer trains each task of the bag once
+up, and for a node with child processes (the hindsight worker) the node's own RSS and theirs. The trainer trains each task of the bag once
 (a task it has done is not trained again when the loop replays it); the rest of the graph keeps
 working on every pass.
 """
@@ -35,6 +35,7 @@ from benchmarks.graph_probe import graph_with_probe
 from clseg_core.common.paths import ROOT
 from clseg_core.common.run_events import ENV as EVENTS_ENV
 from clseg_core.common.run_events import read_events
+from clseg_core.common.memory_trace import ENV as TRACE_ENV
 
 
 
@@ -56,11 +57,18 @@ class Counter(Node):
         self._n("pseudo labels hindsight" if msg.mode == PseudoLabel.MODE_HINDSIGHT else "pseudo labels online")
 
 
-def soak_graph(bag: Path, rate: float, out: Path) -> Path:
+def soak_graph(bag: Path, rate: float, out: Path, trace: dict[str, float] | None = None) -> Path:
+    """The soak's graph file in `out`; `trace`: node name -> memory_trace period [s] for the nodes to trace."""
     doc = yaml.safe_load((ROOT / "params" / "replay_graph.yaml").read_text())
+    names = [n["name"] for n in doc["graph"]["nodes"]]
+    unknown = set(trace or {}) - set(names)
+    if unknown:
+        raise ValueError(f"--trace-memory: no node {', '.join(sorted(unknown))} in the graph; its nodes: {', '.join(names)}")
     for n in doc["graph"]["nodes"]:
         n["params"] = [str(ROOT / "params" / p) for p in n.get("params", [])]
         n["env"] = {**n.get("env", {}), EVENTS_ENV: str(out / "events.jsonl")}
+        if trace and n["name"] in trace:
+            n["env"][TRACE_ENV] = f"{trace[n['name']]:g}"
         if n["name"] == "player":
             n["parameters"] = {**n.get("parameters", {}), "bag": str(bag), "rate": rate, "loop": True,
                                "task_gate_topic": ""}
@@ -72,12 +80,15 @@ def soak_graph(bag: Path, rate: float, out: Path) -> Path:
     return path
 
 
-def rss_mb(pid: int) -> float:
+def rss_mb(pid: int) -> tuple[float, float]:
+    """RSS [MB] of a node's process and of its child processes together (the pseudo-label node's
+    hindsight worker is one), and of the children alone."""
     try:
         proc = psutil.Process(pid)
-        return sum(p.memory_info().rss for p in [proc, *proc.children(recursive=True)]) / 1e6
+        children = sum(c.memory_info().rss for c in proc.children(recursive=True)) / 1e6
+        return proc.memory_info().rss / 1e6 + children, children
     except psutil.NoSuchProcess:
-        return float("nan")
+        return float("nan"), float("nan")
 
 
 KINDS = ("heap", "anonymous", "shared memory", "files")
@@ -110,6 +121,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rate", type=float, default=1.0)
     ap.add_argument("--warmup", type=float, default=120.0, help="seconds before the first RSS sample that counts")
     ap.add_argument("--sample-period", type=float, default=30.0)
+    ap.add_argument("--trace-memory", default="", metavar="NODE[,NODE]",
+                    help="trace these nodes' Python allocations (tracemalloc, slower; clseg_core/common/memory_trace.py), "
+                         "a snapshot every warm-up period, the first at the end of the warm-up, and print what grew")
     args = ap.parse_args(argv)
     if not args.bag.exists():
         print(f"[soak] error: {args.bag} does not exist (./clseg synth --sample makes the default)")
@@ -117,7 +131,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory(prefix="clseg_soak_") as tmp:
         out = Path(tmp)
         samples: list[tuple[float, dict[str, float], dict[str, int], dict[str, dict[str, float]]]] = []
-        with graph_with_probe(soak_graph(args.bag, args.rate, out), Counter) as g:
+        traced = [n for n in args.trace_memory.split(",") if n]
+        try:
+            graph = soak_graph(args.bag, args.rate, out, {n: args.warmup for n in traced})
+        except ValueError as exc:
+            print(f"[soak] error: {exc}")
+            return 1
+        with graph_with_probe(graph, Counter) as g:
             counter = g.probe
             t0, wall0 = time.monotonic(), time.time()
             end = t0 + args.warmup + args.minutes * 60
@@ -125,8 +145,11 @@ def main(argv: list[str] | None = None) -> int:
                 while time.monotonic() < end and g.thread.is_alive():  # Ctrl-C ends the soak early, with its table
                     time.sleep(args.sample_period)
                     t = time.monotonic() - t0
-                    rss = {name: rss_mb(p.pid) for name, p in g.runner.procs.items()}
+                    both = {name: rss_mb(p.pid) for name, p in g.runner.procs.items()}
+                    rss = {name: v[0] for name, v in both.items()}
                     kinds = {name: memory_kinds(p.pid) for name, p in g.runner.procs.items()}
+                    for name, (_, children) in both.items():
+                        kinds[name]["child processes"] = children
                     samples.append((t, rss, dict(counter.counts), kinds))
                     print(f"[soak] {t / 60:5.1f} min  " + "  ".join(f"{n} {v:.0f} MB" for n, v in rss.items())
                           + "  | " + ", ".join(f"{k} {v}" for k, v in counter.counts.items()), flush=True)
@@ -167,9 +190,15 @@ def main(argv: list[str] | None = None) -> int:
         # When each kind stepped up (2 MB or more from one sample to the next), to line up with the events below
         for name in first:
             steps = [f"{b[0] / 60:.1f} min {k} {b[3][name][k] - a[3][name][k]:+.0f}" for a, b in zip(warm, warm[1:])
-                     for k in KINDS if b[3][name][k] - a[3][name][k] >= 2.0]
+                     for k in (*KINDS, "child processes") if b[3][name][k] - a[3][name][k] >= 2.0]
             if steps:
                 print(f"{name} stepped up at: " + ", ".join(steps))
+        # A node with child processes (the hindsight worker): which of the two grew
+        for name in first:
+            if kinds1[name]["child processes"] > 0 or kinds0[name]["child processes"] > 0:
+                own0, own1 = first[name] - kinds0[name]["child processes"], last[name] - kinds1[name]["child processes"]
+                print(f"{name}: its own process {own0:.0f} → {own1:.0f} MB, its child processes "
+                      f"{kinds0[name]['child processes']:.0f} → {kinds1[name]['child processes']:.0f} MB")
         print("\n| stream | in the measured window | per second |")
         print("|---|---|---|")
         for k in c1:
@@ -193,6 +222,22 @@ def main(argv: list[str] | None = None) -> int:
             if e["t"] - wall0 >= args.warmup:
                 print(f"mapper at {(e['t'] - wall0) / 60:5.1f} min: largest map update so far {e['bytes'] / 1e6:.2f} MB "
                       f"({e['blocks']} blocks)")
+        # Traced Python memory against the process's RSS: a step that the traced total does not follow lies in
+        # C / C++ libraries or the allocator, not in Python objects or numpy arrays
+        for name in traced:
+            trace = [e for e in read_events(out / "events.jsonl", "memory_trace") if e["node"] == name]
+            if not trace:
+                print(f"{name}: no memory_trace events (did it start?)")
+                continue
+            print(f"\n{name}, traced Python memory (tracemalloc) against its own RSS:")
+            for e in trace:
+                print(f"  {(e['t'] - wall0) / 60:5.1f} min: RSS {e['rss_mb']:.0f} MB, traced {e['traced_mb']:.1f} MB "
+                      f"(peak {e['peak_mb']:.1f})")
+            if len(trace) > 1:
+                print(f"  grew most from the first trace ({(trace[0]['t'] - wall0) / 60:.1f} min) to the last:")
+                for line in trace[-1]["growth"]:
+                    print(f"    {line['diff_mb']:+.2f} MB ({line['count_diff']:+d} blocks, now {line['mb']:.2f} MB) {line['where']}"
+                          + (f", by {line['by']}" if line["by"] and line["by"] != line["where"] else ""))
     return 0
 
 

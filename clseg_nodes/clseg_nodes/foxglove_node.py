@@ -28,6 +28,7 @@ from typing import Any, Callable
 
 import foxglove
 from foxglove.channels import PointCloudChannel, RawImageChannel, SceneUpdateChannel
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
@@ -69,7 +70,7 @@ class FoxgloveBridgeNode(Node):
         self.channels["/semantic_map/mesh"] = SceneUpdateChannel("/semantic_map/mesh")
         self.create_subscription(Marker, "semantic_map/mesh", self._forward("/semantic_map/mesh", fc.map_mesh,
                                                                             limit=False), VIEWER_QOS)
-        self.create_timer(10.0, self._report)
+        self.create_timer(10.0, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))  # not the bag's clock
         self.get_logger().info(f"Foxglove WebSocket server on ws://{p['host']}:{self.port} "
                                f"({len(self.channels)} channels; open it in the app with params/foxglove_layout.json)")
 

@@ -10,18 +10,19 @@ from bag_fixtures import random_frames
 from clseg_core.io.bag_io import FrameBagWriter, image_msg, typestore
 from clseg_core.io.bag_tools import info
 from clseg_core.common.geometry import pose_to_matrix
+from clseg_core.common.memory_trace import ENV as MEMORY_TRACE_ENV
 from clseg_core.common.run_events import ENV as EVENTS_ENV
 from clseg_core.common.run_events import read_events
 from ros_helpers import ROOT, launched
 
 
-def graph(tmp_path, bag, out):
+def graph(tmp_path, bag, out, env=None):
     nodes = [
         {"name": "recorder", "executable": "recorder", "required": False,
          "parameters": {"output": str(out), "topics": ["/frames"], "ack_topic": "/frames", "discovery_period": 0.2}},
         {"name": "pose_intake", "executable": "pose_intake", "params": [str(ROOT / "params" / "pose_intake.yaml")],
          "parameters": {"with_prediction": False, "report_period": 0.5},
-         "env": {EVENTS_ENV: str(tmp_path / "events.jsonl")},
+         "env": {EVENTS_ENV: str(tmp_path / "events.jsonl"), **(env or {})},
          "remappings": {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
                         "color/camera_info": "/camera/color/camera_info"}},
         {"name": "player", "executable": "player", "env": {EVENTS_ENV: str(tmp_path / "events.jsonl")},
@@ -35,9 +36,9 @@ def graph(tmp_path, bag, out):
     return path
 
 
-def run_graph(tmp_path, bag):
+def run_graph(tmp_path, bag, env=None):
     out = tmp_path / "frames_out"
-    with launched(graph(tmp_path, bag, out)) as g:
+    with launched(graph(tmp_path, bag, out, env)) as g:
         code = g.wait(300)
     assert code == 0, g.output
     return out, g.output
@@ -78,6 +79,27 @@ def test_every_frame_is_bundled_with_its_pose(tmp_path):
     # the player's progress (what ./clseg eval's bar shows): every 5 % of the bag's time span, up to 100
     played = [e["percent"] for e in read_events(tmp_path / "events.jsonl", "progress")]
     assert played == sorted(set(played)) and played[-1] == 100 and all(p % 5 == 0 for p in played), played
+
+
+def test_a_node_traces_its_python_memory_where_asked(tmp_path):
+    """CLSEG_TRACE_MEMORY (bench soak --trace-memory): the node runtime emits memory_trace events, the
+    first without growth, the later ones with the source lines that grew since the first; on the steady
+    clock, not the bag's (use_sim_time: its 15 frames span 0.5 s, which would give two or three events)."""
+    bag = tmp_path / "src"
+    with FrameBagWriter(bag) as w:
+        for f in random_frames(15):
+            w.write_frame(f)
+    out, log = run_graph(tmp_path, bag, env={MEMORY_TRACE_ENV: "0.2"})
+    assert "tracing Python memory" in log
+    trace = [e for e in read_events(tmp_path / "events.jsonl", "memory_trace") if e["node"] == "pose_intake"]
+    assert len(trace) >= 8, [e["t"] for e in trace]
+    gaps = np.diff([e["t"] for e in trace])
+    assert np.median(gaps) < 0.4, gaps
+    assert trace[0]["growth"] == [] and all(e["growth"] for e in trace[1:]), trace
+    for e in trace:
+        assert 0 < e["traced_mb"] <= e["peak_mb"] and e["rss_mb"] > e["traced_mb"], e
+    assert all(":" in line["where"] and line["mb"] >= 0 for e in trace[1:] for line in e["growth"]), trace
+    assert len(recorded_frames(out)) == 15, log
 
 
 def test_malformed_frames_are_dropped_with_reasons_and_acknowledged(tmp_path):

@@ -24,6 +24,10 @@ Events (and their fields) written today:
                                          (each time either rises)
     mapper         update_high_water     bytes (of the largest map update so far), blocks, frame_index
                                          (each time it rises)
+    any node       memory_trace          rss_mb, traced_mb, peak_mb, growth ([{where, by, mb, diff_mb,
+                                         count_diff}]: the allocation sites that grew most since the first
+                                         trace), every period where CLSEG_TRACE_MEMORY is set
+                                         (clseg_core.common.memory_trace)
 
 No ROS imports.
 """

@@ -10,9 +10,12 @@ from typing import Any, Callable
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from clseg_core.common.allocator import release_freed_memory, retain_freed_memory
+from clseg_core.common import memory_trace
+from clseg_core.common.run_events import RunEvents
 from clseg_nodes.params import ParamTable
 from clseg_nodes.runtime import interrupt
 from rcl_interfaces.msg import (
@@ -160,6 +163,25 @@ def _half_built_node(exc: BaseException) -> Node | None:
 MEMORY_RELEASE_PERIOD_S = 30.0
 
 
+def _steady() -> Clock:
+    """The clock of a node's housekeeping timers. A node's own clock is the bag's under use_sim_time
+    (every replay graph): a timer on it fires at the bag's pace in lockstep, and never where the bag
+    loops in less than its period (the sample's 13 s against the 30 s memory release: the soaks ran
+    without it)."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def _trace_memory(node: Node) -> None:
+    """Where CLSEG_TRACE_MEMORY asks for it (a soak's diagnosis), the run event memory_trace every period."""
+    period = memory_trace.period_from_env()
+    if period is None:
+        return
+    trace = memory_trace.MemoryTrace()
+    events = RunEvents.from_env(node.get_name())
+    node.get_logger().info(f"tracing Python memory, a memory_trace event every {period:g} s ({memory_trace.ENV})")
+    node.create_timer(period, lambda: events.emit("memory_trace", **trace.sample()), clock=_steady())
+
+
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     """Initialise rclpy, spin the node until Ctrl-C / SIGTERM, always destroy it.
 
@@ -180,7 +202,8 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = node_factory()
-        node.create_timer(MEMORY_RELEASE_PERIOD_S, release_freed_memory)
+        node.create_timer(MEMORY_RELEASE_PERIOD_S, release_freed_memory, clock=_steady())
+        _trace_memory(node)
         # A node that finishes on its own (the bag player) exposes a Future `finished`. The wait
         # times out every 0.1 s so that the Python signal handlers above get to run.
         finished = getattr(node, "finished", None)
