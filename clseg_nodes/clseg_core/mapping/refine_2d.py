@@ -34,7 +34,9 @@ class Refine2dConfig:
     crf_gauss_sxy: float = 1.0    # thesis 4.2 (after DeepLab): smoothness kernel of 1 px
     crf_bilateral_sxy: float = 67.0  # and a bilateral kernel of 67 px, 3 colour levels
     crf_bilateral_srgb: float = 3.0
-    crf_compat: float = 3.0
+    crf_compat: float = 12.0      # weight of both kernels. The thesis' 3 is 0.2 below on the tune rooms
+                                  # (tune + tune_night, every room up by 0.1-0.5: compat 2 / 3 / 5 / 8 / 12
+                                  # 83.06 / 83.17 / 83.27 / 83.34 / 83.39); see docs/pseudo_labels.md
     crf_evidence_confidence: bool = True  # report the input's probability of the CRF's classes, not the CRF's
                                           # marginals (see dense_crf)
     flow_weight: float = 1.0      # weight of the previous frame's warped evidence

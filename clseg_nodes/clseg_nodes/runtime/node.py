@@ -176,9 +176,14 @@ def _trace_memory(node: Node) -> None:
     period = memory_trace.period_from_env()
     if period is None:
         return
-    trace = memory_trace.MemoryTrace()
     events = RunEvents.from_env(node.get_name())
-    node.get_logger().info(f"tracing Python memory, a memory_trace event every {period:g} s ({memory_trace.ENV})")
+    if events.path is None:
+        node.get_logger().warning(f"{memory_trace.ENV} is set but CLSEG_EVENTS is not: no trace would be written, "
+                                  "so none is taken; set CLSEG_EVENTS to a file for the memory_trace events")
+        return
+    trace = memory_trace.MemoryTrace()
+    node.get_logger().info(f"tracing Python memory, a memory_trace event every {period:g} s to {events.path} "
+                           f"({memory_trace.ENV})")
     node.create_timer(period, lambda: events.emit("memory_trace", **trace.sample()), clock=_steady())
 
 
