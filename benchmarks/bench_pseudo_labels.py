@@ -10,14 +10,18 @@ and the cost per frame of each step. `--refine-2d slic,flow,crf` adds the thesis
 (clseg_core/mapping/refine_2d.py) on top of the ray cast of the default refinement (+prior: segments and
 gravity prior, the pseudo-label node's default), in trajectory order (flow pairs each frame with the one
 before). Each map is read back once per `--lookup`: at the ray's hit, and at the frame's measured
-points (clseg_core/mapping/raycast.py), one row each.
+points (clseg_core/mapping/raycast.py), one row each. `--sweep NAME=...` varies the map refinement's
+parameters, `--sweep-2d NAME=...` the 2D refinements' (how the dense CRF's weight was chosen:
+docs/pseudo_labels.md).
 
     ./clseg bench pseudo_labels --bag bags/report/holdout [--bag ...] [--checkpoint C]
         [--voxel-sizes 0.05,0.03] [--models kimera,confidence] [--gt-check] [--lookup raycast,measured]
+        [--refine-2d crf [--sweep-2d crf_compat=3,12]]
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import time
 from collections import defaultdict
 from dataclasses import replace
@@ -74,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="comma-separated 2D refinements (slic, flow, crf; clseg_core/mapping/refine_2d.py) applied to the "
                          "ray cast of the +prior map (the pseudo-label node's default refinement), one column each; "
                          "'a+b' applies a, then b to its result")
+    ap.add_argument("--sweep-2d", action="append", default=[], metavar="NAME=V1,V2,...",
+                    help="each 2D refinement with every combination of these Refine2dConfig fields "
+                         "(clseg_core/mapping/refine_2d.py; repeatable), one column each, e.g. --sweep-2d crf_compat=3,12")
     ap.add_argument("--lookup", default="raycast,measured",
                     help="where each pixel's label is read, one row each: 'raycast' (the ray's hit), "
                          "'measured' (the frame's measured point where it has a labelled voxel, the pseudo-label "
@@ -96,14 +103,27 @@ def main(argv: list[str] | None = None) -> int:
             name, _, values = item.partition("=")
             grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
         variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
-    methods = [m for m in args.refine_2d.split(",") if m]
-    for m in methods:
+    specs = [m for m in args.refine_2d.split(",") if m]
+    for m in specs:
         for step in m.split("+"):
             if step not in refine_2d.METHODS:
                 ap.error(f"unknown 2D refinement {step}; known: {', '.join(refine_2d.METHODS)}")
+    # (column name, spec, parameters) of each 2D refinement column
+    methods: list[tuple[str, str, refine_2d.Refine2dConfig]] = [(m, m, refine_2d.Refine2dConfig()) for m in specs]
+    if args.sweep_2d:
+        fields = {f.name: f for f in dataclasses.fields(refine_2d.Refine2dConfig)}
+        grid2: list[dict[str, Any]] = [{}]
+        for item in args.sweep_2d:
+            name, _, values = item.partition("=")
+            if name not in fields:
+                ap.error(f"--sweep-2d: no Refine2dConfig field {name}; fields: {', '.join(fields)}")
+            cast = int if fields[name].type in (int, "int") else float
+            grid2 = [dict(g, **{name: cast(v)}) for g in grid2 for v in values.split(",")]
+        methods = [(f"{m}[{','.join(f'{k}={v:g}' for k, v in g.items())}]", m, refine_2d.Refine2dConfig(**g))
+                   for m in specs for g in grid2]
     on = "+prior" if "+prior" in variants else list(variants)[-1]     # the table the 2D refinements start from
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
-    columns = list(variants) + [f"{on}+{m}" for m in methods]
+    columns = list(variants) + [f"{on}+{name}" for name, _, _ in methods]
     lookups = [x for x in args.lookup.split(",") if x]
     if not lookups or set(lookups) - set(LOOKUPS):
         ap.error(f"--lookup takes {', '.join(LOOKUPS)}, not {args.lookup!r}")
@@ -159,18 +179,18 @@ def main(argv: list[str] | None = None) -> int:
                         sc.add(f.labels, None, pseudo)
                         totals[key + (name,)].add(f.labels, None, pseudo)
                     cells.append(_row(sc))
-                for m in methods:                  # the GT check too: what the default pipeline does to it
+                for name, m, cfg_2d in methods:    # the GT check too: what the default pipeline does to it
                     sc = Scores()
                     prev: dict[str, tuple] = {}
                     for f, depth in zip(frames, depths):
                         t = time.perf_counter()
                         res, ids, probs = view_label(smap, f.K, f.T_map_camera, f.width, f.height,
                                                      table=tables.get(on), color=f.color, refine_2d_spec=m, memory=prev,
-                                                     depth=depth if at_depth else None, cast=cast)
-                        cost[f"2D {m} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
+                                                     depth=depth if at_depth else None, cast=cast, refine_2d_cfg=cfg_2d)
+                        cost[f"2D {name} {voxel}"].append((time.perf_counter() - t) * 1e3 - res.raycast_ms - res.lookup_ms)
                         pseudo = {1: (ids[0], probs[0])}
                         sc.add(f.labels, None, pseudo)
-                        totals[key + (f"{on}+{m}",)].add(f.labels, None, pseudo)
+                        totals[key + (f"{on}+{name}",)].add(f.labels, None, pseudo)
                     cells.append(_row(sc))
                 print(f"| {bag}/task {task} | {voxel} | {'GT check' if gt else model} | {lookup} | "
                       f"{'–' if gt else net} | " + " | ".join(cells) + " |", flush=True)
