@@ -117,8 +117,8 @@ def main(argv: list[str] | None = None) -> int:
             name, _, values = item.partition("=")
             if name not in fields:
                 ap.error(f"--sweep-2d: no Refine2dConfig field {name}; fields: {', '.join(fields)}")
-            cast = int if fields[name].type in (int, "int") else float
-            grid2 = [dict(g, **{name: cast(v)}) for g in grid2 for v in values.split(",")]
+            convert = int if fields[name].type in (int, "int") else float
+            grid2 = [dict(g, **{name: convert(v)}) for g in grid2 for v in values.split(",")]
         methods = [(f"{m}[{','.join(f'{k}={v:g}' for k, v in g.items())}]", m, refine_2d.Refine2dConfig(**g))
                    for m in specs for g in grid2]
     on = "+prior" if "+prior" in variants else list(variants)[-1]     # the table the 2D refinements start from
