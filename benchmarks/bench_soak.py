@@ -19,6 +19,7 @@ working on every pass.
 from __future__ import annotations
 
 import argparse
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -173,14 +174,21 @@ def main(argv: list[str] | None = None) -> int:
         # wait for the swap): growth is also given from the first sample after the first checkpoint.
         swapped = next((s for s in warm if s[2]["checkpoints"] > 0 and s is not warm[-1]), None)
         since = f"growth after the first checkpoint ({swapped[0] / 60:.1f} min)" if swapped else "growth after the first checkpoint"
+        # The nodes give freed memory back every 30 s, so RSS swings between samples (the mapper by some 100 MB
+        # as its map grows and is reset): the median of the last quarter of the samples against the first
+        # quarter's says whether the level rises, where two single samples may catch opposite ends of a swing.
+        quarter = max(1, len(warm) // 4)
         print(f"| node | RSS after warm-up [MB] | RSS at the end [MB] | growth | growth in the second half | {since} "
-              "| peak [MB] |")
-        print("|---|---|---|---|---|---|---|")
+              "| median, last quarter against first | peak [MB] |")
+        print("|---|---|---|---|---|---|---|---|")
         for name in first:
             peak = max(s[1][name] for s in warm)
             after = f"{100 * (last[name] / swapped[1][name] - 1):+.1f} %" if swapped else "no checkpoint"
+            q0 = statistics.median(s[1][name] for s in warm[:quarter])
+            q1 = statistics.median(s[1][name] for s in warm[-quarter:])
             print(f"| {name} | {first[name]:.0f} | {last[name]:.0f} | {100 * (last[name] / first[name] - 1):+.1f} % "
-                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {after} | {peak:.0f} |")
+                  f"| {100 * (last[name] / mid[name] - 1):+.1f} % | {after} | {q0:.0f} → {q1:.0f}: "
+                  f"{100 * (q1 / q0 - 1):+.1f} % | {peak:.0f} |")
         # Which memory grew: a heap that grows while its allocations do not is fragmentation or a Python-side
         # leak; anonymous mappings are large buffers and library pools; shared memory is DDS's, bounded.
         print("\n| node | " + " | ".join(f"{k}, after warm-up → end [MB]" for k in KINDS) + " |")
