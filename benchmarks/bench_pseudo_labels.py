@@ -51,6 +51,24 @@ def _row(sc: Scores) -> str:
             f"{100 * r['labelled_ratio']:.0f} %")
 
 
+def _grid(items: list[str], config: type, ap: argparse.ArgumentParser) -> list[dict[str, Any]]:
+    """Every combination of the `NAME=V1,V2,...` items (--sweep, --sweep-2d), each NAME a field of the
+    dataclass `config`, its values converted to the field's type (int or float)."""
+    fields = {f.name: f for f in dataclasses.fields(config)}
+    grid: list[dict[str, Any]] = [{}]
+    for item in items:
+        name, _, values = item.partition("=")
+        if name not in fields:
+            ap.error(f"no {config.__name__} field {name}; fields: {', '.join(fields)}")
+        convert = int if fields[name].type in (int, "int") else float
+        grid = [dict(g, **{name: convert(v)}) for g in grid for v in values.split(",")]
+    return grid
+
+
+def _label(values: dict[str, Any]) -> str:
+    return ",".join(f"{k}={v:g}" for k, v in values.items())
+
+
 def rooms(bags: list[Path]) -> dict[tuple[str, int], list]:
     out: dict[tuple[str, int], list] = defaultdict(list)
     for bag in bags:
@@ -98,11 +116,7 @@ def main(argv: list[str] | None = None) -> int:
                         keep_share=args.keep_share)
     variants = {"map": None, "+segments": replace(base, prior_strength=0.0), "+prior": replace(base, segments=True)}
     if args.sweep:
-        grid: list[dict[str, Any]] = [{}]
-        for item in args.sweep:
-            name, _, values = item.partition("=")
-            grid = [dict(g, **{name: float(v)}) for g in grid for v in values.split(",")]
-        variants = {"map": None, **{",".join(f"{k}={v:g}" for k, v in g.items()): replace(base, **g) for g in grid}}
+        variants = {"map": None, **{_label(g): replace(base, **g) for g in _grid(args.sweep, RefineConfig, ap)}}
     specs = [m for m in args.refine_2d.split(",") if m]
     for m in specs:
         for step in m.split("+"):
@@ -111,16 +125,8 @@ def main(argv: list[str] | None = None) -> int:
     # (column name, spec, parameters) of each 2D refinement column
     methods: list[tuple[str, str, refine_2d.Refine2dConfig]] = [(m, m, refine_2d.Refine2dConfig()) for m in specs]
     if args.sweep_2d:
-        fields = {f.name: f for f in dataclasses.fields(refine_2d.Refine2dConfig)}
-        grid2: list[dict[str, Any]] = [{}]
-        for item in args.sweep_2d:
-            name, _, values = item.partition("=")
-            if name not in fields:
-                ap.error(f"--sweep-2d: no Refine2dConfig field {name}; fields: {', '.join(fields)}")
-            convert = int if fields[name].type in (int, "int") else float
-            grid2 = [dict(g, **{name: convert(v)}) for g in grid2 for v in values.split(",")]
-        methods = [(f"{m}[{','.join(f'{k}={v:g}' for k, v in g.items())}]", m, refine_2d.Refine2dConfig(**g))
-                   for m in specs for g in grid2]
+        grid_2d = _grid(args.sweep_2d, refine_2d.Refine2dConfig, ap)
+        methods = [(f"{m}[{_label(g)}]", m, refine_2d.Refine2dConfig(**g)) for m in specs for g in grid_2d]
     on = "+prior" if "+prior" in variants else list(variants)[-1]     # the table the 2D refinements start from
     print(f"checkpoint {args.checkpoint.name}; refinement {base}")
     columns = list(variants) + [f"{on}+{name}" for name, _, _ in methods]

@@ -18,12 +18,11 @@ import time
 from functools import partial
 from pathlib import Path
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
 from clseg_nodes.params.bandwidth import PARAMS
-from clseg_nodes.runtime.node import declare_table, message_class, run
+from clseg_nodes.runtime.node import declare_table, message_class, run, steady_clock
 
 
 class BandwidthNode(Node):
@@ -40,7 +39,7 @@ class BandwidthNode(Node):
         self.totals: dict[str, dict] = {}
         self._subs: dict = {}
         self._last = (time.monotonic(), 0)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        steady = steady_clock()
         self.create_timer(0.5, self._subscribe_new, clock=steady)
         if period > 0:
             self.create_timer(period, self._report, clock=steady)

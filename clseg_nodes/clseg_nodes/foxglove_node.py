@@ -28,7 +28,6 @@ from typing import Any, Callable
 
 import foxglove
 from foxglove.channels import PointCloudChannel, RawImageChannel, SceneUpdateChannel
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import Image, PointCloud2
@@ -37,7 +36,7 @@ from visualization_msgs.msg import Marker
 from clseg_msgs.msg import PseudoLabel
 from clseg_nodes.conversions import foxglove as fc
 from clseg_nodes.conversions.core import ConversionError, stamp_ns
-from clseg_nodes.runtime.node import declare_table, run
+from clseg_nodes.runtime.node import declare_table, run, steady_clock
 from clseg_nodes.params.foxglove_bridge import PARAMS
 
 VIEWER_QOS = QoSProfile(depth=2)  # volatile, reliable: matches the pipeline's transient-local writers
@@ -70,7 +69,7 @@ class FoxgloveBridgeNode(Node):
         self.channels["/semantic_map/mesh"] = SceneUpdateChannel("/semantic_map/mesh")
         self.create_subscription(Marker, "semantic_map/mesh", self._forward("/semantic_map/mesh", fc.map_mesh,
                                                                             limit=False), VIEWER_QOS)
-        self.create_timer(10.0, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))  # not the bag's clock
+        self.create_timer(10.0, self._report, clock=steady_clock())
         self.get_logger().info(f"Foxglove WebSocket server on ws://{p['host']}:{self.port} "
                                f"({len(self.channels)} channels; open it in the app with params/foxglove_layout.json)")
 

@@ -46,7 +46,6 @@ from pathlib import Path
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import PointCloud2, PointField
@@ -61,7 +60,7 @@ from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
 from clseg_msgs.srv import LoadMap, ResetMap, SaveMap
 from clseg_nodes.conversions.core import ConversionError, msg_to_probabilities
 from clseg_nodes.conversions.map import frame_from_msg, mesh_delete_marker, mesh_marker, update_msg, update_nbytes
-from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run, steady_clock
 from clseg_nodes.params.mapper import PARAMS
 from clseg_nodes.params.semantic_map import map_kwargs
 from clseg_nodes.qos import LATCHED, UPDATES_QOS, pipeline
@@ -112,7 +111,7 @@ class MapperNode(Node):
         self.create_service(SaveMap, "~/save_map", self._save)
         self.create_service(LoadMap, "~/load_map", self._load)
         self.create_service(ResetMap, "~/reset_map", self._reset)
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        steady = steady_clock()
         self.create_timer(viz, self._publish_cloud, clock=steady)
         if p["mesh_period"] > 0:
             self.create_timer(p["mesh_period"], self._publish_mesh, clock=steady)

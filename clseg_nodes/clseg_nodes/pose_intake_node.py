@@ -37,7 +37,6 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 from geometry_msgs.msg import PoseStamped
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from sensor_msgs.msg import CameraInfo, Image
@@ -52,7 +51,7 @@ from clseg_core.sensing.tf_buffer import TfBuffer, TfLookupError
 from clseg_msgs.msg import ClassProbabilities, FrameAck, FrameMeta, RGBDFrame, TaskEvent
 from clseg_nodes.conversions.core import ConversionError, camera_info_K, depth_to_metres, image_to_array, pose_to_T, stamp_ns, T_to_pose
 from clseg_nodes.params.pose_intake import PARAMS
-from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run, steady_clock
 from clseg_nodes.qos import LATCHED, TF_STATIC, pipeline
 
 if TYPE_CHECKING:
@@ -129,7 +128,7 @@ class PoseIntakeNode(Node):
         self.pub_colour = PipelinePublisher(self, RGBDFrame, "frames/colour", pipeline(10))
         self.pub_odometry = self.create_publisher(PoseStamped, "odometry/pose", QoSProfile(depth=10))
         self.ack_pub = PipelinePublisher(self, FrameAck, "frame_acks", pipeline(100))
-        self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(period, self._report, clock=steady_clock())
         source = {"tf": f"tf {self.map_frame} -> camera" + (" (RGB-D odometry if tf has none)" if self.odometry_fallback else ""),
                   "pose_topic": "the pose topic", "odometry": "RGB-D odometry (ESTIMATED)"}[self.pose_source]
         self.get_logger().info(f"synchronising color + {', '.join(others)}; poses from {source}")

@@ -27,7 +27,6 @@ import time
 from pathlib import Path
 from typing import cast
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, QoSProfile, ReliabilityPolicy
 from rosbags.interfaces import Connection, Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
@@ -38,7 +37,7 @@ from clseg_core.io.bag_io import header_stamp_ns, typestore
 from clseg_core.io.sequence_loss import LossCounter
 from clseg_msgs.msg import FrameAck
 from clseg_nodes.params.recorder import PARAMS
-from clseg_nodes.runtime.node import PipelinePublisher, declare_table, message_class, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, message_class, run, steady_clock
 from clseg_nodes.qos import pipeline
 
 _ZERO = QosTime(0, 0)
@@ -73,7 +72,7 @@ class RecorderNode(Node):
         self._dirty = False
         self._closed = False
         # Wall-clock timers: under use_sim_time the ROS clock stands still until /clock arrives.
-        steady = Clock(clock_type=ClockType.STEADY_TIME)
+        steady = steady_clock()
         self.create_timer(flush, self._flush, clock=steady)
         self.create_timer(discovery, self._discover, clock=steady)
         self._discover()

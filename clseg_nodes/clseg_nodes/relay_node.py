@@ -12,12 +12,11 @@ from __future__ import annotations
 
 import time
 
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 
 from clseg_nodes.params.relay import PARAMS
-from clseg_nodes.runtime.node import declare_table, message_class, run
+from clseg_nodes.runtime.node import declare_table, message_class, run, steady_clock
 
 
 class RelayNode(Node):
@@ -39,7 +38,7 @@ class RelayNode(Node):
         self._bytes = 0
         self._last_report = time.monotonic()
         if period > 0:
-            self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+            self.create_timer(period, self._report, clock=steady_clock())
         self.get_logger().info(f"relaying {type_name}: {self._sub.topic_name} -> {self._pub.topic_name}")
 
     def _forward(self, raw: bytes) -> None:

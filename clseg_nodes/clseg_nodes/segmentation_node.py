@@ -34,7 +34,6 @@ from typing import Any
 
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import CompressedImage, Image
@@ -51,7 +50,7 @@ from clseg_msgs.msg import Checkpoint, ClassProbabilities, FrameAck
 from clseg_nodes.conversions.core import ConversionError, array_to_image, compressed_to_rgb, image_to_array, probabilities_to_msg
 from clseg_core.common.torch_device import resolve_device
 from clseg_nodes.params.segmentation import PARAMS
-from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run, steady_clock
 from clseg_nodes.qos import LATCHED, pipeline
 
 DEFAULT_CHECKPOINT = SHIPPED_CHECKPOINT
@@ -115,7 +114,7 @@ class SegmentationNode(Node):
         self.stats: dict[str, Any] = {"frames": 0, "skipped": 0, "bad": 0, "infer_ms": [], "publish_ms": []}
         self._worker = threading.Thread(target=self._work, daemon=True)
         self._worker.start()
-        self.create_timer(period, self._report, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(period, self._report, clock=steady_clock())
         self.get_logger().info(f"Fast-SCNN ({backend}, {device}, {threads} thread(s), input "
                                f"{f'{w}x{h}' if size else 'image size'}), weights {ckpt} version {meta.version}")
 

@@ -41,7 +41,6 @@ from pathlib import Path
 import numpy as np
 import torch
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Header
@@ -60,7 +59,7 @@ from clseg_msgs.msg import Checkpoint, FrameAck, FrameMeta, PseudoLabel, RGBDFra
 from clseg_msgs.srv import SaveCheckpoint, StartTask
 from clseg_nodes.conversions.core import ConversionError, image_to_array, msg_to_probabilities, stamp_ns
 from clseg_nodes.params.trainer import PARAMS, core_configs
-from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run
+from clseg_nodes.runtime.node import PipelinePublisher, declare_table, run, steady_clock
 from clseg_nodes.qos import LATCHED, pipeline
 
 MAX_PENDING_IMAGES = 2000  # colour images waiting for their pseudo label (oldest dropped beyond)
@@ -158,7 +157,7 @@ class TrainerNode(Node):
         self.create_subscription(TaskEvent, "task_events", self._on_task, LATCHED)
         self.create_service(StartTask, "~/start_task", self._srv_start_task)
         self.create_service(SaveCheckpoint, "~/save_checkpoint", self._srv_save)
-        self.create_timer(status_period, self._publish_status, clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.create_timer(status_period, self._publish_status, clock=steady_clock())
         if resume and latest.exists():
             self._publish_checkpoint(latest)
         self._worker = threading.Thread(target=self._work, daemon=True)

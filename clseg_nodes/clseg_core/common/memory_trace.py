@@ -80,7 +80,8 @@ def _is_ours(filename: str) -> bool:
 def _rss_mb() -> float | None:
     """This process's resident memory [MB] (Linux: /proc/self/statm), None where it cannot be read."""
     try:
-        pages = int(open("/proc/self/statm").read().split()[1])
+        with open("/proc/self/statm") as f:
+            pages = int(f.read().split()[1])
     except (OSError, IndexError, ValueError):
         return None
     return round(pages * os.sysconf("SC_PAGE_SIZE") / 1e6, 3)

@@ -163,8 +163,8 @@ def _half_built_node(exc: BaseException) -> Node | None:
 MEMORY_RELEASE_PERIOD_S = 30.0
 
 
-def _steady() -> Clock:
-    """The clock of a node's housekeeping timers. A node's own clock is the bag's under use_sim_time
+def steady_clock() -> Clock:
+    """The clock of every node's periodic timers (reports, flushes, discovery, memory release). A node's own clock is the bag's under use_sim_time
     (every replay graph): a timer on it fires at the bag's pace in lockstep, and never where the bag
     loops in less than its period (the sample's 13 s against the 30 s memory release: the soaks ran
     without it)."""
@@ -184,7 +184,7 @@ def _trace_memory(node: Node) -> None:
     trace = memory_trace.MemoryTrace()
     node.get_logger().info(f"tracing Python memory, a memory_trace event every {period:g} s to {events.path} "
                            f"({memory_trace.ENV})")
-    node.create_timer(period, lambda: events.emit("memory_trace", **trace.sample()), clock=_steady())
+    node.create_timer(period, lambda: events.emit("memory_trace", **trace.sample()), clock=steady_clock())
 
 
 def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
@@ -207,7 +207,7 @@ def run(node_factory: Callable[[], Node], args: list[str] | None = None) -> int:
     code = 0
     try:
         node = node_factory()
-        node.create_timer(MEMORY_RELEASE_PERIOD_S, release_freed_memory, clock=_steady())
+        node.create_timer(MEMORY_RELEASE_PERIOD_S, release_freed_memory, clock=steady_clock())
         _trace_memory(node)
         # A node that finishes on its own (the bag player) exposes a Future `finished`. The wait
         # times out every 0.1 s so that the Python signal handlers above get to run.
