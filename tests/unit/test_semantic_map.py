@@ -14,7 +14,9 @@ import numpy as np
 import pytest
 
 from clseg_core.common.frames import SensorFrame
+from clseg_core.mapping import classes as classes_module
 from clseg_core.mapping.admission import FrameRejected
+from clseg_core.mapping.classes import ClassTable
 from clseg_core.mapping.semantic_map import SemanticMap
 
 W, H = 320, 240
@@ -329,6 +331,84 @@ def test_replica_fed_by_block_updates(frames):
     assert replica.version == src.version == 14
     assert len(src.blocks_touched_since(src.version)) == 0
     same_raycast(src, replica, frames[0:14:4])
+
+
+class _EagerClassTable(ClassTable):
+    """The reference: the top-k cache recomputed at every change (the table before the lazy cache)."""
+
+    rebased = 0
+
+    def mark_changed(self, rows: np.ndarray) -> None:
+        if rows.size:
+            self._seen[rows] = True
+            touched = np.flatnonzero(self._seen[:self.n_rows])
+            self._seen[touched] = False
+            self.rebased += int((self.logp[touched].max(1) > classes_module.REBASE_ABOVE).sum())
+            self.refresh_rows(touched)
+
+
+def _cache(m: SemanticMap) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    n = m.classes.n_rows
+    return m.classes.logp[:n].copy(), m.classes.top_ids[:, :n].copy(), m.classes.top_probs[:, :n].copy()
+
+
+def _stored_table(m: SemanticMap) -> np.ndarray:
+    """The class table as stored, in voxel order (row order follows Open3D's hash map, which differs
+    from map to map)."""
+    e = m.export_blocks(as_stored=True)
+    lv = np.asarray(e.label_voxels, np.int64)
+    keys = np.asarray(e.block_keys, np.int64).reshape(-1, 3)[lv // m.grid.R3]
+    order = np.lexsort((lv % m.grid.R3, keys[:, 2], keys[:, 1], keys[:, 0]))
+    return np.asarray(e.label_logp)[order]
+
+
+def test_the_lazy_top_k_cache_reads_as_an_eager_refresh_bit_for_bit(frames, monkeypatch):
+    """The cache of changed rows is recomputed when read; table and cache read the same as when every
+    change was refreshed at once, also for rows re-based on the way (made frequent here)."""
+    monkeypatch.setattr(classes_module, "REBASE_ABOVE", 20.0)
+    lazy, eager = SemanticMap(), SemanticMap()
+    eager.classes = reference = _EagerClassTable(eager.classes.capacity)
+    for i, f in enumerate(frames[:14]):
+        for m in (lazy, eager):
+            m.integrate(f, labels=f.labels)
+        if i in (0, 5, 13):          # reads now and then, many changes between them
+            np.testing.assert_array_equal(_stored_table(lazy), _stored_table(eager))
+            for g in frames[0:14:3]:
+                ra = lazy.raycast(g.K, g.T_map_camera, g.width, g.height)
+                rb = eager.raycast(g.K, g.T_map_camera, g.width, g.height)
+                np.testing.assert_array_equal(ra.top_k_ids, rb.top_k_ids)
+                np.testing.assert_array_equal(ra.top_k_probs, rb.top_k_probs)
+    assert reference.rebased > 0
+
+
+def test_a_replica_recomputes_only_changed_rows_and_reads_the_same(frames, monkeypatch):
+    """apply_blocks skips the rows an update carries unchanged; its cache is what a refresh of every
+    row of the replica's table gives."""
+    src, replica = SemanticMap(), SemanticMap()
+    refreshed: list[int] = []
+    original = ClassTable.refresh_rows
+
+    def counting(self: ClassTable, rows: np.ndarray) -> None:
+        if self is replica.classes:
+            refreshed.append(int(rows.size))
+        original(self, rows)
+    monkeypatch.setattr(ClassTable, "refresh_rows", counting)
+    carried = 0
+    for f in frames[:10]:
+        seen = src.version
+        src.integrate(f, labels=f.labels)
+        update = src.export_blocks(src.blocks_touched_since(seen))
+        carried += len(update.label_logp)
+        replica.apply_blocks(update)
+        n = replica.classes.n_rows
+        logp, ids, probs = _cache(replica)
+        ref = ClassTable(n)
+        ref.logp[:n], ref.n_rows = logp, n
+        original(ref, np.arange(n))
+        np.testing.assert_array_equal(ids, ref.top_ids[:, :n])
+        np.testing.assert_array_equal(probs, ref.top_probs[:, :n])
+    assert 0 < sum(refreshed) < carried          # fewer rows than the updates carried
+    same_raycast(src, replica, frames[0:10:3])
 
 
 # --- (d) bad frames ---------------------------------------------------------------------------

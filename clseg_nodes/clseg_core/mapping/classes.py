@@ -4,9 +4,12 @@ Owns the label space conventions and the table, not how it is updated (`measurem
 (`raycast`, `segments`):
 
 * the table is a compact numpy array ``(labelled voxels, NUM_CLASSES)`` of log-probabilities (up to
-  a per-row constant), plus a cache of each row's top-3 class ids and probabilities that is
-  refreshed for the rows an integration touched, so a ray cast gathers 3 ids + 3 probabilities per
-  pixel instead of 41 floats. Only voxels near observed surfaces get a row (the grid's ``slot``
+  a per-row constant), plus a cache of each row's top-3 class ids and probabilities, so a ray cast
+  gathers 3 ids + 3 probabilities per pixel instead of 41 floats. The cache of a changed row is
+  recomputed when the cache is next read (`top_ids`, `top_probs`, `distributions`), not at every
+  change: consecutive keyframes touch mostly the same voxels, and a mapper nobody reads between
+  keyframes refreshed each of them at every keyframe (a fifth of its time per keyframe, live). The
+  values read are the same as an eager refresh's, bit for bit. Only voxels near observed surfaces get a row (the grid's ``slot``
   attribute is row + 1): ~12 B per allocated voxel + 179 B per labelled voxel instead of 170 B per
   allocated voxel for a dense table;
 * class 0 ("unlabeled") is not part of the distribution: its log-probability is -inf; a new row
@@ -22,14 +25,17 @@ from clseg_core.common.nyu40 import NUM_CLASSES
 
 TOP_K = 3
 NUM_REAL = NUM_CLASSES - 1          # classes 1..40
+REBASE_ABOVE = 1e3                  # a row whose maximum drifted above this is re-based (refresh_rows)
 
 
 class ClassTable:
     """Rows of log-probabilities with their top-k cache; grows by doubling (initial `capacity` rows)."""
 
     logp: np.ndarray        # set by _alloc
-    top_ids: np.ndarray
-    top_probs: np.ndarray
+    _top_ids: np.ndarray    # the cache; read it through top_ids / top_probs, which bring it up to date
+    _top_probs: np.ndarray
+    _dirty: np.ndarray      # rows whose cache is stale
+    _seen: np.ndarray
 
     def __init__(self, capacity: int) -> None:
         self.n_rows = 0
@@ -48,12 +54,35 @@ class ClassTable:
         logp = np.zeros((cap, NUM_CLASSES), np.float32)
         ids = np.zeros((TOP_K, cap + 1), np.uint8)
         probs = np.zeros((TOP_K, cap + 1), np.float32)
+        dirty = np.zeros(cap, bool)              # rows whose cache is stale
         if keep:
             logp[:keep] = self.logp[:keep]
-            ids[:, :keep] = self.top_ids[:, :keep]
-            probs[:, :keep] = self.top_probs[:, :keep]
-        self.logp, self.top_ids, self.top_probs = logp, ids, probs
-        self._dirty = np.zeros(cap, bool)
+            ids[:, :keep] = self._top_ids[:, :keep]
+            probs[:, :keep] = self._top_probs[:, :keep]
+            dirty[:keep] = self._dirty[:keep]
+        self.logp, self._top_ids, self._top_probs, self._dirty = logp, ids, probs, dirty
+        self._seen = np.zeros(cap, bool)         # scratch of mark_changed: the distinct rows of one call
+        self._any_dirty = bool(dirty.any())
+
+    @property
+    def top_ids(self) -> np.ndarray:
+        """TOP_K x (capacity + 1) uint8 class ids of each row's top-k (last column: the zero sentinel)."""
+        self.flush()
+        return self._top_ids
+
+    @property
+    def top_probs(self) -> np.ndarray:
+        """TOP_K x (capacity + 1) float32 probabilities of those classes (last column: 0)."""
+        self.flush()
+        return self._top_probs
+
+    def flush(self) -> None:
+        """Recompute the top-k cache of every row changed since it was last read."""
+        if self._any_dirty:
+            rows = np.flatnonzero(self._dirty[:self.n_rows])
+            self._dirty[rows] = False
+            self._any_dirty = False
+            self.refresh_rows(rows)
 
     def _ensure_capacity(self, n: int) -> None:
         cap = self.logp.shape[0]
@@ -97,20 +126,30 @@ class ClassTable:
         key = (E.view(np.int32) & np.int32(~63)) | np.arange(NUM_CLASSES, dtype=np.int32)[:, None]
         for j in range(TOP_K):
             best = key.max(0)
-            self.top_ids[j, rows] = (best & 63).astype(np.uint8)
-            self.top_probs[j, rows] = (best & np.int32(~63)).view(np.float32)
+            self._top_ids[j, rows] = (best & 63).astype(np.uint8)
+            self._top_probs[j, rows] = (best & np.int32(~63)).view(np.float32)
             if j + 1 < TOP_K:
                 np.putmask(key, key == best, -1)
-        big = m > 1e3
+        big = m > REBASE_ABOVE
         if big.any():
             self.logp[rows[big]] -= (m[big] + np.log(tot[big]))[:, None]
 
-    def refresh_touched(self, rows: np.ndarray) -> None:
-        """refresh_rows of the distinct rows among `rows` (in row order), e.g. after a class update."""
-        self._dirty[rows] = True
-        touched = np.flatnonzero(self._dirty[:self.n_rows])
-        self._dirty[touched] = False
-        self.refresh_rows(touched)
+    def mark_changed(self, rows: np.ndarray) -> None:
+        """The rows among `rows` (repeats allowed; e.g. after a class update) changed: their cache is
+        recomputed when next read. A row whose maximum drifted above refresh_rows' bound is refreshed
+        (and re-based) at once, from the values before re-basing, exactly as an eager refresh did, so that
+        the table's values and the cache read later are the same as with a refresh at every change."""
+        if rows.size == 0:
+            return
+        self._seen[rows] = True
+        touched = np.flatnonzero(self._seen[:self.n_rows])
+        self._seen[touched] = False
+        big = touched[self.logp[touched].max(1) > REBASE_ABOVE]
+        self._dirty[touched] = True
+        self._any_dirty = True
+        if big.size:
+            self._dirty[big] = False
+            self.refresh_rows(big)
 
     def normalised_logp(self, rows: np.ndarray) -> np.ndarray:
         """Rows normalised (log of a distribution summing to 1), in float32 like the table: within a few float32
@@ -127,4 +166,4 @@ class ClassTable:
         lp = self.logp[rows]
         lp = lp - lp.max(1, keepdims=True)
         e = np.exp(lp)
-        return e / e.sum(1, keepdims=True), self.top_ids[0, rows]
+        return e / e.sum(1, keepdims=True), self.top_ids[0, rows]   # top_ids: the cache brought up to date

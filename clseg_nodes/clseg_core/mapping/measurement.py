@@ -123,5 +123,5 @@ def update_classes(grid: BlockGrid, classes: ClassTable, model: MeasurementModel
         return n, 0, 0
     rows, n_new = classes.rows_for(grid.slot_flat(), lin)
     model.update(classes.logp, rows, obs, lab, valid, ids, probs)
-    classes.refresh_touched(rows)
+    classes.mark_changed(rows)
     return n, int(lin.size), n_new

@@ -346,9 +346,16 @@ class SemanticMap:
         if lv.size:
             R3 = self.grid.R3
             lin = buf[lv // R3] * R3 + lv % R3
+            n_before = self.classes.n_rows
             rows, _ = self.classes.rows_for(self.grid.slot_flat(), lin)
-            self.classes.logp[rows] = np.asarray(update.label_logp, np.float32)
-            self.classes.refresh_rows(rows)
+            logp = np.asarray(update.label_logp, np.float32)
+            # An update carries every labelled voxel of the blocks it touched, most of them unchanged since
+            # the last one: only new and changed rows need their top-k cache again (a third of a replica's
+            # time per update went to recomputing all of them; the same values either way).
+            changed = (rows >= n_before) | (self.classes.logp[rows] != logp).any(1)
+            rows = rows[changed]
+            self.classes.logp[rows] = logp[changed]
+            self.classes.mark_changed(rows)
         self.grid.block_version[buf] = version
         self._version = max(self._version, version)
 
