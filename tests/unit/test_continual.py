@@ -193,6 +193,33 @@ def test_distillation_holds_the_network_near_its_start(one_torch_thread):
     assert drift(20.0) < 0.5 * drift(0.0)
 
 
+def test_distillation_on_unlabelled_pixels_only(one_torch_thread):
+    """distill_pixels 'unlabelled': a current image's labelled pixels carry the label's loss alone, its
+    unlabelled ones the teacher's, each per pixel as with 'all'; replayed images are distilled everywhere."""
+    torch.manual_seed(0)
+    losses = {}
+    x = torch.from_numpy(np.random.default_rng(3).standard_normal((2, 3, 24, 32)).astype(np.float32))
+    y = torch.ones(2, 24, 32, dtype=torch.uint8)
+    y[0, :12] = 0                                   # image 0: its top half without a label
+    for where in ("all", "unlabelled"):
+        for replayed in (False, True):
+            torch.manual_seed(0)
+            trainer = ContinualTrainer(build_model(NUM_CLASSES), ReplayBuffer(BufferConfig(size="F-0")),
+                                       TrainerConfig(batch_size=2, input_size=(24, 32), distill_lambda=1.0,
+                                                     distill_pixels=where))
+            trainer.begin_task(1)
+            assert trainer.teacher is not None
+            with torch.no_grad():
+                for p in trainer.model.parameters():
+                    p.add_(0.05 * torch.randn_like(p))   # a student that differs from its teacher
+                logits = trainer.model.eval()(x)
+                losses[where, replayed] = float(trainer._loss(logits, x, y, torch.tensor([replayed, replayed])))
+    assert losses["all", False] - losses["unlabelled", False] > 1e-4   # 'unlabelled' drops the labelled pixels' KL
+    assert losses["all", True] == pytest.approx(losses["unlabelled", True])   # replayed: distilled everywhere
+    with pytest.raises(ValueError, match="distill_pixels"):
+        TrainerConfig(distill_pixels="labelled")
+
+
 def test_merge_keeps_that_share_of_the_trained_change(one_torch_thread):
     """Same data, same seed: merge 0.5 ends halfway between the task's start and the weights merge 1.0
     trains to, tensor for tensor; merge 0 gives the start back."""

@@ -47,6 +47,10 @@ IGNORE_INDEX = 0
 #: (``task_start``: each room's change is bounded, the changes add up over rooms), or the trainer's initial
 #: weights (``initial``: the pre-trained network; the distance from it stays bounded however many rooms come).
 ANCHORS = ("task_start", "initial")
+#: Where distillation applies on the current task's images: every pixel (``all``), or only the pixels its
+#: (pseudo) labels leave out (``unlabelled``: where a label is, the label alone says what the network learns).
+#: Replayed images are distilled on every pixel either way.
+DISTILL_PIXELS = ("all", "unlabelled")
 
 
 def ground_truth_samples(bag: Path, input_size: tuple[int, int], task_id: int | None = None,
@@ -81,6 +85,7 @@ class TrainerConfig:
     distill_lambda: float = 0.0                       # weight of KL(previous network || network) on all pixels
     merge: float = 1.0                                # share of a train() call's weight change that is kept
     anchor: str = "task_start"                        # what distillation and merge pull towards, see ANCHORS
+    distill_pixels: str = "all"                       # where distillation applies, see DISTILL_PIXELS
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -92,6 +97,8 @@ class TrainerConfig:
             raise ValueError(f"merge must be within [0, 1], got {self.merge}")
         if self.anchor not in ANCHORS:
             raise ValueError(f"unknown anchor '{self.anchor}'; known: {', '.join(ANCHORS)}")
+        if self.distill_pixels not in DISTILL_PIXELS:
+            raise ValueError(f"unknown distill_pixels '{self.distill_pixels}'; known: {', '.join(DISTILL_PIXELS)}")
 
 
 @dataclass(frozen=True)
@@ -279,7 +286,12 @@ class ContinualTrainer:
             # every image (current and replayed): it holds the function where the pseudo labels say
             # nothing or are the network's own errors (Li & Hoiem's LwF, thesis eq. 3.5's teacher term).
             kl = F.kl_div(F.log_softmax(logits, 1), F.log_softmax(t_all, 1), log_target=True, reduction="none").sum(1)
-            loss = loss + distill * kl.mean()
+            if self.config.distill_pixels == "unlabelled":
+                # per pixel as with "all" (divided by every pixel), so distill_lambda means the same per pixel
+                keep = replayed[:, None, None] | (y == IGNORE_INDEX)
+                loss = loss + distill * (kl * keep).sum() / kl.numel()
+            else:
+                loss = loss + distill * kl.mean()
         return loss
 
     # --- training ------------------------------------------------------------------------------

@@ -46,6 +46,10 @@ PARAMS = ParamTable("trainer", [
           range=(0.0, 1e3), read_only=True,
           doc="KL(network at the task's start ‖ network) on every pixel of every trained image (LwF; the thesis's "
               "soft-teacher term, here on current and replayed images)."),
+    Param("distill_pixels", "all", "Where distillation applies on the current task's images",
+          choices=("all", "unlabelled"), read_only=True,
+          doc="`all`: every pixel; `unlabelled`: only the pixels the task's labels leave out (below `min_confidence`, "
+              "or no label), so that where a label is the label alone is learned. Replayed images: every pixel."),
     Param("merge", 1.0, "Share of a task's trained weight change that its final weights keep", range=(0.0, 1.0),
           read_only=True,
           doc="At the end of a task's training every weight becomes start + merge * (trained - start), the start "
@@ -121,7 +125,8 @@ def core_configs(values: dict[str, Any], no_replay: bool = False) -> tuple[Train
                             input_size=(int(v["input_height"]), int(v["input_width"])), crop_size=crop,
                             min_confidence=float(v["min_confidence"]), freeze_bn=bool(v["freeze_bn"]),
                             distill_lambda=float(v["distill_lambda"]), merge=float(v["merge"]),
-                            anchor=str(v["anchor"]), seed=int(v["seed"]))
+                            anchor=str(v["anchor"]), distill_pixels=str(v["distill_pixels"]),
+                            seed=int(v["seed"]))
     buffer = BufferConfig(task_dependent=bool(v["buffer_task_dependent"]),
                           size="F-0" if no_replay else str(v["buffer_size"]), fill=str(v["buffer_fill"]),
                           sampling=str(v["buffer_sampling"]), replay_ratio=float(v["replay_ratio"]),
