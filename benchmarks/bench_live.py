@@ -3,11 +3,12 @@ training, as on a robot. Per stage, frames in / processed / skipped per second; 
 from a camera frame to its online pseudo label (median, p95); each node's CPU share.
 
     ./clseg bench live [--seconds 90] [--bag bags/sample/target] [--rate 1.0] [--warmup 20]
-                       [--set node.param=value ...]
+                       [--while-training MAX_WAIT] [--set node.param=value ...]
 
 The bag loops (the sample's 400 frames are 13 s), the player does not wait for the trainer (a camera
 does not), and the trainer trains each task once, in the background, while frames keep coming: the
-measured window starts after --warmup seconds. Stages are counted by a probe node in this process
+measured window starts after --warmup seconds (with --while-training, --warmup seconds after the
+trainer first reports that it trains, so that training runs beside the whole window). Stages are counted by a probe node in this process
 (each message's arrival, wall clock, keyed by the colour image's stamp): camera frames
 (/camera/color/image_raw), network labels (/segmentation/labels), synchronised frames with a pose
 (/frames, pose intake), keyframes integrated (/frames with is_keyframe) and online pseudo labels
@@ -51,6 +52,7 @@ class Probe(Node):
         super().__init__("live_probe")
         self.arrivals: dict[str, list[tuple[float, int]]] = defaultdict(list)
         self.trainer_steps: list[tuple[float, int]] = []
+        self.training_since: float | None = None   # first status that said "training"
         q = QoSProfile(depth=100)
         self.create_subscription(Image, "/camera/color/image_raw", lambda m: self._at("camera frames", m.header), q)  # type: ignore[attr-defined]  # rclpy's hint: the callback's MsgType is unbound
         self.create_subscription(Image, "/segmentation/labels", lambda m: self._at("network labels", m.header), q)  # type: ignore[attr-defined]  # rclpy's hint: the callback's MsgType is unbound
@@ -72,6 +74,8 @@ class Probe(Node):
 
     def _on_status(self, msg: TrainerStatus) -> None:
         self.trainer_steps.append((time.monotonic(), int(msg.step)))
+        if msg.state == "training" and self.training_since is None:
+            self.training_since = time.monotonic()
 
 
 def live_graph(bag: Path, rate: float, out: Path, overrides: list[str]) -> Path:
@@ -135,6 +139,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--bag", type=Path, default=ROOT / "bags" / "sample" / "target")
     ap.add_argument("--rate", type=float, default=1.0)
     ap.add_argument("--warmup", type=float, default=20.0, help="seconds of play before the window starts")
+    ap.add_argument("--while-training", type=float, default=0.0, metavar="MAX_WAIT",
+                    help="start the window --warmup seconds after the trainer first reports training (waiting "
+                         "at most MAX_WAIT seconds for it), so that the whole window has training beside it")
     ap.add_argument("--set", action="append", default=[], metavar="NODE.PARAM=VALUE")
     ap.add_argument("--log", type=Path, default=None, help="write the graph's output to this file")
     args = ap.parse_args(argv)
@@ -148,6 +155,15 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 while alive() and not probe.arrivals["camera frames"]:
                     time.sleep(0.1)  # the window counts from the first camera frame
+                if args.while_training:
+                    give_up = time.monotonic() + args.while_training
+                    while alive() and probe.training_since is None and time.monotonic() < give_up:
+                        time.sleep(0.1)
+                    if probe.training_since is None:
+                        print(f"[live] error: the trainer did not start training within {args.while_training:.0f} s")
+                        return 1
+                    print(f"[live] the trainer started training {probe.training_since - probe.arrivals['camera frames'][0][0]:.0f} s "
+                          "after the first camera frame")
                 t_a = time.monotonic() + args.warmup
                 while alive() and time.monotonic() < t_a:
                     time.sleep(0.1)

@@ -40,7 +40,7 @@ def cmd_launch(args: argparse.Namespace, extra: list[str]) -> int:
 
 BENCHMARKS = {"transport": "benchmarks.bench_transport", "player": "benchmarks.bench_player",
               "segmentation": "benchmarks.bench_segmentation", "segmentation_node": "benchmarks.bench_segmentation_node",
-              "mapper": "benchmarks.bench_mapper", "map_updates": "benchmarks.bench_map_updates", "mesh": "benchmarks.bench_mesh", "trainer": "benchmarks.bench_trainer",
+              "mapper": "benchmarks.bench_mapper", "map_updates": "benchmarks.bench_map_updates", "keyframe": "benchmarks.bench_keyframe", "mesh": "benchmarks.bench_mesh", "trainer": "benchmarks.bench_trainer",
               "odometry": "benchmarks.bench_odometry", "output_scale": "benchmarks.bench_output_scale",
               "pretrain": "benchmarks.bench_pretrain", "pseudo_labels": "benchmarks.bench_pseudo_labels",
               "adapt": "benchmarks.bench_adapt", "bags": "benchmarks.bench_bags",
