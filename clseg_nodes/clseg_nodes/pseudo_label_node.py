@@ -59,6 +59,11 @@ from clseg_nodes.params.pseudo_labels import PARAMS
 from clseg_nodes.qos import LATCHED, UPDATES_READER_QOS, pipeline
 
 MAX_PENDING = 60  # frames waiting for their map update (2 s at 30 Hz; each holds its depth image)
+# How long an ack of a dropped frame or a map update that came before its frame is remembered for that
+# frame. Stamps repeat when a bag loops (the sample's every 13.3 s): pose intake acks every frame that is
+# not a keyframe as dropped, and with no limit such an ack dropped the keyframe of the same stamp one
+# loop later, silently (two thirds of bench live's online labels).
+STAMP_MEMORY_S = 10.0
 
 
 @dataclass
@@ -123,8 +128,8 @@ class PseudoLabelNode(Node):
         self.map = SemanticMap(**map_kwargs(p))
         self.task_id = 0
         self.pending: dict[int, View] = {}      # frames waiting for their map update
-        self.integrated: dict[int, None] = {}    # stamps whose update arrived before the frame (ordered set)
-        self.dropped: dict[int, None] = {}
+        self.integrated: dict[int, float] = {}   # stamps whose update arrived before the frame: when
+        self.dropped: dict[int, float] = {}
         self.unmatched = 0
         self.keyframes: dict[int, list[View]] = {}
         self.done_hindsight: set[int] = set()
@@ -149,15 +154,19 @@ class PseudoLabelNode(Node):
                     height=msg.color.height, keyframe=msg.is_keyframe,
                     depth_mm=self._measured_depth(msg) if self._keeps_depth(msg) else None,
                     color=np.ascontiguousarray(image_to_array(msg.color)[..., :3]) if self._keeps_color(msg) else None)
-        if s in self.dropped:
-            self.dropped.pop(s, None)
+        if self._remembered(self.dropped, s):
             return
-        if s in self.integrated:
-            self.integrated.pop(s, None)
+        if self._remembered(self.integrated, s):
             self._frame_ready(view)
         else:
             self.pending[s] = view
             self._bound_waiting()
+
+    @staticmethod
+    def _remembered(stamps: dict[int, float], s: int) -> bool:
+        """Whether stamp s was noted (and not longer than STAMP_MEMORY_S ago); the note goes either way."""
+        t = stamps.pop(s, None)
+        return t is not None and time.monotonic() - t <= STAMP_MEMORY_S
 
     def _for_hindsight(self, keyframe: bool) -> bool:
         """The frame waits for the task's hindsight pass (keyframes only)."""
@@ -206,7 +215,7 @@ class PseudoLabelNode(Node):
             return
         s = stamp_ns(msg.header.stamp)
         if self.pending.pop(s, None) is None:
-            self.dropped[s] = None  # the frame itself may still come
+            self.dropped[s] = time.monotonic()  # the frame itself may still come
         self.integrated.pop(s, None)
 
     def _on_update(self, msg: MapBlockUpdate) -> None:
@@ -231,7 +240,7 @@ class PseudoLabelNode(Node):
         if view is not None:
             self._frame_ready(view)
         else:
-            self.integrated[s] = None
+            self.integrated[s] = time.monotonic()
 
     def _on_task(self, msg: TaskEvent) -> None:
         if msg.event == TaskEvent.EVENT_END:
