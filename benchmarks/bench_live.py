@@ -8,8 +8,9 @@ from a camera frame to its online pseudo label (median, p95); each node's CPU sh
 The bag loops (the sample's 400 frames are 13 s), the player does not wait for the trainer (a camera
 does not), and the trainer trains each task once, in the background, while frames keep coming: the
 measured window starts after --warmup seconds (with --while-training, --warmup seconds after the
-trainer first reports that it trains, so that training runs beside the whole window). Stages are counted by a probe node in this process
-(each message's arrival, wall clock, keyed by the colour image's stamp): camera frames
+trainer first reports that it trains, so that training runs beside the whole window). Stages are
+counted by a probe node in this process (each message's arrival, wall clock, keyed by the colour
+image's stamp): camera frames
 (/camera/color/image_raw), network labels (/segmentation/labels), synchronised frames with a pose
 (/frames, pose intake), keyframes integrated (/frames with is_keyframe) and online pseudo labels
 (/pseudo_labels). `--set` overrides a node's parameter (e.g. `--set segmentation.backend=onnxruntime`)

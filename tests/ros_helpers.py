@@ -12,11 +12,15 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Callable, Iterator
 
+import numpy as np
 import rclpy
 import yaml
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from sensor_msgs.msg import CameraInfo
 
+from clseg_msgs.msg import RGBDFrame
+from clseg_nodes.conversions.core import T_to_pose, array_to_image, to_stamp
 from clseg_nodes.runtime.teardown import bounded_teardown
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -24,6 +28,21 @@ ROOT = Path(__file__).resolve().parents[1]
 CAMERA_REMAPS = {"color/image_raw": "/camera/color/image_raw", "depth/image_raw": "/camera/depth/image_raw",
                  "color/camera_info": "/camera/color/camera_info", "frame_meta": "/frame_meta",
                  "ground_truth/labels": "/ground_truth/labels"}
+
+
+def rgbd_frame_msg(f, index: int = 0, task: int = 0) -> RGBDFrame:
+    """A synthetic SensorFrame `f` as pose intake publishes a keyframe: colour, depth (32FC1), ground
+    truth, camera info and the camera-to-map pose, stamped with the frame's stamp in the map frame."""
+    msg = RGBDFrame(frame_index=index, task_id=task, is_keyframe=True)
+    msg.header.stamp = to_stamp(f.stamp_ns)
+    msg.header.frame_id = "map"
+    msg.color = array_to_image(f.color, "rgb8", msg.header)
+    msg.depth = array_to_image(f.depth.astype(np.float32), "32FC1", msg.header)
+    msg.ground_truth = array_to_image(f.labels.astype(np.uint8), "mono8", msg.header)
+    msg.camera_info = CameraInfo(header=msg.header, height=f.color.shape[0], width=f.color.shape[1])
+    msg.camera_info.k = [float(x) for x in np.asarray(f.K, dtype=np.float64).ravel()]
+    msg.camera_to_map = T_to_pose(f.T_map_camera)
+    return msg
 
 
 class SpinningNode:

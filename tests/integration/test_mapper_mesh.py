@@ -17,8 +17,7 @@ from clseg_msgs.srv import ResetMap
 from clseg_nodes.params.mapper import PARAMS
 from clseg_nodes.params.semantic_map import map_kwargs
 from clseg_nodes.qos import pipeline
-from integration.test_mapper_tasks import _frame_msg
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
+from ros_helpers import ROOT, SpinningNode, launched, rgbd_frame_msg, wait_for
 
 MAX_TRIANGLES = 1500
 
@@ -42,7 +41,7 @@ def test_the_mapper_publishes_its_labelled_mesh_as_a_marker(tmp_path):
         with launched(path) as g:
             wait_for(lambda: pub_frames.get_subscription_count() > 0, 60, "the mapper's frame subscription")
             for i, f in enumerate(frames):
-                pub_frames.publish(_frame_msg(f, i, 1))
+                pub_frames.publish(rgbd_frame_msg(f, i, 1))
             wait_for(lambda: sum(not u.is_snapshot for u in updates) == len(frames), 60,
                      lambda: f"the map updates of {len(frames)} frames\n{g.output[-3000:]}")
             done = len(markers)         # markers sent before the last frame was in may show fewer frames

@@ -3,29 +3,12 @@ before that were still in flight (overtaken by the event) are dropped, not a swi
 clear the new task's map again."""
 from __future__ import annotations
 
-import numpy as np
 import yaml
-from sensor_msgs.msg import CameraInfo
 
 from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import FrameAck, MapBlockUpdate, RGBDFrame, TaskEvent
-from clseg_nodes.conversions.core import T_to_pose, array_to_image, to_stamp
 from clseg_nodes.qos import LATCHED, pipeline
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
-
-
-def _frame_msg(f, index: int, task: int) -> RGBDFrame:
-    msg = RGBDFrame(frame_index=index, task_id=task, is_keyframe=True)
-    msg.header.stamp = to_stamp(f.stamp_ns)
-    msg.header.frame_id = "map"
-    msg.color = array_to_image(f.color, "rgb8", msg.header)
-    msg.depth = array_to_image(f.depth.astype(np.float32), "32FC1", msg.header)
-    msg.ground_truth = array_to_image(f.labels.astype(np.uint8), "mono8", msg.header)
-    info = CameraInfo(header=msg.header, height=f.color.shape[0], width=f.color.shape[1])
-    info.k = [float(x) for x in np.asarray(f.K, dtype=np.float64).ravel()]
-    msg.camera_info = info
-    msg.camera_to_map = T_to_pose(f.T_map_camera)
-    return msg
+from ros_helpers import ROOT, SpinningNode, launched, rgbd_frame_msg, wait_for
 
 
 def test_a_frame_overtaken_by_the_next_tasks_start_is_dropped_not_a_switch_back(tmp_path):
@@ -48,12 +31,12 @@ def test_a_frame_overtaken_by_the_next_tasks_start_is_dropped_not_a_switch_back(
                      "the mapper's subscriptions")
             pub_task.publish(TaskEvent(task_id=1, task_name="a", event=TaskEvent.EVENT_START))
             for i in range(3):
-                pub_frames.publish(_frame_msg(frames[i], i, 1))
+                pub_frames.publish(rgbd_frame_msg(frames[i], i, 1))
             wait_for(lambda: sum(not u.is_snapshot for u in updates) == 3, 60, "three map updates of task 1")
             pub_task.publish(TaskEvent(task_id=2, task_name="b", event=TaskEvent.EVENT_START))
             wait_for(lambda: any(u.is_snapshot and u.task_id == 2 for u in updates), 30, "the map cleared for task 2")
-            pub_frames.publish(_frame_msg(frames[3], 3, 1))      # in flight when task 2 started
-            pub_frames.publish(_frame_msg(frames[4], 4, 2))
+            pub_frames.publish(rgbd_frame_msg(frames[3], 3, 1))      # in flight when task 2 started
+            pub_frames.publish(rgbd_frame_msg(frames[4], 4, 2))
             wait_for(lambda: any(u.task_id == 2 and not u.is_snapshot for u in updates), 30, "task 2's first update")
             wait_for(lambda: any(a.dropped and a.frame_index == 3 for a in acks), 30, "frame 3 dropped")
             log = g.output

@@ -11,7 +11,6 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 from rclpy.qos import QoSProfile
@@ -19,11 +18,10 @@ from sensor_msgs.msg import CameraInfo, Image
 
 from clseg_core.sim.synth import generate_scene
 from clseg_msgs.msg import MapBlockUpdate, RGBDFrame, TaskEvent
-from clseg_nodes.conversions.core import T_to_pose, array_to_image, to_stamp
 from clseg_msgs.srv import SaveMap
 from clseg_nodes.qos import LATCHED, pipeline
 from clseg_tools.ros_cli.convert import DEFAULT_TRUNCATE, InterfaceError, fill, interface_class, to_csv, to_yaml
-from ros_helpers import ROOT, SpinningNode, launched, wait_for
+from ros_helpers import ROOT, SpinningNode, launched, rgbd_frame_msg, wait_for
 
 RATE_HZ = 10.0
 
@@ -234,19 +232,6 @@ def test_param_get_set_and_refusals(graph):
     assert ok("param", "get", "/mapper", "viz_period", "--hide-type").strip() == "3.0"  # the refusals changed nothing
 
 
-def _frame(f, index: int) -> RGBDFrame:
-    msg = RGBDFrame(frame_index=index, task_id=0, is_keyframe=True)
-    msg.header.stamp = to_stamp(f.stamp_ns)
-    msg.header.frame_id = "map"
-    msg.color = array_to_image(f.color, "rgb8", msg.header)
-    msg.depth = array_to_image(f.depth.astype(np.float32), "32FC1", msg.header)
-    msg.ground_truth = array_to_image(f.labels.astype(np.uint8), "mono8", msg.header)
-    msg.camera_info = CameraInfo(header=msg.header, height=f.color.shape[0], width=f.color.shape[1])
-    msg.camera_info.k = [float(x) for x in np.asarray(f.K, dtype=np.float64).ravel()]
-    msg.camera_to_map = T_to_pose(f.T_map_camera)
-    return msg
-
-
 def test_saving_a_map_without_a_surface_writes_the_map_and_says_there_is_no_mesh(graph):
     target = graph.tmp / "empty_map"
     r = clseg("service", "call", "/mapper/save_map", "clseg_msgs/srv/SaveMap", f"{{path: {target}}}")
@@ -263,7 +248,7 @@ def test_service_call_saves_the_map(graph):
     frames = n.create_publisher(RGBDFrame, "/frames", pipeline(5))
     wait_for(lambda: frames.get_subscription_count() > 0, 30, "the mapper's frame subscription")
     for i, f in enumerate(generate_scene("source_a", 4, 3, 80, 60)):
-        frames.publish(_frame(f, i))
+        frames.publish(rgbd_frame_msg(f, i))
     wait_for(lambda: sum(not u.is_snapshot for u in updates) == 3, 30, "three frames in the map")
     target = graph.tmp / "saved_map"
     r = clseg("service", "call", "/mapper/save_map", "clseg_msgs/srv/SaveMap", f"{{path: {target}}}")

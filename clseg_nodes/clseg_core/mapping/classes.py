@@ -9,8 +9,8 @@ Owns the label space conventions and the table, not how it is updated (`measurem
   recomputed when the cache is next read (`top_ids`, `top_probs`, `distributions`), not at every
   change: consecutive keyframes touch mostly the same voxels, and a mapper nobody reads between
   keyframes refreshed each of them at every keyframe (a fifth of its time per keyframe, live). The
-  values read are the same as an eager refresh's, bit for bit. Only voxels near observed surfaces get a row (the grid's ``slot``
-  attribute is row + 1): ~12 B per allocated voxel + 179 B per labelled voxel instead of 170 B per
+  values read are the same as an eager refresh's, bit for bit. Only voxels near observed surfaces
+  get a row (the grid's ``slot`` attribute is row + 1): ~12 B per allocated voxel + 179 B per labelled voxel instead of 170 B per
   allocated voxel for a dense table;
 * class 0 ("unlabeled") is not part of the distribution: its log-probability is -inf; a new row
   starts uniform over the NUM_REAL classes 1..40.
