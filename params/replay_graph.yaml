@@ -15,10 +15,11 @@ graph:
     - name: pose_intake
       executable: pose_intake
       params: [pose_intake.yaml]
-      # Keyframes at 10 Hz (every third frame of a 30 Hz camera; 0.09 s, not 0.1, so that stamps 33.3 ms
-      # apart do not make it every fourth): the map and the ray cast keep up with that on 2 cores beside segmentation at
-      # 30 Hz and training (./clseg bench live, docs/benchmarks.md "Live"); all frames are segmented.
-      parameters: {with_frame_meta: true, keyframe_interval: 0.09, keyframes_only: true}
+      # Keyframes at 10 Hz (every third frame of a 30 Hz camera, on a schedule that a frame the
+      # segmentation node skipped does not shift); all frames are segmented. The map and the online
+      # pseudo labels keep up with that on 2 cores beside segmentation at 30 Hz and training
+      # (./clseg bench live, docs/benchmarks.md "Live").
+      parameters: {with_frame_meta: true, keyframe_interval: 0.1, keyframes_only: true}
       remappings: {color/image_raw: /camera/color/image_raw, depth/image_raw: /camera/depth/image_raw,
                    color/camera_info: /camera/color/camera_info, frame_meta: /frame_meta}
     - name: mapper
@@ -27,7 +28,10 @@ graph:
     - name: pseudo_labels
       executable: pseudo_labels
       params: [mapper.yaml]
-      parameters: {mode: both}
+      # Online labels read at the frame's measured points, without a ray cast (3-4 ms instead of
+      # 21-30 a label; 98.3 % of the pixels the same; no depth check): with the cast the node labels
+      # about half the keyframes live. Hindsight labels always cast.
+      parameters: {mode: both, online_raycast: false}
     - name: trainer
       executable: trainer
       params: [trainer.yaml]

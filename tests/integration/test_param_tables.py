@@ -148,7 +148,7 @@ def test_table_defaults_agree_with_the_core_classes():
     for name in ("voxel_size", "depth_max", "min_fitness", "track_scale", "features"):
         pairs.append((pi[f"odometry_{name}"].default, arg_default(RgbdOdometry, name)))
     for name, arg in (("translation", "min_translation_m"), ("rotation", "min_rotation_deg"),
-                      ("interval", "min_interval_s")):
+                      ("interval", "interval_s")):
         pairs.append((pi[f"keyframe_{name}"].default, arg_default(KeyframeSelector, arg)))
     pairs += [(pl["segment_weight"].default, field_default(RefineConfig, "segment_weight")),
               (pl["prior_strength"].default, field_default(RefineConfig, "prior_strength")),

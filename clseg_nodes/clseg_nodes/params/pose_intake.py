@@ -54,8 +54,12 @@ PARAMS = ParamTable("pose_intake", [
           range=(0.0, 100.0), doc="All three keyframe thresholds 0: every frame is a keyframe."),
     Param("keyframe_rotation", 0.0, "Keyframe: min rotation [deg]",
           range=(0.0, 360.0)),
-    Param("keyframe_interval", 0.0, "Keyframe: min interval [s]",
-          range=(0.0, 3600.0)),
+    Param("keyframe_interval", 0.0, "Keyframe: period [s]",
+          range=(0.0, 3600.0),
+          doc="One keyframe per interval of frame time, on a fixed schedule: a frame up to a quarter "
+              "of the interval early counts (0.1 at 30 Hz is every third frame), and a frame the "
+              "segmentation node skipped delays one keyframe, not the ones after it. A keyframe by "
+              "motion restarts the schedule."),
     Param("keyframes_only", False, "Publish only keyframes"),
     Param("report_period", 10.0, "Seconds between drop reports", range=(0.1, 3600.0)),
 ])
