@@ -24,6 +24,7 @@ the network adapted so far), so this ranks recipes; `./clseg eval` gives the loo
 
     ./clseg bench adapt --bag bags/adapt/tune [--bag ...] [--variant NAME:key=value,key=value ...]
         [--seeds 0,1,2] [--replay-bag bags/sample/source] [--checkpoint C] [--sequence]
+        [--labels ground_truth]
 """
 from __future__ import annotations
 
@@ -142,6 +143,9 @@ def main(argv: list[str] | None = None) -> int:
                     help="the map's parameters (the mapper's file)")
     ap.add_argument("--map-variant", default="", metavar="key=value,...",
                     help="map parameters over --map-params, e.g. measurement_model=confidence")
+    ap.add_argument("--labels", choices=("pseudo", "ground_truth"), default="pseudo",
+                    help="train each room on its hindsight pseudo labels (default) or on its ground truth: "
+                         "the recipe's ceiling with perfect labels (the supervised track)")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--sequence", action="store_true",
                     help="the rooms one after the other as tasks 1, 2, ... of one trainer (see above)")
@@ -182,6 +186,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, r in rooms.items():
         t = time.perf_counter()
         labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options, at_depth)
+        if args.labels == "ground_truth":
+            labels[name] = [make_sample(1, i, f.color, label=f.labels, label_source="ground_truth")
+                            for i, f in enumerate(r["train"])]
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
               f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
