@@ -504,6 +504,35 @@ def test_raycast_with_thousands_of_blocks_does_not_hang():
     assert blocks >= 2000, blocks
 
 
+def odd_size_child() -> None:
+    """Run in a subprocess: ray casts at 80x60, which the range map's factor 8 does not divide
+    (Open3D read past its 10x7 range map and hung in about one such cast of two)."""
+    w, h = 80, 60
+    fr = box_room_frames(24, w, h)
+    m = SemanticMap()
+    for f in fr:
+        m.integrate(f, labels=f.labels)
+    near = []
+    for f in fr:
+        r = m.raycast(f.K, f.T_map_camera, w, h)
+        assert r.depth.shape == (h, w)
+        d, z = f.depth_m(), r.depth
+        ok = (d > 0) & (z > 0)
+        near.append(np.abs(z - d)[ok][-w * 4:] < 0.1)   # the last rows too, which read past the map
+    print("NEAR", float(np.concatenate(near).mean()))
+
+
+def test_ray_casts_at_a_size_the_range_map_factor_does_not_divide_finish_and_hit_the_surface():
+    here = Path(__file__).resolve().parent
+    code = "import test_semantic_map as t; t.odd_size_child()"
+    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")]))
+    proc = subprocess.run([sys.executable, "-c", code], cwd=here, env=env, capture_output=True, text=True,
+                          timeout=150)
+    out = proc.stdout + proc.stderr
+    assert proc.returncode == 0, out[-3000:]
+    assert float(proc.stdout.split("NEAR")[-1]) > 0.9, out[-3000:]
+
+
 # --- (g) measurement models -------------------------------------------------------------------
 
 def top1(labels: np.ndarray, p: float) -> tuple[np.ndarray, np.ndarray]:

@@ -193,17 +193,25 @@ class BlockGrid:
         if self.block_count == 0:
             return np.zeros((height, width), np.float32)
         keys = self.active_keys() if blocks is None else blocks
-        self.ensure_fragments(int(keys.shape[0]), width, height)
+        # Open3D reads its range map (the image downsampled by range_map_down_factor) at
+        # row // factor for every row: with a size that the factor does not divide, the last rows
+        # read past it and the march can run forever (80x60 at factor 8 hung in about one cast of
+        # two). So the cast covers the next multiple of the factor and is cropped; each pixel's ray
+        # is its own, so the pixels kept are the same.
+        f = self.range_map_down_factor
+        width_cast, height_cast = -(-width // f) * f, -(-height // f) * f
+        self.ensure_fragments(int(keys.shape[0]), width_cast, height_cast)
         # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
         # biases depth by up to a voxel along each axis; casting from a camera moved by +half a voxel
         # turns that floor into a round (t, the z-depth, is unchanged by the shift).
         T_cast = T.copy()
         T_cast[:3, 3] += 0.5 * self.voxel_size
-        out = self.vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(rigid_inverse(T_cast)), width, height,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
+        out = self.vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(rigid_inverse(T_cast)), width_cast, height_cast,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                                 ["depth"], 1.0, self.depth_min, self.depth_max,
-                                self.weight_threshold, self.truncation, self.range_map_down_factor)
+                                self.weight_threshold, self.truncation, f)
         # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
-        return out["depth"].numpy()[..., 0]
+        depth = out["depth"].numpy()[..., 0]
+        return depth if (width_cast, height_cast) == (width, height) else depth[:height, :width]
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Open3D's marching cubes over the voxels of weight >= weight_threshold: (vertices V x 3
@@ -235,6 +243,7 @@ class BlockGrid:
         single ray_cast over copies of one block in front of the camera (one fragment each).
         """
         f = self.range_map_down_factor
+        width, height = -(-width // f) * f, -(-height // f) * f   # a size f divides (see ray_cast_depth)
         per_block = math.ceil((width // f) / 16) * math.ceil((height // f) / 16)
         need = n_blocks * per_block
         if need < self._frag_capacity:
