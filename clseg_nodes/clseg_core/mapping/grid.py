@@ -193,11 +193,10 @@ class BlockGrid:
         if self.block_count == 0:
             return np.zeros((height, width), np.float32)
         keys = self.active_keys() if blocks is None else blocks
-        # Open3D reads its range map (the image downsampled by range_map_down_factor) at
-        # row // factor for every row: with a size that the factor does not divide, the last rows
-        # read past it and the march can run forever (80x60 at factor 8 hung in about one cast of
-        # two). So the cast covers the next multiple of the factor and is cropped; each pixel's ray
-        # is its own, so the pixels kept are the same.
+        # At a size the range map's factor does not divide, Open3D 0.20's cast can run forever
+        # (80x60 at factor 8: about one cast of two; 960x540: every run), presumably because the
+        # last rows read past the downsampled range map. So the cast covers the next multiple of the
+        # factor and is cropped; each pixel's ray is its own, so the pixels kept are the same.
         f = self.range_map_down_factor
         width_cast, height_cast = -(-width // f) * f, -(-height // f) * f
         self.ensure_fragments(int(keys.shape[0]), width_cast, height_cast)
