@@ -491,22 +491,29 @@ def many_blocks_child() -> None:
     print("BLOCKS", m.block_count)
 
 
-def test_raycast_with_thousands_of_blocks_does_not_hang():
+def run_child(name: str) -> tuple[str, str]:
+    """Run this module's function `name` in a subprocess (an Open3D hang fails the test after 150 s
+    instead of stopping the suite): (its stdout, stdout + stderr); asserts it exited with 0."""
     here = Path(__file__).resolve().parent
-    code = "import test_semantic_map as t; t.many_blocks_child()"
+    code = f"import test_semantic_map as t; t.{name}()"
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")]))
     proc = subprocess.run([sys.executable, "-c", code], cwd=here, env=env, capture_output=True, text=True,
                           timeout=150)
     out = proc.stdout + proc.stderr
     assert proc.returncode == 0, out[-3000:]
+    return proc.stdout, out
+
+
+def test_raycast_with_thousands_of_blocks_does_not_hang():
+    stdout, out = run_child("many_blocks_child")
     assert "Could not generate full range map" not in out, out[-3000:]   # the fragment overflow
-    blocks = int(proc.stdout.split("BLOCKS")[-1])
+    blocks = int(stdout.split("BLOCKS")[-1])
     assert blocks >= 2000, blocks
 
 
 def odd_size_child() -> None:
     """Run in a subprocess: ray casts at 80x60, which the range map's factor 8 does not divide
-    (Open3D read past its 10x7 range map and hung in about one such cast of two)."""
+    (Open3D 0.20's cast hung in about one such run of two before the cast was padded)."""
     w, h = 80, 60
     fr = box_room_frames(24, w, h)
     m = SemanticMap()
@@ -518,19 +525,13 @@ def odd_size_child() -> None:
         assert r.depth.shape == (h, w)
         d, z = f.depth_m(), r.depth
         ok = (d > 0) & (z > 0)
-        near.append(np.abs(z - d)[ok][-w * 4:] < 0.1)   # the last rows too, which read past the map
+        near.append(np.abs(z - d)[ok][-w * 4:] < 0.1)   # the last rows, where the padding is
     print("NEAR", float(np.concatenate(near).mean()))
 
 
 def test_ray_casts_at_a_size_the_range_map_factor_does_not_divide_finish_and_hit_the_surface():
-    here = Path(__file__).resolve().parent
-    code = "import test_semantic_map as t; t.odd_size_child()"
-    env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(here), os.environ.get("PYTHONPATH", "")]))
-    proc = subprocess.run([sys.executable, "-c", code], cwd=here, env=env, capture_output=True, text=True,
-                          timeout=150)
-    out = proc.stdout + proc.stderr
-    assert proc.returncode == 0, out[-3000:]
-    assert float(proc.stdout.split("NEAR")[-1]) > 0.9, out[-3000:]
+    stdout, out = run_child("odd_size_child")
+    assert float(stdout.split("NEAR")[-1]) > 0.9, out[-3000:]
 
 
 # --- (g) measurement models -------------------------------------------------------------------
