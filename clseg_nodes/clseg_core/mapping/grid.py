@@ -193,12 +193,7 @@ class BlockGrid:
         if self.block_count == 0:
             return np.zeros((height, width), np.float32)
         keys = self.active_keys() if blocks is None else blocks
-        # At a size the range map's factor does not divide, Open3D 0.20's cast can run forever
-        # (80x60 at factor 8: about one cast of two; 960x540: every run), presumably because the
-        # last rows read past the downsampled range map. So the cast covers the next multiple of the
-        # factor and is cropped; each pixel's ray is its own, so the pixels kept are the same.
-        f = self.range_map_down_factor
-        width_cast, height_cast = -(-width // f) * f, -(-height // f) * f
+        width_cast, height_cast = self.cast_size(width, height)
         self.ensure_fragments(int(keys.shape[0]), width_cast, height_cast)
         # Open3D samples the TSDF at the grid point *below* each ray sample (floor, not round), which
         # biases depth by up to a voxel along each axis; casting from a camera moved by +half a voxel
@@ -207,10 +202,19 @@ class BlockGrid:
         T_cast[:3, 3] += 0.5 * self.voxel_size
         out = self.vbg.ray_cast(keys, o3c.Tensor(K), o3c.Tensor(rigid_inverse(T_cast)), width_cast, height_cast,  # type: ignore[call-overload]  # open3d stub omits the dtype, device defaults
                                 ["depth"], 1.0, self.depth_min, self.depth_max,
-                                self.weight_threshold, self.truncation, f)
+                                self.weight_threshold, self.truncation, self.range_map_down_factor)
         # No copy: the view keeps Open3D's output tensor (allocated for this call alone) alive.
         depth = out["depth"].numpy()[..., 0]
         return depth if (width_cast, height_cast) == (width, height) else depth[:height, :width]
+
+    def cast_size(self, width: int, height: int) -> tuple[int, int]:
+        """The size Open3D casts at for a width x height view: the next multiple of the range map's
+        factor. At a size the factor does not divide, Open3D 0.20's cast can run forever (80x60 at
+        factor 8: about one cast of two; 960x540: every run), presumably because the last rows read
+        past the downsampled range map; ray_cast_depth crops the cast back, and since each pixel's ray
+        is its own the pixels kept are the same."""
+        f = self.range_map_down_factor
+        return -(-width // f) * f, -(-height // f) * f
 
     def extract_mesh(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Open3D's marching cubes over the voxels of weight >= weight_threshold: (vertices V x 3
@@ -242,7 +246,7 @@ class BlockGrid:
         single ray_cast over copies of one block in front of the camera (one fragment each).
         """
         f = self.range_map_down_factor
-        width, height = -(-width // f) * f, -(-height // f) * f   # a size f divides (see ray_cast_depth)
+        width, height = self.cast_size(width, height)
         per_block = math.ceil((width // f) / 16) * math.ceil((height // f) / 16)
         need = n_blocks * per_block
         if need < self._frag_capacity:
