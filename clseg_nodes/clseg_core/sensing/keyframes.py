@@ -22,16 +22,15 @@ class KeyframeSelector:
         self.min_translation = min_translation_m
         self.min_rotation = min_rotation_deg
         self.interval_ns = int(interval_s * 1e9)
-        self._last: tuple[int, np.ndarray] | None = None
-        self._due_ns = 0   # when the next keyframe by time is due (valid once _last is set)
+        self._last_pose: np.ndarray | None = None   # T_map_camera of the last keyframe
+        self._due_ns = 0   # when the next keyframe by time is due (valid once _last_pose is set)
 
     def __call__(self, stamp_ns: int, T_map_camera: np.ndarray) -> bool:
         """Whether this frame is a keyframe; all thresholds 0 makes every frame one."""
-        if self._last is None or (self.min_translation <= 0 and self.min_rotation <= 0 and self.interval_ns <= 0):
+        if self._last_pose is None or (self.min_translation <= 0 and self.min_rotation <= 0 and self.interval_ns <= 0):
             self._keyframe(stamp_ns, T_map_camera, on_schedule=False)
             return True
-        _, T0 = self._last
-        moved, turned = pose_step(T0, T_map_camera)
+        moved, turned = pose_step(self._last_pose, T_map_camera)
         by_motion = (0 < self.min_translation <= moved) or (0 < self.min_rotation <= turned)
         by_time = self.interval_ns > 0 and stamp_ns >= self._due_ns - DUE_TOLERANCE * self.interval_ns
         if not (by_motion or by_time):
@@ -43,8 +42,8 @@ class KeyframeSelector:
         return True
 
     def _keyframe(self, stamp_ns: int, T_map_camera: np.ndarray, on_schedule: bool) -> None:
-        self._last = (stamp_ns, T_map_camera)
+        self._last_pose = T_map_camera
         self._due_ns = (self._due_ns if on_schedule else stamp_ns) + self.interval_ns
 
     def reset(self) -> None:
-        self._last = None
+        self._last_pose = None
