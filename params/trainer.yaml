@@ -16,7 +16,8 @@
     momentum: 0.9
     weight_decay: 4.0e-5
     freeze_bn: true            # keep the pre-training BatchNorm statistics
-    distill_lambda: 1.0        # KL to the network the task began with, on every pixel
+    distill_lambda: 1.0        # KL to the anchor network (below)
+    distill_pixels: unlabelled # ... only where no confident pseudo label is: there the label alone is learned (bench adapt, tune_night)
     merge: 0.7                 # keep 70 % of a task's weight change: halves what adapting costs other rooms (bench adapt)
     anchor: initial            # distil and merge towards the pre-trained network, not the last room's (bench adapt --sequence)
     input_height: 240

@@ -76,12 +76,15 @@ REPORT_SETS: dict[str, list[RoomSpec]] = {
 }
 
 #: Rooms for the adaptation loop, recorded like the bundled sample's targets (200 consecutive 30 Hz
-#: frames, the first 80 % trained on, the last 20 % test frames). ``tune`` (unseen randomised rooms) is
-#: where the trainer's forgetting controls are chosen (`./clseg bench adapt`); ``holdout`` (the
+#: frames, the first 80 % trained on, the last 20 % test frames). ``tune`` (unseen randomised rooms) and
+#: ``tune_night`` (randomised rooms at night: a partial shift, like the sample's ``target_night``, where
+#: the network starts lower and there is more to gain) are where the trainer's recipe is chosen
+#: (`./clseg bench adapt`); ``holdout`` (the
 #: report-only styles) and ``full_shift`` (rooms where the network starts badly wrong) are for
 #: reporting only.
 ADAPT_SETS: dict[str, list[RoomSpec]] = {
     "tune": [RoomSpec(f"random_{100100 + i}", 9101 + i, 200, 1) for i in range(4)],
+    "tune_night": [RoomSpec(f"night_{100200 + i}", 9201 + i, 200, 1) for i in range(4)],
     "holdout": [RoomSpec("holdout_office", 7101, 200, 1), RoomSpec("holdout_loft", 7102, 200, 1),
                 RoomSpec("holdout_nursery", 7103, 200, 1)],
     "full_shift": [RoomSpec("target_warm", 7111, 200, 1), RoomSpec("target_dark", 7112, 200, 1)],
