@@ -185,10 +185,12 @@ def main(argv: list[str] | None = None) -> int:
     labels: dict[str, list[Sample]] = {}
     for name, r in rooms.items():
         t = time.perf_counter()
-        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options, at_depth)
-        if args.labels == "ground_truth":
+        if args.labels == "ground_truth":   # no map: the pseudo labels would only be printed
             labels[name] = [make_sample(1, i, f.color, label=f.labels, label_source="ground_truth")
                             for i, f in enumerate(r["train"])]
+            print(f"  {name}: {len(r['train'])} training frames, their ground truth", flush=True)
+            continue
+        labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options, at_depth)
         print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
               f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
               "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"

@@ -7,7 +7,7 @@
     pseudo_label_mode: hindsight
     min_confidence: 0.7         # train only on map labels at least 70 % of the views agree on (bench adapt)
     budget_epochs: 0.0
-    budget_steps: 150          # optimizer steps per task (batch 8: 1200 images)
+    budget_steps: 300          # optimizer steps per task (batch 8: 2400 images; 300 against 150: bench adapt, tune_night)
     budget_seconds: 0.0
     batch_size: 8
     lr_max: 0.003              # a fine-tuning step: 0.05 (the pre-training peak) wrecks the network (bench adapt)
