@@ -109,7 +109,7 @@ PARAMS = ParamTable("trainer", [
     Param("hmac_key", "", "Key file or environment variable: sign checkpoints ('' = unsigned)", read_only=True),
     Param("ack_frames", False, "Acknowledge frames on frame_acks"),
 ], summary="All read-only but `ack_frames`. The defaults are the thesis's; `params/trainer.yaml` is what "
-           "`./clseg eval` and `./clseg demo` use on 2 cores (150 steps of 160x224 crops, lr_max 0.003, "
+           "`./clseg eval` and `./clseg demo` use on 2 cores (300 steps of 160x224 crops, lr_max 0.003, "
            "freeze_bn, distill_lambda 1 where no confident pseudo label is (distill_pixels unlabelled), merge 0.7 "
            "towards the initial weights (anchor), min_confidence 0.7).")
 
