@@ -6,7 +6,7 @@ import subprocess
 
 import pytest
 
-from clseg_core.common.paths import source_revision
+from clseg_core.common.paths import run_revision, source_revision
 
 
 @pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
@@ -31,3 +31,26 @@ def test_source_revision_names_the_commit_and_says_when_tracked_files_changed(tm
     plain = tmp_path / "not_a_checkout"
     plain.mkdir()
     assert source_revision(plain) is None
+
+
+@pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
+def test_a_report_names_the_commit_its_run_began_at_and_says_when_the_checkout_moved(tmp_path):
+    """A long evaluation runs the code of the checkout as it was when the run began: a commit made
+    meanwhile did not make its figures (this happened: a demo reported the commit made during it)."""
+    repo = tmp_path / "checkout"
+    repo.mkdir()
+
+    def git(*args: str) -> str:
+        return subprocess.run(["git", "-C", str(repo), "-c", "user.name=t", "-c", "user.email=t@example.com", *args],
+                              capture_output=True, text=True, check=True).stdout.strip()
+
+    git("init", "-q")
+    (repo / "a.py").write_text("x = 1\n")
+    git("add", "a.py")
+    git("commit", "-q", "-m", "one")
+    first = source_revision(repo)
+    assert run_revision(first, repo) == first
+    (repo / "a.py").write_text("x = 2\n")
+    git("commit", "-q", "-am", "two")
+    second = git("rev-parse", "--short", "HEAD")
+    assert run_revision(first, repo) == f"{first} (checkout at {second} when the run ended)"

@@ -28,6 +28,14 @@ def source_revision(root: Path = ROOT) -> str | None:
     return commit + ("+changes" if dirty else "")
 
 
+def run_revision(at_start: str | None, root: Path = ROOT) -> str | None:
+    """What a report says made a run that began at `at_start` (a `source_revision()` value): that commit,
+    and where the checkout moved to if it moved while the run went on (its nodes started from the code of
+    the start; a commit made meanwhile is not what made the figures)."""
+    now = source_revision(root)
+    return at_start if now == at_start else f"{at_start} (checkout at {now} when the run ended)"
+
+
 def revision_label(source: str | None) -> str:
     """How a report names the code that made it, from a `source_revision()` value."""
     return f"clseg {source or 'of unknown revision'}"

@@ -23,7 +23,7 @@ import numpy as np
 from clseg_core.io.bag_io import read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.common.metrics import continual_metrics
-from clseg_core.common.paths import revision_label, source_revision
+from clseg_core.common.paths import revision_label, run_revision, source_revision
 from clseg_core.common.run_events import read_events
 from clseg_nodes.params.trainer import PARAMS as TRAINER_PARAMS
 from clseg_tools.eval.continual import (configs_from_settings, curve_from_checkpoints, curves_png, heatmap_png,
@@ -118,6 +118,7 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
     report.json, report.md and the figures into args.out and returns the report."""
     log = print
     t_start = time.monotonic()
+    started_at = source_revision()   # the code the run's nodes start from
     settings = node_settings(args.trainer_params, "trainer")
     if getattr(args, "seed", None) is not None:
         settings["seed"] = int(args.seed)
@@ -163,7 +164,7 @@ def run_once(args: argparse.Namespace, tracks: list[str]) -> dict:
     report = {"bag": str(args.bag), "pretrain_bag": str(args.pretrain_bag), "checkpoint": str(checkpoint),
               "budget": str(budget), "trainer_params": settings, "tasks": list(tasks), "runs": results,
               "joint": [c["acc"] * 100 for c in joint] if joint else None, "wall_s": time.monotonic() - t_start,
-              "source": source_revision()}
+              "source": run_revision(started_at)}
     (args.out / "report.json").write_text(json.dumps(report, indent=2, default=float))
     (args.out / "report.md").write_text(report_md(report))
     return report

@@ -31,7 +31,7 @@ from clseg_core.common.run_events import read_events
 from clseg_tools.eval.outputs import DIAGNOSTICS, LABELS, PSEUDO, examples_png, label_free, label_free_md, read_outputs
 from clseg_tools.launcher import GraphRunner, load_graph, sigterm_as_interrupt
 from clseg_tools.eval.two_hosts import TwoHosts
-from clseg_core.common.paths import ROOT, revision_label, source_revision
+from clseg_core.common.paths import ROOT, revision_label, run_revision, source_revision
 from clseg_core.common.progress import Progress
 
 PARAMS = ROOT / "params"
@@ -287,6 +287,7 @@ def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, m
     """One run of the graph on the bag: scores of the network and pseudo labels against the ground
     truth (label-free figures when the bag has none), and examples; with `hosts`, what crossed the link."""
     t0 = time.monotonic()
+    started_at = source_revision()   # the code the graph's nodes start from
     out.mkdir(parents=True, exist_ok=True)
     graph = eval_graph(bag.resolve(), out / "outputs", checkpoint, seg_params, map_params, with_map, trainer,
                        record_probabilities, hosts)
@@ -297,7 +298,7 @@ def graph_run(bag: Path, out: Path, checkpoint: Path | None, seg_params: Path, m
     labelled = has_ground_truth(bag)
     result, examples = score(bag, rec.net, rec.pseudo) if labelled else label_free(bag, rec)
     result.update(bag=str(bag), checkpoint=str(checkpoint or "shipped"), wall_s=time.monotonic() - t0,
-                  frames_predicted=len(rec.net), source=source_revision(), **({"link": link} if link else {}))
+                  frames_predicted=len(rec.net), source=run_revision(started_at), **({"link": link} if link else {}))
     (out / "report.json").write_text(json.dumps(result, indent=2))
     examples_png(examples, out / "examples.png")
     (out / "report.md").write_text(report_md(result, bag) if labelled else label_free_md(result, bag))
