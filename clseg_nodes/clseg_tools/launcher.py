@@ -20,6 +20,14 @@ A graph file is plain YAML, simple enough to turn into a ROS 2 launch file later
           netns: ""                   # run it in this Linux network namespace (`ip netns exec`; root):
                                       # how the two-host test puts the trainer on a second "machine"
 
+A graph can be another graph with changes, so that a node is written down once:
+
+    graph:
+      name: robot
+      from: replay_graph.yaml         # that graph's nodes and use_sim_time (relative to this file)
+      without: [trainer]              # ... less these nodes (each must be in it)
+      nodes: []                       # ... plus these; one with the name of a node there replaces it
+
 Every node runs as its own process in its own session (Ctrl-C reaches only the launcher, which
 forwards SIGINT so that each node shuts down cleanly), with every output line prefixed by the node
 name. When a node exits on its own, the others are stopped; the launcher exits 0 if that node
@@ -107,8 +115,12 @@ def _check_parameters(spec: NodeSpec, where: str) -> None:
         raise GraphError(f"{where} ({spec.name}): {exc} (docs/nodes/{spec.executable}.md)") from exc
 
 
-def load_graph(path: Path) -> Graph:
-    """Parse and validate a graph file."""
+def load_graph(path: Path, _including: tuple[Path, ...] = ()) -> Graph:
+    """Parse and validate a graph file (and the graph it is made `from`, if any)."""
+    path = path.resolve()
+    if path in _including:
+        raise GraphError(f"{path}: graph files include each other: "
+                         + " -> ".join(str(p) for p in (*_including, path)))
     try:
         doc = yaml.safe_load(path.read_text())
     except OSError as exc:
@@ -119,9 +131,27 @@ def load_graph(path: Path) -> Graph:
         raise GraphError(f"{path}: a graph file needs a top-level 'graph:' mapping "
                          "(per-node parameter files, '/**: ros__parameters:', are given under 'params')")
     g = doc["graph"]
-    raw_nodes = g.get("nodes")
-    if not isinstance(raw_nodes, list) or not raw_nodes:
-        raise GraphError(f"{path}: 'graph.nodes' must be a non-empty list")
+    base: Graph | None = None
+    if "from" in g:
+        if not isinstance(g["from"], str) or not g["from"]:
+            raise GraphError(f"{path}: 'graph.from' must name a graph file")
+        base_path = path.parent / g["from"]
+        if not base_path.is_file():
+            raise GraphError(f"{path}: graph.from: {base_path} does not exist")
+        base = load_graph(base_path, (*_including, path))
+    without = g.get("without") or []
+    if without and base is None:
+        raise GraphError(f"{path}: 'graph.without' needs 'graph.from' (the graph to leave nodes out of)")
+    if not isinstance(without, list) or not all(isinstance(n, str) for n in without):
+        raise GraphError(f"{path}: 'graph.without' must be a list of node names")
+    kept = [] if base is None else [n for n in base.nodes if n.name not in without]
+    missing = sorted(set(without) - {n.name for n in (base.nodes if base else [])})
+    if missing:
+        raise GraphError(f"{path}: graph.without: no node {missing} in {g['from']}")
+    raw_nodes = g.get("nodes", [] if base is not None else None)
+    if not isinstance(raw_nodes, list) or not (raw_nodes or kept):
+        raise GraphError(f"{path}: 'graph.nodes' must be a non-empty list"
+                         + (f" (or 'graph.from' leaves none: all of {g['from']}'s are 'without')" if base else ""))
     nodes: list[NodeSpec] = []
     for i, raw in enumerate(raw_nodes):
         where = f"{path}: graph.nodes[{i}]"
@@ -152,11 +182,14 @@ def load_graph(path: Path) -> Graph:
             raise GraphError(f"{where} ({spec.name}): network namespace '{spec.netns}' does not exist "
                              f"(make it with `ip netns add {spec.netns}`)")
         nodes.append(spec)
+    replaced = {n.fqn for n in nodes}
+    nodes = [n for n in kept if n.fqn not in replaced] + nodes
     names = [n.fqn for n in nodes]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:
         raise GraphError(f"{path}: node names must be unique, repeated: {dupes}")
-    return Graph(name=str(g.get("name", path.stem)), use_sim_time=bool(g.get("use_sim_time", False)),
+    sim_time_default = base.use_sim_time if base is not None else False
+    return Graph(name=str(g.get("name", path.stem)), use_sim_time=bool(g.get("use_sim_time", sim_time_default)),
                  nodes=nodes)
 
 

@@ -200,6 +200,34 @@ def test_graph_validation(tmp_path, nodes, message):
     assert message in str(err.value)
 
 
+def test_a_graph_made_from_another_leaves_out_adds_and_replaces_nodes(tmp_path):
+    base = write_graph(tmp_path, [relay("a", "/x", "/y"), relay("b", "/y", "/z"), relay("c", "/z", "/w")], "base")
+    derived = tmp_path / "derived_graph.yaml"
+    derived.write_text(yaml.safe_dump({"graph": {"name": "derived", "from": base.name, "without": ["a"],
+                                                 "nodes": [relay("b", "/y", "/q"), relay("d", "/q", "/r")]}}))
+    g = load_graph(derived)
+    assert g.name == "derived" and [n.name for n in g.nodes] == ["c", "b", "d"]
+    assert g.nodes[1].remappings["output"] == "/q"   # b replaced, not repeated
+
+    def refused(graph: dict, message: str) -> None:
+        derived.write_text(yaml.safe_dump({"graph": graph}))
+        with pytest.raises(GraphError) as err:
+            load_graph(derived)
+        assert message in str(err.value)
+
+    refused({"from": base.name, "without": ["e"]}, "graph.without: no node ['e']")
+    refused({"from": "nowhere.yaml"}, "nowhere.yaml does not exist")
+    refused({"without": ["a"], "nodes": [relay("a", "/x", "/y")]}, "'graph.without' needs 'graph.from'")
+    refused({"from": base.name, "without": ["a", "b", "c"]}, "all of base_graph.yaml's are 'without'")
+    refused({"from": derived.name}, "graph files include each other")
+
+
+def test_the_robot_graph_is_the_replay_graph_without_the_trainer():
+    robot, replay = load_graph(ROOT / "params" / "robot_graph.yaml"), load_graph(ROOT / "params" / "replay_graph.yaml")
+    assert robot.nodes == [n for n in replay.nodes if n.name != "trainer"]
+    assert robot.use_sim_time == replay.use_sim_time
+
+
 def test_node_env_reaches_the_node(tmp_path):
     node = relay("relay_env", "/e/in", "/e/out")
     node["env"] = {"RCUTILS_CONSOLE_OUTPUT_FORMAT": "ENVTEST {message}"}
