@@ -365,3 +365,5 @@ def test_acceptance_check_on_the_tasks_own_set_aside_labels(one_torch_thread):
         assert verdict.samples == 0 and verdict.current_samples == 3
         assert verdict.accepted is accepted, verdict
         assert accepted or "own set-aside labels rose by less than 1.0 points" in str(verdict)
+        # the figures name what the set-aside frames are labelled with (here ground truth, not pseudo labels)
+        assert "own set-aside ground truth" in verdict.figures(), verdict

@@ -458,6 +458,7 @@ class Verdict:
     current_after: float = math.nan
     current_samples: int = 0
     reason: str = ""
+    current_labels: str = "pseudo labels"   # what the set-aside frames' labels are: "pseudo labels" or "ground truth"
 
     def __str__(self) -> str:
         return f"{'accepted' if self.accepted else f'REFUSED: {self.reason}'} ({self.figures()})"
@@ -467,7 +468,7 @@ class Verdict:
         if self.samples:
             parts.append(f"earlier tasks {100 * self.before:.1f} -> {100 * self.after:.1f} % on {self.samples} guard samples")
         if self.current_samples:
-            parts.append(f"own set-aside pseudo labels {100 * self.current_before:.1f} -> {100 * self.current_after:.1f} % "
+            parts.append(f"own set-aside {self.current_labels} {100 * self.current_before:.1f} -> {100 * self.current_after:.1f} % "
                          f"on {self.current_samples}")
         return "; ".join(parts)
 
@@ -544,8 +545,10 @@ class AcceptanceCheck:
         if self.current and self.min_gain is not None and current_after < self.current_before + self.min_gain:
             reasons.append(f"agreement with the task's own set-aside labels rose by less than {100 * self.min_gain:.1f} "
                            "points")
+        kinds = {s.label_source for s in self.current}
         return Verdict(not reasons, self.before, after, len(self.guard), self.current_before, current_after,
-                       len(self.current), "; ".join(reasons))
+                       len(self.current), "; ".join(reasons),
+                       "ground truth" if kinds == {"ground_truth"} else "pseudo labels")
 
     def rollback(self) -> None:
         if self._snapshot is not None:
