@@ -23,8 +23,12 @@ cannot. The pseudo labels are still the pre-trained network's (in the loop a roo
 the network adapted so far), so this ranks recipes; `./clseg eval` gives the loop's own figures.
 
     ./clseg bench adapt --bag bags/adapt/tune [--bag ...] [--variant NAME:key=value,key=value ...]
-        [--seeds 0,1,2] [--replay-bag bags/sample/source] [--checkpoint C] [--sequence]
-        [--labels ground_truth]
+        [--seeds 0,1,2] [--rooms tune/1,tune/3] [--replay-bag bags/sample/source] [--checkpoint C]
+        [--sequence] [--labels ground_truth] [--json F [--resume]]
+
+`--json F` is rewritten after every row, so a run that is stopped keeps what it measured; `--resume`
+reads F's rows, runs only the (variant, seed, room) it lacks and prints the summary over all of them
+(with nothing left to run, at once, without building any pseudo labels).
 """
 from __future__ import annotations
 
@@ -149,8 +153,15 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--sequence", action="store_true",
                     help="the rooms one after the other as tasks 1, 2, ... of one trainer (see above)")
-    ap.add_argument("--json", type=Path, help="also write every figure to this file")
+    ap.add_argument("--rooms", default="", metavar="BAG/TASK,...",
+                    help="adapt to these rooms only (names as printed, e.g. tune_night/1); every room's test "
+                         "frames are still measured (with --sequence: these rooms only, in this order)")
+    ap.add_argument("--json", type=Path, help="also write every figure to this file (after every row)")
+    ap.add_argument("--resume", action="store_true",
+                    help="with --json: keep the file's rows and run only what it lacks (one-room runs)")
     args = ap.parse_args(argv)
+    if args.resume and (args.json is None or args.sequence):
+        ap.error("--resume needs --json and works for one-room runs (not --sequence)")
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
@@ -173,17 +184,38 @@ def main(argv: list[str] | None = None) -> int:
     seeds = [int(s) for s in args.seeds.split(",")]
     seg = Segmenter(load_model(args.checkpoint), INPUT, threads=args.threads)
     rooms = room_data([Path(b) for b in args.bag])
+    chosen = [r for r in args.rooms.split(",") if r] or list(rooms)
+    unknown = [r for r in chosen if r not in rooms]
+    if unknown:
+        ap.error(f"--rooms: no room {', '.join(unknown)} in the bags; they have {', '.join(rooms)}")
+    results: dict[str, list[dict]] = defaultdict(list)
+    if args.resume and args.json.exists():
+        for vname, rows in json.loads(args.json.read_text()).items():
+            results[vname].extend(rows)
+    done = {(r["variant"], r["seed"], r["room"]) for rows in results.values() for r in rows}
+    todo = [(vname, kv, seed, name) for vname, kv in variants for seed in seeds for name in chosen
+            if (vname, seed, name) not in done]
+    # with --resume only the rooms still to train need labels (--sequence trains every chosen room)
+    need_labels = chosen if args.sequence else list(dict.fromkeys(name for *_, name in todo))
     task0_train = ground_truth_samples(args.replay_bag, INPUT, task_id=0)
     t0s = load_splits([args.replay_bag], INPUT, (SPLIT_TEST,))[SPLIT_TEST]
     pre_model = load_model(args.checkpoint)
     pre = {name: 100 * evaluate_frames(pre_model, r["test"])["acc"] for name, r in rooms.items()}
     pre0 = 100 * evaluate_frames(pre_model, t0s)["acc"]
+    stale = sorted({r["room"] for rows in results.values() for r in rows
+                    if r["room"] not in pre or abs(r["pre"] - pre[r["room"]]) > 1e-6
+                    or r.get("labels", "pseudo") != args.labels})
+    if stale:
+        raise SystemExit(f"{args.json}: its rows for {', '.join(stale)} were trained on other labels or start from "
+                         "another pre-trained accuracy than this run's (another checkpoint or bag?); --resume needs "
+                         "the same set-up, or write a new file")
     print(f"checkpoint {args.checkpoint.name}; map {map_options['voxel_size'] * 100:g} cm "
           f"{map_options['measurement_model']}, labels read at the {'measured points' if at_depth else 'ray hits'}; "
           f"task 0 test {pre0:.1f}; rooms: "
           + ", ".join(f"{n} {v:.1f}" for n, v in pre.items()), flush=True)
     labels: dict[str, list[Sample]] = {}
-    for name, r in rooms.items():
+    for name in need_labels:
+        r = rooms[name]
         t = time.perf_counter()
         if args.labels == "ground_truth":   # no map: the pseudo labels would only be printed
             labels[name] = [make_sample(1, i, f.color, label=f.labels, label_source="ground_truth")
@@ -197,36 +229,35 @@ def main(argv: list[str] | None = None) -> int:
                                            for th in CONF_BINS) + f" ({time.perf_counter() - t:.0f} s)", flush=True)
 
     if args.sequence:
-        sequence = run_sequence(args, variants, seeds, base, rooms, labels, task0_train, t0s, pre, pre0)
+        sequence = run_sequence(args, variants, seeds, base, {n: rooms[n] for n in chosen}, labels, task0_train,
+                                t0s, pre, pre0)
         if args.json:
-            args.json.write_text(json.dumps(sequence, indent=1))
+            write_json(args.json, sequence)
         return 0
-    results: dict[str, list[dict]] = defaultdict(list)
     print("| variant | seed | room | pre-trained | adapted | gain | other rooms (mean change) | task 0 | check | s |")
     print("|---|---|---|---|---|---|---|---|---|---|")
-    for vname, kv in variants:
+    for rows in results.values():   # what --resume kept
+        for row in rows:
+            print_row(row)
+    for vname, kv, seed, name in todo:
         p, max_drop = variant_params(base, kv, args.accept_max_drop)
-        for seed in seeds:
-            p["seed"] = seed
-            tcfg, bcfg, budget = configs_from_settings(p)
-            for name in rooms:
-                t = time.perf_counter()
-                model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train,
-                                                      int(p["guard_size"]))
-                _check, verdict, _held = train_task(trainer, 1, labels[name], guard, p, max_drop, budget)
-                # the trained weights' figures, also when the check refuses them (they would be rolled back)
-                acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
-                acc0 = 100 * evaluate_frames(model, t0s)["acc"]
-                others = [acc[n] - pre[n] for n in rooms if n != name]
-                row = {"variant": vname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
-                       "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
-                       "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
-                       "verdict": str(verdict),
-                       "seconds": time.perf_counter() - t}
-                results[vname].append(row)
-                print(f"| {vname} | {seed} | {name} | {row['pre']:.1f} | {row['adapted']:.1f} | {row['gain']:+.1f} | "
-                      f"{row['others']:+.1f} | {row['task0']:+.1f} | {verdict if verdict is not None else '-'} | "
-                      f"{row['seconds']:.0f} |", flush=True)
+        p["seed"] = seed
+        tcfg, bcfg, budget = configs_from_settings(p)
+        t = time.perf_counter()
+        model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train, int(p["guard_size"]))
+        _check, verdict, _held = train_task(trainer, 1, labels[name], guard, p, max_drop, budget)
+        # the trained weights' figures, also when the check refuses them (they would be rolled back)
+        acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
+        acc0 = 100 * evaluate_frames(model, t0s)["acc"]
+        others = [acc[n] - pre[n] for n in rooms if n != name]
+        row = {"variant": vname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
+               "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
+               "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
+               "verdict": str(verdict), "labels": args.labels, "seconds": time.perf_counter() - t}
+        results[vname].append(row)
+        print_row(row)
+        if args.json:   # after every row: a stopped run keeps what it measured (--resume goes on from it)
+            write_json(args.json, results)
     print("\nTrained weights (before the acceptance check), and with the check (a refused task keeps the "
           "pre-trained weights: gain 0):")
     print("| variant | mean gain | worst room | other rooms | task 0 | sd over seeds (mean per room) | refused | "
@@ -243,9 +274,20 @@ def main(argv: list[str] | None = None) -> int:
               f"{sd:.1f} | {sum(not r['accepted'] for r in rows)} / {len(rows)} | "
               f"{np.mean([g for g, _ in kept]):+.1f} / {min(g for g, _ in kept):+.1f} / "
               f"{np.mean([t for _, t in kept]):+.1f} |")
-    if args.json:
-        args.json.write_text(json.dumps(results, indent=1))
     return 0
+
+
+def print_row(row: dict[str, Any]) -> None:
+    print(f"| {row['variant']} | {row['seed']} | {row['room']} | {row['pre']:.1f} | {row['adapted']:.1f} | "
+          f"{row['gain']:+.1f} | {row['others']:+.1f} | {row['task0']:+.1f} | {row['verdict']} | "
+          f"{row['seconds']:.0f} |", flush=True)
+
+
+def write_json(path: Path, data: Any) -> None:
+    """`data` to `path` whole or not at all (a run stopped while writing leaves the previous file)."""
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    tmp.replace(path)
 
 
 def variant_params(base: dict[str, Any], kv: dict[str, str], accept_max_drop: float | None
@@ -293,8 +335,8 @@ def train_task(trainer: Any, task: int, samples: list[Sample], guard: list[Sampl
 def run_sequence(args: argparse.Namespace, variants: list[tuple[str, dict[str, str]]], seeds: list[int],
                  base: dict[str, Any], rooms: dict[str, dict], labels: dict[str, list[Sample]],
                  task0_train: list[Sample], t0s: FrameSet, pre: dict[str, float], pre0: float) -> dict[str, list[dict]]:
-    """--sequence: per variant and seed one trainer through task 0 and every room in order; prints per
-    room pre-trained / before its task / adapted / final, and per variant the worst of each."""
+    """--sequence: per variant and seed one trainer through task 0 and every room of `rooms` in order;
+    prints per room pre-trained / before its task / adapted / final, and per variant the worst of each."""
     import dataclasses
 
     from clseg_tools.eval.continual import configs_from_settings
