@@ -162,6 +162,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.resume and (args.json is None or args.sequence):
         ap.error("--resume needs --json and works for one-room runs (not --sequence)")
+    if args.json:   # now, not after the hindsight pass: a folder that cannot be made fails at once
+        try:
+            args.json.parent.mkdir(parents=True, exist_ok=True)
+        except OSError as e:
+            ap.error(f"--json {args.json}: cannot make its folder: {e}")
     retain_freed_memory()
     import torch
     torch.set_num_threads(args.threads)
