@@ -44,6 +44,7 @@ import numpy as np
 import yaml
 
 from clseg_core.common.allocator import retain_freed_memory
+from clseg_core.common.files import atomic_write
 from clseg_core.io.bag_io import SPLIT_TEST, SPLIT_TRAIN, read_frames
 from clseg_core.learning.checkpoint import SHIPPED_CHECKPOINT
 from clseg_core.mapping.segments import RefineConfig, refine
@@ -283,16 +284,15 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def print_row(row: dict[str, Any]) -> None:
+    verdict = "-" if row["verdict"] == "None" else row["verdict"]   # "None": the variant runs no check
     print(f"| {row['variant']} | {row['seed']} | {row['room']} | {row['pre']:.1f} | {row['adapted']:.1f} | "
-          f"{row['gain']:+.1f} | {row['others']:+.1f} | {row['task0']:+.1f} | {row['verdict']} | "
+          f"{row['gain']:+.1f} | {row['others']:+.1f} | {row['task0']:+.1f} | {verdict} | "
           f"{row['seconds']:.0f} |", flush=True)
 
 
 def write_json(path: Path, data: Any) -> None:
     """`data` to `path` whole or not at all (a run stopped while writing leaves the previous file)."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    tmp.replace(path)
+    atomic_write(path, json.dumps(data, indent=1))
 
 
 def variant_params(base: dict[str, Any], kv: dict[str, str], accept_max_drop: float | None

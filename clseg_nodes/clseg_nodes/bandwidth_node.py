@@ -13,7 +13,6 @@ docs/nodes/bandwidth.md)."""
 from __future__ import annotations
 
 import json
-import os
 import time
 from functools import partial
 from pathlib import Path
@@ -21,6 +20,7 @@ from pathlib import Path
 from rclpy.node import Node
 from rclpy.qos import QoSProfile
 
+from clseg_core.common.files import atomic_write
 from clseg_nodes.params.bandwidth import PARAMS
 from clseg_nodes.runtime.node import declare_table, message_class, run, steady_clock
 
@@ -74,9 +74,7 @@ class BandwidthNode(Node):
     def _write(self) -> None:
         if self.output is None:
             return
-        tmp = self.output.with_suffix(".tmp")
-        tmp.write_text(json.dumps(self.totals, indent=1))
-        os.replace(tmp, self.output)
+        atomic_write(self.output, json.dumps(self.totals, indent=1))
 
     def destroy_node(self) -> None:
         self._write()

@@ -31,6 +31,7 @@ from safetensors.torch import save as st_save
 
 #: The pre-trained network the project ships (README, "The shipped checkpoint"): every node, tool
 #: and test that needs "the default weights" takes them from here (defined in clseg_core.common.paths).
+from clseg_core.common.files import atomic_write
 from clseg_core.common.paths import SHIPPED_CHECKPOINT  # noqa: F401  (re-exported)
 
 FORMAT = "clseg-weights/1"
@@ -99,18 +100,11 @@ def checkpoint_bytes(state_dict: Mapping[str, torch.Tensor], meta: CheckpointMet
     return st_save(_tensors_for_saving(state_dict, fp16), metadata=_as_meta(meta).to_header())
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    path = Path(path)
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_bytes(data)
-    os.replace(tmp, path)
-
-
 def save_checkpoint(path: Path, state_dict: Mapping[str, torch.Tensor], meta: CheckpointMeta | Mapping[str, Any],
                     fp16: bool = False) -> Path:
     """Write a weights checkpoint atomically (temporary file + rename); returns the path."""
     path = Path(path)
-    _atomic_write(path, checkpoint_bytes(state_dict, meta, fp16))
+    atomic_write(path, checkpoint_bytes(state_dict, meta, fp16))
     return path
 
 
@@ -305,7 +299,7 @@ def save_optimizer_state(path: Path, optimizer_state: Mapping[str, Any],
                 scalars.setdefault(str(pid), {})[key] = value
     header = {"format": OPTIM_FORMAT, "param_groups": json.dumps(optimizer_state["param_groups"]),
               "scalars": json.dumps(scalars), "extra": json.dumps(dict(extra or {}))}
-    _atomic_write(Path(path), st_save(tensors, metadata=header))
+    atomic_write(Path(path), st_save(tensors, metadata=header))
     return Path(path)
 
 

@@ -34,7 +34,6 @@ a restarted trainer continues with it.
 from __future__ import annotations
 
 import json
-import os
 import re
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
@@ -42,6 +41,8 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+
+from clseg_core.common.files import atomic_write
 
 FILL_STRATEGIES = ("random", "highest_loss", "lowest_loss", "highest_uncertainty", "lowest_uncertainty",
                    "coverage", "label_stats")
@@ -393,9 +394,7 @@ class ReplayBuffer:
                                 "label_source": s.label_source, "histogram": s.histogram})
         index = {"version": 1, "config": asdict(self.config), "tasks": self.tasks,
                  "seen": {str(k): m.seen for k, m in self.memories.items()}, "samples": entries}
-        tmp = folder / (INDEX_FILE + ".tmp")
-        tmp.write_text(json.dumps(index))
-        os.replace(tmp, folder / INDEX_FILE)
+        atomic_write(folder / INDEX_FILE, json.dumps(index))
         keep = {e["stem"] for e in entries}
         for p in folder.glob("t*_f*.*"):
             if p.stem not in keep:
