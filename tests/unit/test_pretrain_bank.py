@@ -14,6 +14,7 @@ from clseg_core.sim.room_builder import make_room
 from clseg_core.sim.styles import STYLES, get_style
 from clseg_core.sim.synth_random import HOLDOUT_STYLES, color_temperature_rgb, night_style, random2_style, random_style
 from clseg_core.sim.trajectory import trajectory
+from clseg_core.sim.version import GENERATOR_VERSION
 
 
 def test_random_styles_are_deterministic_and_differ():
@@ -130,6 +131,27 @@ def test_ensure_bank_writes_whole_rooms_per_split(tmp_path, monkeypatch):
     assert bags[0].stat().st_mtime_ns == mtime         # the stamp matches: nothing regenerated
     with pytest.raises(ValueError, match="val_rooms"):
         ensure_bank(tmp_path / "b2", rooms=3, frames=2, val_rooms=3)
+
+
+def test_sets_made_by_an_older_generator_are_made_again(tmp_path, monkeypatch):
+    import clseg_core.sim.pretrain_bank as pb
+    monkeypatch.setattr(pb, "SIZE", (64, 48))
+    sets = {"a": [RoomSpec("source_a", 1, 2)], "b": [RoomSpec("source_b", 3, 2)]}
+    said: list[str] = []
+    bags = pb._ensure_sets(tmp_path, sets, False, said.append)
+    assert (tmp_path / "GENERATOR").read_text() == f"a generator {GENERATOR_VERSION}\nb generator {GENERATOR_VERSION}\n"
+    assert len(list(read_frames(bags["a"]))) == 2
+    mtimes = {n: (b / "metadata.yaml").stat().st_mtime_ns for n, b in bags.items()}
+    assert pb._ensure_sets(tmp_path, sets, False, said.append) == bags          # current: nothing made again
+    assert {n: (b / "metadata.yaml").stat().st_mtime_ns for n, b in bags.items()} == mtimes
+    # a bag of an older generator (no line, as every set made before the stamp existed) is replaced
+    (tmp_path / "GENERATOR").write_text(f"b generator {GENERATOR_VERSION}\n")
+    (bags["a"] / "stale").write_text("")
+    said.clear()
+    pb._ensure_sets(tmp_path, sets, False, said.append)
+    assert not (bags["a"] / "stale").exists() and len(list(read_frames(bags["a"]))) == 2
+    assert (bags["b"] / "metadata.yaml").stat().st_mtime_ns == mtimes["b"]
+    assert any("older room generator" in m and str(bags["a"]) in m for m in said), said
 
 
 def test_missing_bank_says_how_to_make_it(tmp_path):

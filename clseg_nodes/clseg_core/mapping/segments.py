@@ -260,7 +260,7 @@ def refine(smap, config: RefineConfig = RefineConfig()) -> Refinement | None:
     m = fused.max(1, keepdims=True)
     prob = np.exp(fused - m)
     prob /= prob.sum(1, keepdims=True)
-    order = np.argsort(-prob, axis=1)[:, :TOP_K]
+    order = np.argsort(-prob, axis=1, kind="stable")[:, :TOP_K]   # ties (zeros) in class order on every CPU
     top_ids = np.zeros((TOP_K, smap.classes.top_ids.shape[1]), np.uint8)
     top_probs = np.zeros((TOP_K, smap.classes.top_probs.shape[1]), np.float32)
     top_ids[:, :n_rows] = order.T.astype(np.uint8)

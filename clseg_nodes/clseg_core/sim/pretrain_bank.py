@@ -27,8 +27,10 @@ from functools import partial
 from pathlib import Path
 from typing import Callable, Iterator
 
+from clseg_core.common.files import atomic_write
 from clseg_core.io.converters import Scene, write_scenes
 from clseg_core.common.frames import SensorFrame
+from clseg_core.sim.version import GENERATOR_VERSION
 
 BANK_VERSION = 1      # bump when the recipe changes, so that an old generated bank is rebuilt
 ROOM_SEED0 = 1000     # bank room k: style random_<k>, room seed ROOM_SEED0 + k
@@ -135,7 +137,8 @@ def _job(args: tuple[str, list[RoomSpec], bool]) -> str:
 
 def _stamp_text(rooms: int, frames: int, val_rooms: int, bags: list[str], family: str = "random") -> str:
     fam = "" if family == "random" else f" family {family}"    # banks made before families stay valid
-    return "\n".join([f"version {BANK_VERSION} rooms {rooms} frames {frames} val_rooms {val_rooms}{fam}", *bags]) + "\n"
+    return "\n".join([f"version {BANK_VERSION} rooms {rooms} frames {frames} val_rooms {val_rooms}{fam} "
+                      f"generator {GENERATOR_VERSION}", *bags]) + "\n"
 
 
 def bank_bags(root: Path) -> list[Path]:
@@ -193,11 +196,21 @@ def ensure_adapt_sets(root: Path, log: Callable[[str], None] = print) -> dict[st
 
 def _ensure_sets(root: Path, sets: dict[str, list[RoomSpec]], train: bool | float,
                  log: Callable[[str], None]) -> dict[str, Path]:
+    """Each set's bag under ``root``, generated when missing, or when ``root``'s GENERATOR stamp does not
+    list it as made by this generator (an older generator's bags render other frames)."""
+    root = Path(root)
+    stamp = root / "GENERATOR"
+    made = set(stamp.read_text().split("\n")) if stamp.is_file() else set()
     out = {}
     for name, specs in sets.items():
-        path = Path(root) / name
+        path, line = root / name, f"{name} generator {GENERATOR_VERSION}"
+        if path.is_dir() and line not in made:
+            log(f"{path} was made by an older room generator (not '{line}' in {stamp}): generating it again")
+            shutil.rmtree(path)
         if not path.is_dir():
             log(f"generating {name}: {', '.join(s.name for s in specs)}")
             write_rooms(path, specs, train=train, log=log, first_task=1)
+            made.add(line)
+            atomic_write(stamp, "\n".join(sorted(x for x in made if x)) + "\n")
         out[name] = path
     return out

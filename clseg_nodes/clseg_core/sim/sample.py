@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Callable
 
 from clseg_core.io.converters import Scene, write_scenes
+from clseg_core.sim.version import GENERATOR_VERSION
 
 SAMPLE_VERSION = 4  # bump when the recipe changes, so that an old generated sample is rebuilt
 FPS = 30.0
@@ -55,8 +56,9 @@ def ensure_sample(root: Path, log: Callable[[str], None] = print) -> dict[str, P
     """Generate the sample under root (once; a stamp file records the recipe version)."""
     root = Path(root)
     stamp = root / "VERSION"
+    want = f"{SAMPLE_VERSION} generator {GENERATOR_VERSION}"
     bags = {"source": root / "source", "target": root / "target"}
-    if stamp.is_file() and stamp.read_text().strip() == str(SAMPLE_VERSION) and all(p.is_dir() for p in bags.values()):
+    if stamp.is_file() and stamp.read_text().strip() == want and all(p.is_dir() for p in bags.values()):
         return bags
     root.mkdir(parents=True, exist_ok=True)
     for name, specs in (("source", SOURCE), ("target", TARGET)):
@@ -64,5 +66,5 @@ def ensure_sample(root: Path, log: Callable[[str], None] = print) -> dict[str, P
         log(f"generating the bundled sample: {name} ({sum(s.frames for s in specs)} frames, "
             f"{', '.join(s.name for s in specs)})")
         write_scenes(bags[name], synth_scenes(specs, *SIZE), log=log)
-    stamp.write_text(f"{SAMPLE_VERSION}\n")
+    stamp.write_text(want + "\n")
     return bags

@@ -112,7 +112,10 @@ def trajectory(room: Room, n_frames: int, seed: int, fps: float = 30.0) -> list[
         return p + rng.normal(0, 0.2, size=2)
 
     # --- positions: low-passed walker -------------------------------------------------------------
-    start = cell_xy[np.argsort(-np.array([_sample(clr, *c) for c in cell_xy[::7]]))[:10] * 7]
+    # stable: the clearance grid has many equal values, and numpy's default sort orders ties by the
+    # SIMD kernel it dispatches to (AVX-512, AVX2, none, NEON), so the start differed between machines
+    clear = -np.array([_sample(clr, *c) for c in cell_xy[::7]])
+    start = cell_xy[np.argsort(clear, kind="stable")[:10] * 7]
     p = start[rng.integers(len(start))].copy()
     history = [p.copy()]
     wp = pick_waypoint(p, history)
