@@ -24,7 +24,13 @@ the network adapted so far), so this ranks recipes; `./clseg eval` gives the loo
 
     ./clseg bench adapt --bag bags/adapt/tune [--bag ...] [--variant NAME:key=value,key=value ...]
         [--seeds 0,1,2] [--rooms tune/1,tune/3] [--replay-bag bags/sample/source] [--checkpoint C]
-        [--sequence] [--labels ground_truth] [--json F [--resume]]
+        [--sequence] [--labels ground_truth] [--rounds N] [--json F [--resume]]
+
+`--rounds N` (one-room runs): after a round, the room's hindsight labels are made again from the
+adapted network's predictions (fused into a new map, refined, ray-cast, as in the first round), and
+the next round trains on them, again from the pre-trained weights (what a second pass through the
+room with the adapted network would give); the rounds after the first are printed as the variant
+`NAME@round<k>`.
 
 `--json F` is rewritten after every row, so a run that is stopped keeps what it measured; `--resume`
 reads F's rows, runs only the (variant, seed, room) it lacks and prints the summary over all of them
@@ -157,12 +163,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rooms", default="", metavar="BAG/TASK,...",
                     help="adapt to these rooms only (names as printed, e.g. tune_night/1); every room's test "
                          "frames are still measured (with --sequence: these rooms only, in this order)")
+    ap.add_argument("--rounds", type=int, default=1,
+                    help="label the room again with the adapted network and train again, this many rounds in all "
+                         "(one-room runs, pseudo labels; see above)")
     ap.add_argument("--json", type=Path, help="also write every figure to this file (after every row)")
     ap.add_argument("--resume", action="store_true",
                     help="with --json: keep the file's rows and run only what it lacks (one-room runs)")
     args = ap.parse_args(argv)
     if args.resume and (args.json is None or args.sequence):
         ap.error("--resume needs --json and works for one-room runs (not --sequence)")
+    if args.rounds < 1:
+        ap.error(f"--rounds must be at least 1, got {args.rounds}")
+    if args.rounds > 1 and (args.sequence or args.resume or args.labels == "ground_truth"):
+        ap.error("--rounds > 1 works for one-room runs on pseudo labels, without --sequence and --resume")
     if args.json:   # now, not after the hindsight pass: a folder that cannot be made fails at once
         try:
             args.json.parent.mkdir(parents=True, exist_ok=True)
@@ -229,10 +242,7 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {name}: {len(r['train'])} training frames, their ground truth", flush=True)
             continue
         labels[name], q = pseudo_labels(seg, r["train"], RefineConfig(), spec, map_options, at_depth)
-        print(f"  {name}: {len(r['train'])} training frames, network {q['network']:.1f}, hindsight pseudo label "
-              f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
-              "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
-                                           for th in CONF_BINS) + f" ({time.perf_counter() - t:.0f} s)", flush=True)
+        print_label_quality(name, len(r["train"]), q, time.perf_counter() - t)
 
     if args.sequence:
         sequence = run_sequence(args, variants, seeds, base, {n: rooms[n] for n in chosen}, labels, task0_train,
@@ -249,21 +259,31 @@ def main(argv: list[str] | None = None) -> int:
         p, max_drop = variant_params(base, kv, args.accept_max_drop)
         p["seed"] = seed
         tcfg, bcfg, budget = configs_from_settings(p)
-        t = time.perf_counter()
-        model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train, int(p["guard_size"]))
-        _check, verdict, _held = train_task(trainer, 1, labels[name], guard, p, max_drop, budget)
-        # the trained weights' figures, also when the check refuses them (they would be rolled back)
-        acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
-        acc0 = 100 * evaluate_frames(model, t0s)["acc"]
-        others = [acc[n] - pre[n] for n in rooms if n != name]
-        row = {"variant": vname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
-               "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
-               "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
-               "verdict": str(verdict), "labels": args.labels, "seconds": time.perf_counter() - t}
-        results[vname].append(row)
-        print_row(row)
-        if args.json:   # after every row: a stopped run keeps what it measured (--resume goes on from it)
-            write_json(args.json, results)
+        room_labels, model = labels[name], None
+        for rnd in range(1, args.rounds + 1):
+            t = time.perf_counter()
+            if model is not None:   # the room labelled again by the last round's network (checked or not)
+                relabel = Segmenter(model, INPUT, threads=args.threads)
+                room_labels, q = pseudo_labels(relabel, rooms[name]["train"], RefineConfig(), spec, map_options,
+                                               at_depth)
+                print_label_quality(f"{name} round {rnd} ({vname}, seed {seed})", len(room_labels), q,
+                                    time.perf_counter() - t)
+            model, trainer, guard = task0_trainer(args.checkpoint, tcfg, bcfg, seed, task0_train,
+                                                  int(p["guard_size"]))
+            _check, verdict, _held = train_task(trainer, 1, room_labels, guard, p, max_drop, budget)
+            # the trained weights' figures, also when the check refuses them (they would be rolled back)
+            acc = {n: 100 * evaluate_frames(model, r["test"])["acc"] for n, r in rooms.items()}
+            acc0 = 100 * evaluate_frames(model, t0s)["acc"]
+            others = [acc[n] - pre[n] for n in rooms if n != name]
+            rname = vname if rnd == 1 else f"{vname}@round{rnd}"
+            row = {"variant": rname, "seed": seed, "room": name, "pre": pre[name], "adapted": acc[name],
+                   "gain": acc[name] - pre[name], "others": float(np.mean(others)) if others else math.nan,
+                   "task0": acc0 - pre0, "accepted": verdict is None or verdict.accepted,
+                   "verdict": str(verdict), "labels": args.labels, "seconds": time.perf_counter() - t}
+            results[rname].append(row)
+            print_row(row)
+            if args.json:   # after every row: a stopped run keeps what it measured (--resume goes on from it)
+                write_json(args.json, results)
     print("\nTrained weights (before the acceptance check), and with the check (a refused task keeps the "
           "pre-trained weights: gain 0):")
     print("| variant | mean gain | worst room | other rooms | task 0 | sd over seeds (mean per room) | refused | "
@@ -281,6 +301,13 @@ def main(argv: list[str] | None = None) -> int:
               f"{np.mean([g for g, _ in kept]):+.1f} / {min(g for g, _ in kept):+.1f} / "
               f"{np.mean([t for _, t in kept]):+.1f} |")
     return 0
+
+
+def print_label_quality(name: str, frames: int, q: dict[str, Any], seconds: float) -> None:
+    print(f"  {name}: {frames} training frames, network {q['network']:.1f}, hindsight pseudo label "
+          f"sparse {q['sparse']:.1f} / dense {q['dense']:.1f}; labelled share / accuracy of pixels with "
+          "confidence >= " + ", ".join(f"{th:g}: {q[f'conf>={th:g}'][0]:.0f} % / {q[f'conf>={th:g}'][1]:.1f}"
+                                       for th in CONF_BINS) + f" ({seconds:.0f} s)", flush=True)
 
 
 def print_row(row: dict[str, Any]) -> None:
