@@ -52,6 +52,7 @@ from sensor_msgs.msg import PointCloud2, PointField
 from std_msgs.msg import Header
 from visualization_msgs.msg import Marker
 
+from clseg_core.common.files import atomic_write
 from clseg_core.common.nyu40 import PALETTE
 from clseg_core.common.run_events import RunEvents
 from clseg_core.mapping.admission import FrameRejected
@@ -142,9 +143,7 @@ class MapperNode(Node):
             self.save_dir.mkdir(parents=True, exist_ok=True)
             self.map.save(tmp)
             os.replace(tmp, self.autosave_path)  # atomic: a crash mid-write leaves the previous copy
-            meta = self.save_dir / "autosave.json"
-            meta.with_suffix(".partial").write_text(json.dumps({"task_id": self.task_id, "version": self.map.version}))
-            os.replace(meta.with_suffix(".partial"), meta)
+            atomic_write(self.save_dir / "autosave.json", json.dumps({"task_id": self.task_id, "version": self.map.version}))
         except OSError as exc:
             self.get_logger().error(f"autosave to {self.autosave_path} failed ({exc}); the previous autosave is "
                                     "kept. Free disk space or change save_dir")
